@@ -1,0 +1,191 @@
+"""Normals, curvature and the per-point features the network eats.
+
+Why these features (paper section III-B, with two changes for scale independence):
+
+* coordinates are in **voxel units** (``xyz / voxel_size``), so one network serves a 5 mm table-top
+  scan, a 10 cm room and a 30 cm outdoor merge: growing only ever looks a few voxels ahead;
+* the reference's room-normalised coordinates (``(xyz - min) / (max - min)``) are dropped, because
+  they depend on the scene's extent and mean nothing on a 1 km tile;
+* curvature is ``3 * lambda_min / sum(lambda)`` in [0, 1] instead of being divided by the scan's
+  maximum, again so that no feature depends on what else is in the scan;
+* colour is optional: RGB when present, else intensity as grey, else zeros (the network is trained
+  with colour dropout so that all three work).
+
+The growing engine subtracts the region's median from every column (:func:`FEATURE_COLUMNS`), as
+the paper does for x, y, colour, normal and curvature; here z is centred too (no absolute height).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.spatial import cKDTree
+
+from .cloud import PointCloud
+from .voxel import VoxelGrid, pack_keys, voxel_keys, voxel_thin
+
+#: Names of the feature columns, in order.
+FEATURE_COLUMNS = ("x", "y", "z", "r", "g", "b", "nx", "ny", "nz", "curvature")
+NUM_FEATURES = len(FEATURE_COLUMNS)
+#: Voxel-block offsets used for normal estimation: the 27 voxels around and including a point's own.
+_BLOCK = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.int64)
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def _shift_matrix(offset: np.ndarray) -> np.ndarray:
+    """The linear map that re-expresses voxel statistics [n, s, ss] relative to a centre ``offset`` away.
+
+    With d' = d + o: n' = n, s' = s + n o, ss'_ab = ss_ab + s_a o_b + o_a s_b + n o_a o_b.
+    """
+    o = np.asarray(offset, dtype=np.float64)
+    shift = np.eye(10)
+    shift[1:4, 0] = o
+    for c, (a, b) in enumerate(_PAIRS):
+        shift[4 + c, 0] = o[a] * o[b]
+        shift[4 + c, 1 + a] += o[b]
+        shift[4 + c, 1 + b] += o[a]
+    return shift
+
+
+def _eigen_normals(cov: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest-eigenvalue eigenvectors and ``lambda_min / sum(lambda)`` of batched 3x3 covariances."""
+    evals, evecs = np.linalg.eigh(cov)
+    normals = evecs[:, :, 0].astype(np.float32)
+    total = evals.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        curvature = np.where(total > 0, np.abs(evals[:, 0]) / total, 0.0).astype(np.float32)
+    # Fewer than 3 points cannot define a plane: report a vertical-agnostic zero normal and flat curvature.
+    degenerate = count < 3
+    normals[degenerate] = 0.0
+    curvature[degenerate] = 0.0
+    return normals, curvature
+
+
+def voxel_block_normals(xyz: np.ndarray, grid: VoxelGrid) -> tuple[np.ndarray, np.ndarray]:
+    """PCA normals of every kept point over all raw points in the 3x3x3 voxels around it.
+
+    This is the reference's neighbourhood, computed from per-voxel sufficient statistics
+    (count, sum, sum of outer products, each relative to its voxel centre so that no precision is
+    lost far from the origin) that are shifted linearly to the centre voxel and summed over the 27
+    voxels, then one batched ``eigh``.  Cost: O(N) to accumulate plus 27 sorted look-ups.
+    """
+    size = grid.voxel_size
+    m = len(grid)
+    d = np.asarray(xyz, dtype=np.float64) / size - grid.keys[grid.inverse]  # voxel units, |d| <= 0.5
+    # Sufficient statistics per voxel: [n, sum d (3), sum d_a d_b for the 6 pairs a <= b].
+    columns = [np.ones(len(d))] + [d[:, a] for a in range(3)] + [d[:, a] * d[:, b] for a, b in _PAIRS]
+    stats = np.stack([np.bincount(grid.inverse, c, minlength=m) for c in columns], axis=1)
+
+    packed = pack_keys(grid.keys)  # voxel_thin leaves the keys sorted by their packed value
+    total = np.zeros((m, 10))
+    for off in _BLOCK:
+        # Packing is linear in the key, so the probes are the packed keys plus one constant.
+        probe = packed + int(pack_keys(off[None])[0] - pack_keys(np.zeros((1, 3), np.int64))[0])
+        pos = np.minimum(np.searchsorted(packed, probe), max(m - 1, 0))
+        found = (packed[pos] == probe).astype(np.float64)
+        total += (stats[pos] * found[:, None]) @ _shift_matrix(off).T
+    n_tot = total[:, 0]
+    mean = total[:, 1:4] / n_tot[:, None]
+    cov = np.empty((m, 3, 3))
+    for c, (a, b) in enumerate(_PAIRS):
+        cov[:, a, b] = cov[:, b, a] = total[:, 4 + c] / n_tot - mean[:, a] * mean[:, b]
+    return _eigen_normals(cov, n_tot)
+
+
+def knn_normals(xyz: np.ndarray, k: int = 30, *, query: np.ndarray | None = None,
+                chunk: int = 200_000) -> tuple[np.ndarray, np.ndarray]:
+    """PCA normals over the ``k`` nearest neighbours (Open3D's ``KDTreeSearchParamKNN`` neighbourhood).
+
+    ``query`` (default: all points) selects where normals are wanted; neighbours come from ``xyz``.
+    Processed in chunks to bound memory at ``chunk * k`` points.
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    query = xyz if query is None else np.asarray(query, dtype=np.float64)
+    k = int(min(k, len(xyz)))
+    tree = cKDTree(xyz)
+    normals = np.empty((len(query), 3), np.float32)
+    curvature = np.empty(len(query), np.float32)
+    for start in range(0, len(query), chunk):
+        q = query[start:start + chunk]
+        _, idx = tree.query(q, k=k, workers=-1)
+        nb = xyz[idx.reshape(len(q), k)]
+        d = nb - nb.mean(axis=1, keepdims=True)
+        cov = np.einsum("nki,nkj->nij", d, d) / k
+        normals[start:start + chunk], curvature[start:start + chunk] = _eigen_normals(cov, np.full(len(q), k))
+    return normals, curvature
+
+
+def colour_channels(cloud: PointCloud) -> np.ndarray | None:
+    """RGB in [0, 1], else intensity as grey, else None."""
+    if cloud.colors is not None:
+        return cloud.colors
+    if cloud.intensity is not None:
+        return np.repeat(cloud.intensity[:, None], 3, axis=1)
+    return None
+
+
+def feature_matrix(points_vox: np.ndarray, colors: np.ndarray | None, normals: np.ndarray,
+                   curvature: np.ndarray) -> np.ndarray:
+    """Stack the :data:`FEATURE_COLUMNS` (coordinates already in voxel units)."""
+    rgb = np.zeros((len(points_vox), 3), np.float32) if colors is None else colors.astype(np.float32) - 0.5
+    return np.concatenate([points_vox.astype(np.float32), rgb, np.abs(normals),
+                           3.0 * curvature[:, None]], axis=1).astype(np.float32)
+
+
+@dataclass
+class Scan:
+    """A cloud prepared for growing: kept points, their features and their voxel adjacency."""
+
+    grid: VoxelGrid
+    points: np.ndarray  #: (M, 3) float64 recentred coordinates of the kept points (cloud units)
+    colors: np.ndarray | None  #: (M, 3) float32 colour (RGB or grey intensity) or None
+    normals: np.ndarray  #: (M, 3) float32 unit normals (sign arbitrary)
+    curvature: np.ndarray  #: (M,) float32 lambda_min / sum(lambda)
+    neighbors: sparse.csr_matrix  #: (M, M) 26-voxel adjacency
+    features: np.ndarray  #: (M, F) float32, see FEATURE_COLUMNS
+    voxel_size: float
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarray | None = None) -> Scan:
+    """Thin ``cloud`` to one point per voxel and compute everything growing needs.
+
+    ``points_mask`` restricts the work to some points (e.g. the finite ones); the grid's ``inverse``
+    then indexes the masked points.
+    """
+    xyz = cloud.local_xyz()
+    colors = colour_channels(cloud)
+    if points_mask is not None:
+        xyz = xyz[points_mask]
+        colors = None if colors is None else colors[points_mask]
+    grid = voxel_thin(xyz, voxel_size)
+    normals, curvature = voxel_block_normals(xyz, grid)
+    points = xyz[grid.kept]
+    kept_colors = None if colors is None else colors[grid.kept]
+    features = feature_matrix(points / voxel_size, kept_colors, normals, curvature)
+    return Scan(grid=grid, points=points, colors=kept_colors, normals=normals, curvature=curvature,
+                neighbors=grid.neighbours(), features=features, voxel_size=float(voxel_size))
+
+
+def suggest_voxel_size(xyz: np.ndarray, sample: int = 20_000, seed: int = 0) -> float:
+    """A voxel size from the cloud's own spacing: about 1.5 times the median nearest-neighbour distance,
+    rounded to a 1-2-5 step, so that voxel neighbours are the points' natural neighbours."""
+    xyz = np.asarray(xyz, dtype=np.float64)
+    rng = np.random.default_rng(seed)
+    probe = xyz[rng.choice(len(xyz), min(sample, len(xyz)), replace=False)]
+    dist, _ = cKDTree(xyz).query(probe, k=2)
+    spacing = float(np.median(dist[:, 1]))
+    if not np.isfinite(spacing) or spacing <= 0:
+        raise ValueError("cannot estimate a voxel size: the points have no spacing (all identical?)")
+    target = 1.5 * spacing
+    exponent = np.floor(np.log10(target))
+    steps = np.array([1.0, 2.0, 5.0, 10.0]) * 10.0 ** exponent
+    return float(steps[np.argmin(np.abs(np.log(steps / target)))])
+
+
+__all__ = ["FEATURE_COLUMNS", "NUM_FEATURES", "Scan", "prepare_scan", "voxel_block_normals", "knn_normals",
+           "feature_matrix", "suggest_voxel_size", "voxel_keys"]

@@ -1,0 +1,95 @@
+"""Voxel thinning with a map back to every original point, and voxel-hash neighbourhood look-ups.
+
+Region growing runs on one point per voxel (the first in file order, as the paper does), so that
+density differences between scanners and ranges do not matter; labels computed on the thinned
+cloud are then written for every input point through :attr:`VoxelGrid.inverse`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+
+# 21 bits per axis after shifting: keys span +-1,048,575 voxels (10 km at 5 mm, 600 km at 30 cm).
+_BITS = 21
+_HALF = 1 << (_BITS - 1)
+_MASK = (1 << _BITS) - 1
+
+#: The 26 offsets of a voxel's neighbourhood (the voxel itself excluded).
+NEIGHBOUR_OFFSETS = np.array(
+    [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
+    dtype=np.int64,
+)
+
+
+def voxel_keys(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
+    """Integer voxel coordinates ``round(xyz / voxel_size)`` (coordinates should be recentred first)."""
+    return np.round(np.asarray(xyz, dtype=np.float64) / voxel_size).astype(np.int64)
+
+
+def pack_keys(keys: np.ndarray) -> np.ndarray:
+    """Pack (M, 3) integer voxel keys into sortable int64 scalars."""
+    shifted = keys + _HALF
+    if shifted.size and (shifted.min() < 0 or shifted.max() > _MASK):
+        raise ValueError("voxel keys out of range: recentre the coordinates or use a larger voxel size")
+    return (shifted[:, 0] << (2 * _BITS)) | (shifted[:, 1] << _BITS) | shifted[:, 2]
+
+
+@dataclass
+class VoxelGrid:
+    """One kept point per occupied voxel and the map from every input point to its voxel."""
+
+    keys: np.ndarray  #: (M, 3) int64 voxel coordinates of the kept points
+    kept: np.ndarray  #: (M,) int64 index of the first input point of each voxel
+    inverse: np.ndarray  #: (N,) int64 voxel row of every input point
+    voxel_size: float
+
+    def __len__(self) -> int:
+        return len(self.kept)
+
+    def expand(self, voxel_labels: np.ndarray) -> np.ndarray:
+        """Labels for every input point from labels of the kept points."""
+        return np.asarray(voxel_labels)[self.inverse]
+
+    def neighbours(self) -> sparse.csr_matrix:
+        """Boolean (M, M) adjacency of the 26-voxel neighbourhood, by sorted-key look-ups."""
+        return adjacency(self.keys)
+
+
+def voxel_thin(xyz: np.ndarray, voxel_size: float) -> VoxelGrid:
+    """Keep the first point of every ``voxel_size`` voxel; remember where every point went."""
+    if voxel_size <= 0:
+        raise ValueError("voxel size must be positive")
+    keys = voxel_keys(xyz, voxel_size)
+    packed = pack_keys(keys)
+    _, kept, inverse = np.unique(packed, return_index=True, return_inverse=True)
+    # np.unique orders voxels by key; keep that order (it is spatially coherent and deterministic).
+    return VoxelGrid(keys=keys[kept], kept=kept.astype(np.int64), inverse=inverse.astype(np.int64).ravel(),
+                     voxel_size=float(voxel_size))
+
+
+def adjacency(keys: np.ndarray, offsets: np.ndarray = NEIGHBOUR_OFFSETS) -> sparse.csr_matrix:
+    """Sparse adjacency between distinct voxel keys that differ by one of ``offsets``.
+
+    Each offset is one vectorised ``searchsorted`` of all keys, so the cost is O(M log M) per offset
+    and no Python loop runs over points.
+    """
+    m = len(keys)
+    packed = pack_keys(keys)
+    order = np.argsort(packed)
+    sorted_keys = packed[order]
+    rows, cols = [], []
+    for off in offsets:
+        probe = pack_keys(keys + off)
+        pos = np.searchsorted(sorted_keys, probe)
+        pos[pos == m] = 0
+        hit = sorted_keys[pos] == probe if m else np.zeros(0, bool)
+        rows.append(np.nonzero(hit)[0])
+        cols.append(order[pos[hit]])
+    r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    c = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+    mat = sparse.csr_matrix((np.ones(len(r), dtype=bool), (r, c)), shape=(m, m))
+    mat.sort_indices()
+    return mat
