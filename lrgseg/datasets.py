@@ -22,6 +22,7 @@ import json
 import re
 import warnings
 from collections.abc import Iterator, MutableMapping
+from io import BytesIO
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +38,6 @@ S3DIS_CLASSES = ("ceiling", "floor", "wall", "beam", "column", "window", "door",
                  "table", "chair", "sofa", "bookcase", "board", "clutter")
 #: SemanticKITTI ids from this one up are moving objects, which the paper's staging drops.
 KITTI_MOVING = 250
-#: File suffixes that :func:`iter_scans` treats as labelled point files in a plain folder.
-LABELLED_SUFFIXES = (".ply", ".las", ".laz", ".npy", ".npz", ".txt", ".xyz", ".pts")
 
 _SCANNET_PLY = "_vh_clean_2.ply"
 _SCANNET_SEGS = "_vh_clean_2.0.010000.segs.json"
@@ -79,7 +78,8 @@ def _repair_table(path: Path, ncols: int) -> np.ndarray:
 
     S3DIS ships at least one such file (Area_5/hallway_6/Annotations/ceiling_1.txt has a control
     character inside a row). Replacing the byte by a blank restores such a row; rows that stay
-    malformed are dropped. Everything is vectorised over the bytes, so a 1e6-row file takes seconds.
+    malformed are dropped. Everything is vectorised over the bytes (about 3 s for 1e6 rows); the
+    regular-expression scan for malformed numbers runs only when the cleaned text still fails to parse.
     """
     buf = np.frombuffer(path.read_bytes(), np.uint8).copy()
     stray = ~_NUMERIC[buf]
@@ -88,20 +88,29 @@ def _repair_table(path: Path, ncols: int) -> np.ndarray:
     line_of = np.zeros(len(buf), np.int64)
     line_of[newline[newline + 1 < len(buf)] + 1] = 1
     line_of = np.cumsum(line_of)
-    n_lines = int(line_of[-1]) + 1 if len(buf) else 0
     blank = _BLANK[buf]
     token_start = ~blank & np.concatenate(([True], blank[:-1]))
-    counts = np.bincount(line_of[token_start], minlength=n_lines)
+    counts = np.bincount(line_of[token_start], minlength=int(line_of[-1]) + 1 if len(buf) else 0)
     good = counts == ncols
-    bad_starts = [m.start() for m in _BAD_TOKEN.finditer(buf.tobytes())]
-    good[line_of[bad_starts]] = False
+    try:
+        values = _parse_rows(buf[good[line_of]], ncols)
+    except ValueError:
+        bad_starts = [m.start() for m in _BAD_TOKEN.finditer(buf.tobytes())]
+        good[line_of[bad_starts]] = False
+        values = _parse_rows(buf[good[line_of]], ncols)
     dropped = int(np.count_nonzero(~good & (counts > 0)))
-    values = np.array(buf[good[line_of]].tobytes().split(), dtype=np.float64).reshape(-1, ncols)
     warnings.warn(
         f"{path}: damaged text: blanked {int(stray.sum())} stray character(s), skipped {dropped} row(s)",
         stacklevel=3,
     )
     return values
+
+
+def _parse_rows(text: np.ndarray, ncols: int) -> np.ndarray:
+    """Parse bytes (a uint8 array) of whitespace-separated numbers, ``ncols`` a row."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+        return np.loadtxt(BytesIO(text.tobytes()), dtype=np.float64, ndmin=2).reshape(-1, ncols)
 
 
 # -------------------------------------------------------------------------------------------- S3DIS
@@ -400,16 +409,17 @@ def read_kitti_sequence(
 # --------------------------------------------------------------------------------------- any file
 
 
-def read_labelled(path: str | Path, field: str = "instance") -> PointCloud:
+def read_labelled(path: str | Path, field: str = "instance", *, columns: str | None = None) -> PointCloud:
     """Read any file :func:`lrgseg.io.read` reads and expose its labels as an int32 ``instance`` field.
 
     ``field`` names the label field (e.g. ``ClusterID`` from PDAL, ``treeID`` from lidR); its values
     are kept as they are (negative = no instance) and copied into ``fields["instance"]`` when the
-    name differs, replacing an ``instance`` field of the file in memory only.
+    name differs, replacing an ``instance`` field of the file in memory only. ``columns`` names the
+    columns of text and ``.npy`` tables as for :func:`lrgseg.io.read` (e.g. ``"x,y,z,r,g,b,instance"``).
     """
-    from .io import read  # written alongside; imported late so this module loads without it
+    from .io import read  # imported late: the I/O package is heavier and not needed by the other readers
 
-    cloud = read(path)
+    cloud = read(path, columns=columns)
     if field not in cloud.fields:
         raise InputError(f"{path}: no '{field}' field to take instances from "
                          f"(fields: {', '.join(cloud.fields) or 'none'})")
@@ -441,6 +451,7 @@ def iter_scans(
     source: str | Path,
     *,
     field: str = "instance",
+    columns: str | None = None,
     kitti_scans: int = 20,
     kitti_step: int | None = None,
     label_map: MutableMapping[str, int] | None = None,
@@ -460,8 +471,8 @@ def iter_scans(
        ``source/sequences/*/velodyne`` (the dataset root); sequences without ``labels`` (the test
        split) are skipped with a warning. Each sequence yields windows of ``kitti_scans`` scans
        starting every ``kitti_step`` scans (default: back to back), named ``SEQ/START``.
-    5. a file, or a folder of files ending in :data:`LABELLED_SUFFIXES`: :func:`read_labelled` on
-       each, named by file name.
+    5. a file, or a folder of files with an extension in :data:`lrgseg.io.SUPPORTED_EXTENSIONS`:
+       :func:`read_labelled` on each (with ``field`` and ``columns``), named by file name.
     """
     if kitti_scans < 1 or (kitti_step is not None and kitti_step < 1):
         raise InputError(f"{source}: kitti_scans and kitti_step must be at least 1")
@@ -473,7 +484,7 @@ def iter_scans(
         if not files:
             raise InputError(f"{text}: no file matches this pattern")
         for f in files:
-            yield from iter_scans(f, field=field, label_map=label_map)
+            yield from iter_scans(f, field=field, columns=columns, label_map=label_map)
         return
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
@@ -481,7 +492,7 @@ def iter_scans(
         if path.name.endswith(_SCANNET_PLY):
             yield path.name[: -len(_SCANNET_PLY)], read_scannet_scene(path, label_map=label_map)
         else:
-            yield path.name, read_labelled(path, field)
+            yield path.name, read_labelled(path, field, columns=columns)
         return
 
     for pattern in ("Annotations", "*/Annotations", "*/*/Annotations"):
@@ -509,11 +520,13 @@ def iter_scans(
                 yield from _kitti_windows(seq, kitti_scans, kitti_step or kitti_scans)
             return
 
-    files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in LABELLED_SUFFIXES)
+    from .io import SUPPORTED_EXTENSIONS
+
+    files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in SUPPORTED_EXTENSIONS)
     if not files:
         raise InputError(
             f"{path}: no labelled scans found (looked for S3DIS Annotations/, ScanNet *{_SCANNET_PLY}, "
-            f"SemanticKITTI velodyne/, or files ending in {' '.join(LABELLED_SUFFIXES)})"
+            f"SemanticKITTI velodyne/, or files ending in {' '.join(SUPPORTED_EXTENSIONS)})"
         )
     for f in files:
-        yield f.name, read_labelled(f, field)
+        yield f.name, read_labelled(f, field, columns=columns)

@@ -275,14 +275,29 @@ def io_read():
 
 def test_read_labelled_field_and_errors(tmp_path: Path, io_read) -> None:
     path = tmp_path / "scan.ply"
-    _write_labelled_ply(path, np.array([3, 3, -1, 10007], np.int64), "ClusterID")
+    _write_labelled_ply(path, np.array([3, 3, -1, 10007], np.int16), "ClusterID")
     cloud = read_labelled(path, field="ClusterID")
     assert cloud.fields["instance"].dtype == np.int32
     np.testing.assert_array_equal(cloud.fields["instance"], [3, 3, -1, 10007])
+    assert cloud.fields["ClusterID"].dtype == np.int16  # the file's own field is left as read
     with pytest.raises(InputError, match="no 'instance' field"):
         read_labelled(path)
     floats = tmp_path / "floats.ply"
     _write_labelled_ply(floats, np.array([0.0, 1.5], np.float32), "instance")
     with pytest.raises(InputError, match="non-integer"):
         read_labelled(floats)
+    huge = tmp_path / "huge.ply"
+    _write_labelled_ply(huge, np.array([0, 2**32 - 1], np.uint32), "instance")
+    with pytest.raises(InputError, match="beyond the int32 range"):
+        read_labelled(huge)
     assert [n for n, _ in iter_scans(tmp_path / "scan.*", field="ClusterID")] == ["scan.ply"]
+    with pytest.raises(InputError, match="floats.ply: field 'instance' has non-integer"):
+        list(iter_scans(tmp_path))  # a folder of labelled files, read in name order
+
+
+def test_read_labelled_text_columns(tmp_path: Path, io_read) -> None:
+    path = tmp_path / "room.txt"
+    path.write_text("0 0 0 10 20 30 4\n1 0 0 10 20 30 4\n0 1 0 10 20 30 -1\n")
+    cloud = read_labelled(path, columns="x,y,z,r,g,b,instance")
+    np.testing.assert_array_equal(cloud.fields["instance"], [4, 4, -1])
+    assert cloud.fields["instance"].dtype == np.int32 and cloud.colors is not None
