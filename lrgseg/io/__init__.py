@@ -1,0 +1,156 @@
+"""Read any supported point file into a :class:`~lrgseg.cloud.PointCloud` and write it back with labels.
+
+``read`` picks the format from the extension; ``write`` picks it from the output's extension. A
+cloud written to its own format is reproduced exactly (same values, types, header, metadata) with
+only the label field added; written to another format its fields are mapped by name (``convert``).
+Every write is atomic: the target either is complete or does not change.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from lrgseg.cloud import PointCloud
+from lrgseg.errors import InputError, LrgsegError, OutputError
+from lrgseg.io import arrays, las, ply, text
+from lrgseg.io.atomic import atomic_output
+from lrgseg.io.common import check_field_name, parse_columns
+
+__all__ = ["read", "write", "describe", "format_of", "SUPPORTED_EXTENSIONS", "check_field_name", "parse_columns"]
+
+# extension -> (format name, reader)
+_READERS: dict[str, tuple[str, Callable[..., PointCloud]]] = {
+    ".ply": ("ply", ply.read),
+    ".las": ("las", las.read),
+    ".laz": ("las", las.read),
+    ".npy": ("npy", arrays.read_npy),
+    ".npz": ("npz", arrays.read_npz),
+    ".txt": ("txt", text.read),
+    ".xyz": ("txt", text.read),
+    ".pts": ("txt", text.read),
+}
+SUPPORTED_EXTENSIONS = tuple(_READERS)
+_KNOWN_UNSUPPORTED = {
+    ".pcd": "PCD is not supported; convert it to PLY first (e.g. with Open3D or pcl_pcd2ply)",
+    ".e57": "E57 is not supported; export it to LAS or PLY first",
+}
+
+
+def format_of(path: str | os.PathLike) -> str:
+    """The format name for ``path``'s extension, or an error listing the supported ones."""
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext in _READERS:
+        return _READERS[ext][0]
+    hint = _KNOWN_UNSUPPORTED.get(ext, f"unknown extension {ext or '(none)'!r}")
+    raise InputError(f"{path}: {hint}; supported: {', '.join(SUPPORTED_EXTENSIONS)}")
+
+
+def read(path: str | os.PathLike, *, columns: str | None = None) -> PointCloud:
+    """Read a point file. ``columns`` names the columns of ``.npy``/``.npz`` tables and text files ("xyzrgb")."""
+    path = Path(path)
+    format_of(path)
+    if columns is not None:
+        parse_columns(columns)
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a point file")
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: file is empty (0 bytes)")
+    name, reader = _READERS[path.suffix.lower()]
+    try:
+        cloud = reader(path, columns)
+    except LrgsegError:
+        raise
+    except PermissionError:
+        raise InputError(f"{path}: permission denied") from None
+    except MemoryError:
+        raise
+    except Exception as exc:  # the parsers raise many types for truncated or corrupt files
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"{path}: cannot read as {name.upper()} (corrupt or truncated?): {detail}") from None
+    if len(cloud) == 0:
+        raise InputError(f"{path}: file has 0 points")
+    return cloud
+
+
+def _check_labels(cloud: PointCloud, labels: np.ndarray | None) -> np.ndarray | None:
+    if labels is None:
+        return None
+    labels = np.asarray(labels)
+    if labels.shape != (len(cloud),):
+        raise OutputError(f"labels have shape {labels.shape}, expected ({len(cloud)},) for {cloud.path}")
+    if labels.dtype.kind not in "iu" or (labels.size and (labels.min() < -1 or labels.max() > np.iinfo(np.int32).max)):
+        raise OutputError(f"labels must be integers in -1..{np.iinfo(np.int32).max}")
+    return labels.astype(np.int32)
+
+
+def write(
+    cloud: PointCloud,
+    path: str | os.PathLike,
+    *,
+    labels: np.ndarray | None = None,
+    field: str = "instance",
+    replace_field: bool = False,
+) -> None:
+    """Write ``cloud`` to ``path`` (format from the extension), adding ``labels`` as int32 field ``field``.
+
+    Refuses (``OutputError``) when the input already has a field ``field`` unless ``replace_field``.
+    Whether an existing ``path`` may be replaced is the caller's decision (the CLI's ``--force``).
+    """
+    path = Path(path)
+    target = format_of(path)
+    labels = _check_labels(cloud, labels)
+    if labels is not None:
+        check_field_name(field)
+        if not replace_field and field in _field_names(cloud):
+            raise OutputError(f"{cloud.path or 'input'}: already has a field {field!r}; "
+                              "use --force to replace it or --field to choose another name")
+    with atomic_output(path) as stream:
+        if target == "ply":
+            ply.write(cloud, stream, labels, field)
+        elif target == "las":
+            las.write(cloud, stream, labels, field, compress=path.suffix.lower() == ".laz")
+        elif target == "npy":
+            arrays.write_npy(cloud, stream, labels, field)
+        elif target == "npz":
+            arrays.write_npz(cloud, stream, labels, field)
+        else:
+            text.write(cloud, stream, labels, field, suffix=path.suffix)
+
+
+def _field_names(cloud: PointCloud) -> set[str]:
+    names = set(cloud.fields)
+    if cloud.format == "npz" and isinstance(cloud.source, dict):
+        names |= set(cloud.source)
+    return names
+
+
+_DESCRIBERS = {"ply": ply.describe, "las": las.describe, "npy": arrays.describe_npy, "npz": arrays.describe_npz,
+               "txt": text.describe}
+
+
+def describe(cloud: PointCloud) -> dict:
+    """A JSON-friendly summary for ``lrgseg info``: points, fields and types, bounds, CRS, colour, intensity."""
+    finite = cloud.finite_mask()
+    good = cloud.xyz[finite]
+    info: dict = {
+        "path": str(cloud.path) if cloud.path else None,
+        "format": cloud.format,
+        "points": len(cloud),
+        "fields": {name: str(v.dtype) + (str(list(v.shape[1:])) if v.ndim > 1 else "")
+                   for name, v in cloud.fields.items()},
+        "bounds": {"min": good.min(axis=0).tolist(), "max": good.max(axis=0).tolist()} if len(good) else None,
+        "non_finite_points": int((~finite).sum()),
+        "crs": cloud.crs,
+        "color": cloud.colors is not None,
+        "intensity": cloud.intensity is not None,
+    }
+    if cloud.format in _DESCRIBERS and cloud.source is not None:
+        info[cloud.format] = _DESCRIBERS[cloud.format](cloud)
+    return info

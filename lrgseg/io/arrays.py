@@ -1,0 +1,168 @@
+"""NumPy ``.npy`` (2-D numeric tables or structured arrays) and ``.npz`` (named arrays).
+
+A 2-D table's columns are named by ``--columns`` (or the defaults for 3/4/6/7 columns); a structured
+array names its own fields. The written file is the input array with the label appended (a column,
+a structured field, or an ``instance``-named array in the ``.npz``), values untouched.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+from lrgseg.cloud import PointCloud
+from lrgseg.errors import InputError, OutputError
+from lrgseg.io.common import (
+    COLOR_NAMES,
+    column_names,
+    extra_fields,
+    normalise_colors,
+    normalise_intensity,
+    table_cloud_parts,
+)
+
+_XYZ_KEYS = ("xyz", "points", "coords", "pos")
+_COLOR_KEYS = ("rgb", "colors", "colours", "color", "colour")
+
+
+def _structured_cloud(path: Path, arr: np.ndarray) -> PointCloud:
+    names = {name.lower(): name for name in arr.dtype.names}
+    missing = [c for c in "xyz" if c not in names]
+    if missing:
+        raise InputError(f"{path}: structured array has no {', '.join(missing)} field")
+    fields = {name: np.asarray(arr[name]) for name in arr.dtype.names}
+    xyz = np.stack([fields[names[c]].astype(np.float64) for c in "xyz"], axis=1)
+    colors = None
+    for triple in (COLOR_NAMES, ("r", "g", "b")):
+        if all(c in names for c in triple):
+            colors = normalise_colors(np.stack([fields[names[c]] for c in triple], axis=1))
+            break
+    intensity = normalise_intensity(fields[names["intensity"]]) if "intensity" in names else None
+    return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields)
+
+
+def _table_cloud(path: Path, table: np.ndarray, columns: str | None) -> PointCloud:
+    if table.ndim != 2 or table.dtype.kind not in "biuf":
+        raise InputError(f"{path}: expected a 2-D numeric array (points x columns), got shape {table.shape} "
+                         f"of {table.dtype}")
+    names = column_names(path, table.shape[1], columns)
+    fields, colors, intensity = table_cloud_parts(path, table, names)
+    xyz = np.stack([fields[c] for c in "xyz"], axis=1)
+    return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields)
+
+
+def read_npy(path: Path, columns: str | None = None) -> PointCloud:
+    """Read a ``.npy``: a structured array with x/y/z fields, or a 2-D table named by ``columns``."""
+    arr = np.load(path, allow_pickle=False)
+    if len(arr) == 0 if arr.ndim else True:
+        raise InputError(f"{path}: array has 0 points")
+    cloud = _structured_cloud(path, arr) if arr.dtype.names else _table_cloud(path, arr, columns)
+    cloud.source, cloud.format, cloud.path = arr, "npy", path
+    return cloud
+
+
+def read_npz(path: Path, columns: str | None = None) -> PointCloud:
+    """Read a ``.npz``: ``xyz``/``points`` (or ``x``,``y``,``z``), optional ``rgb``/``colors``, ``intensity``."""
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {key: npz[key] for key in npz.files}
+    except zipfile.BadZipFile as exc:
+        raise InputError(f"{path}: not a valid .npz file ({exc})") from None
+    key = next((k for k in _XYZ_KEYS if k in arrays), None)
+    if key is not None:
+        base = _table_cloud(path, arrays[key], columns)
+        taken = {key}
+    elif all(c in arrays for c in "xyz"):
+        base = _table_cloud(path, np.stack([arrays[c] for c in "xyz"], axis=1), "xyz")
+        base.fields = {c: arrays[c] for c in "xyz"}
+        taken = {"x", "y", "z"}
+    else:
+        raise InputError(f"{path}: .npz has no 'xyz' or 'points' array nor 'x', 'y', 'z' arrays "
+                         f"(it has: {', '.join(arrays) or 'nothing'})")
+    n = len(base)
+    if n == 0:
+        raise InputError(f"{path}: .npz has 0 points")
+    fields = dict(base.fields)
+    color_key = next((k for k in _COLOR_KEYS if k in arrays and arrays[k].shape == (n, 3)), None)
+    if color_key is not None:
+        base.colors = normalise_colors(arrays[color_key])
+        fields.update({c: arrays[color_key][:, k] for k, c in enumerate(COLOR_NAMES)})
+        taken.add(color_key)
+    if "intensity" in arrays and arrays["intensity"].shape == (n,):
+        base.intensity = normalise_intensity(arrays["intensity"])
+    for name, values in arrays.items():
+        if name not in taken and values.ndim >= 1 and len(values) == n:
+            fields[name] = values
+    if base.colors is None and all(c in fields for c in COLOR_NAMES):
+        base.colors = normalise_colors(np.stack([fields[c] for c in COLOR_NAMES], axis=1))
+    base.fields, base.source, base.format, base.path = fields, arrays, "npz", path
+    return base
+
+
+def describe_npy(cloud: PointCloud) -> dict:
+    arr: np.ndarray = cloud.source
+    return {"shape": list(arr.shape), "dtype": str(arr.dtype)}
+
+
+def describe_npz(cloud: PointCloud) -> dict:
+    return {"arrays": {k: f"{v.dtype}{list(v.shape)}" for k, v in cloud.source.items()}}
+
+
+def _coordinate(cloud: PointCloud, k: int) -> np.ndarray:
+    """Coordinate column ``k`` in the file's own float type when it has one (float32 stays float32)."""
+    original = cloud.fields.get("xyz"[k])
+    return original if original is not None and original.dtype.kind == "f" else cloud.xyz[:, k]
+
+
+def _label_fits(labels: np.ndarray, dtype: np.dtype) -> bool:
+    return bool(np.array_equal(labels.astype(dtype).astype(np.int64), labels))
+
+
+def _structured_from_fields(cloud: PointCloud, labels: np.ndarray | None, field: str) -> np.ndarray:
+    """One structured record per point: x, y, z, then every other field, then the label."""
+    n = len(cloud)
+    columns = {c: _coordinate(cloud, k) for k, c in enumerate("xyz")}
+    columns.update(extra_fields(cloud.fields, n, {field} if labels is not None else set()))
+    if labels is not None:
+        columns[field] = labels
+    arr = np.empty(n, dtype=[(k, v.dtype) for k, v in columns.items()])
+    for k, v in columns.items():
+        arr[k] = v
+    return arr
+
+
+def write_npy(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str) -> None:
+    """Write ``.npy``: the input array plus a label column (table) or field (structured)."""
+    arr = cloud.source if cloud.format == "npy" and isinstance(cloud.source, np.ndarray) else None
+    if arr is None:
+        arr = _structured_from_fields(cloud, labels, field)
+    elif labels is not None and arr.dtype.names:
+        names = [name for name in arr.dtype.names if name != field]
+        out = np.empty(len(arr), dtype=[(name, arr.dtype[name]) for name in names] + [(field, np.int32)])
+        for name in names:
+            out[name] = arr[name]
+        out[field] = labels
+        arr = out
+    elif labels is not None:
+        if not _label_fits(labels, arr.dtype):
+            raise OutputError(f"{cloud.path}: labels do not fit the array's {arr.dtype} values; write .npz instead")
+        arr = np.concatenate([arr, labels.astype(arr.dtype)[:, None]], axis=1)
+    np.save(stream, arr, allow_pickle=False)
+
+
+def write_npz(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str) -> None:
+    """Write ``.npz``: the input arrays (or one array per field) plus the ``field`` label array."""
+    if cloud.format == "npz" and isinstance(cloud.source, dict):
+        arrays = dict(cloud.source)
+    else:
+        arrays = {"xyz": np.stack([_coordinate(cloud, k) for k in range(3)], axis=1)}
+        for name, values in cloud.fields.items():
+            if name.lower() not in ("x", "y", "z") and not (labels is not None and name == field) \
+                    and np.ndim(values) >= 1 and len(values) == len(cloud):
+                arrays[name] = values
+    if labels is not None:
+        arrays[field] = labels
+    np.savez_compressed(stream, **arrays)

@@ -1,0 +1,208 @@
+"""LAS / LAZ 1.0-1.4 and COPC via laspy (+ lazrs for LAZ).
+
+Reading keeps the ``laspy.LasData`` so that writing LAS back copies the raw point records byte for
+byte (integer X/Y/Z included, so nothing is re-quantised) under a copy of the input header (version,
+point format, scales, offsets, VLRs, EVLRs, CRS) and only appends an int32 extra-bytes dimension.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+from pathlib import Path
+from typing import BinaryIO
+
+import laspy
+import numpy as np
+
+from lrgseg.cloud import PointCloud
+from lrgseg.errors import InputError, OutputError
+from lrgseg.io.common import COLOR_NAMES, colors_as, extra_fields, normalise_colors, normalise_intensity
+
+LABEL_DESCRIPTION = "lrgseg instance id"
+_COORDS = ("X", "Y", "Z", "x", "y", "z")
+
+
+def read(path: Path, columns: str | None = None) -> PointCloud:
+    """Read a LAS/LAZ/COPC file in one ``laspy.read`` (``columns`` does not apply)."""
+    las = laspy.read(path)
+    n = len(las.points)
+    if n == 0:
+        raise InputError(f"{path}: LAS file has 0 points")
+    fields: dict[str, np.ndarray] = {"x": np.asarray(las.x), "y": np.asarray(las.y), "z": np.asarray(las.z)}
+    for name in las.point_format.dimension_names:
+        if name not in ("X", "Y", "Z"):
+            fields[name] = np.asarray(las[name])
+    xyz = np.stack([fields["x"], fields["y"], fields["z"]], axis=1)
+    colors = None
+    if all(c in fields for c in COLOR_NAMES):
+        rgb = np.stack([fields[c] for c in COLOR_NAMES], axis=1)
+        # Point formats with colour slots are often written with all-zero colour: that is no colour.
+        if rgb.any():
+            colors = normalise_colors(rgb)
+    intensity = normalise_intensity(fields["intensity"]) if fields["intensity"].any() else None
+    return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=las, format="las",
+                      path=path, crs=crs_description(las.header))
+
+
+def is_copc(header: laspy.LasHeader) -> bool:
+    return bool(header.vlrs.get("CopcInfoVlr"))
+
+
+def crs_description(header: laspy.LasHeader) -> str | None:
+    """A one-line CRS description: pyproj's when installed, else read from the WKT or GeoTIFF-key VLRs."""
+    try:
+        crs = header.parse_crs()
+    except ImportError:
+        crs = None
+    except Exception:  # an unparsable CRS VLR is not a reason to refuse the points
+        crs = None
+    if crs is not None:
+        auth = crs.to_authority()
+        return f"{auth[0]}:{auth[1]} {crs.name}" if auth else crs.name
+    vlrs = list(header.vlrs) + list(header.evlrs or [])
+    for vlr in vlrs:
+        if isinstance(vlr, laspy.vlrs.known.WktCoordinateSystemVlr) and vlr.string.strip("\0 "):
+            return _wkt_summary(vlr.string)
+    for vlr in vlrs:
+        if isinstance(vlr, laspy.vlrs.known.GeoKeyDirectoryVlr):
+            return _geokey_summary(vlr, vlrs)
+    return None
+
+
+def _wkt_summary(wkt: str) -> str:
+    wkt = wkt.strip("\0 ")
+    name = re.search(r'^\s*\w+\[\s*"([^"]*)"', wkt)
+    codes = re.findall(r'(?:AUTHORITY|ID)\[\s*"(\w+)"\s*,\s*"?(\d+)"?\s*\]\s*\]\s*$', wkt)
+    label = name.group(1) if name else wkt[:60]
+    return f"{codes[-1][0]}:{codes[-1][1]} {label}" if codes else label
+
+
+def _geokey_summary(directory, vlrs) -> str:
+    keys = {key.id: key for key in directory.geo_keys}
+    strings = next((v.strings for v in vlrs if isinstance(v, laspy.vlrs.known.GeoAsciiParamsVlr)), [])
+    citation = " ".join(s.strip("|\0 ") for s in strings if s.strip("|\0 "))
+    for key_id in (3072, 2048):  # ProjectedCSTypeGeoKey, GeographicTypeGeoKey
+        key = keys.get(key_id)
+        if key is not None and key.tiff_tag_location == 0 and key.value_offset not in (0, 32767):
+            return f"EPSG:{key.value_offset} {citation}".strip()
+    return citation or "GeoTIFF keys (user-defined)"
+
+
+def describe(cloud: PointCloud) -> dict:
+    """LAS details for ``lrgseg info``."""
+    las: laspy.LasData = cloud.source
+    h = las.header
+    return {
+        "version": str(h.version),
+        "point_format": h.point_format.id,
+        "compressed": bool(h.are_points_compressed),
+        "copc": is_copc(h),
+        "scales": h.scales.tolist(),
+        "offsets": h.offsets.tolist(),
+        "extra_dimensions": list(h.point_format.extra_dimension_names),
+        "vlrs": [f"{v.user_id}/{v.record_id} {type(v).__name__}" for v in h.vlrs],
+        "evlrs": [f"{v.user_id}/{v.record_id} {type(v).__name__}" for v in (h.evlrs or [])],
+    }
+
+
+def _label_params(field: str) -> laspy.ExtraBytesParams:
+    return laspy.ExtraBytesParams(name=field, type=np.int32, description=LABEL_DESCRIPTION, no_data=[-1])
+
+
+def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str, compress: bool) -> None:
+    """Write ``cloud`` as LAS/LAZ: the input's records untouched plus the label when it came from LAS."""
+    if cloud.format == "las" and isinstance(cloud.source, laspy.LasData):
+        out = _exact(cloud.source, labels, field, cloud.path)
+    else:
+        out = _generic(cloud, labels, field)
+    out.write(stream, do_compress=compress)
+
+
+def _exact(src: laspy.LasData, labels: np.ndarray | None, field: str, path: Path | None) -> laspy.LasData:
+    header = src.header.copy()
+    if is_copc(header):
+        warnings.warn(f"{path}: COPC input is written as plain LAZ (not COPC: points are not re-indexed)",
+                      stacklevel=3)
+        for vlrs in (header.vlrs, header.evlrs or []):  # in place: assigning header.vlrs re-syncs extra bytes
+            vlrs[:] = [v for v in vlrs if type(v).__name__ not in ("CopcInfoVlr", "CopcHierarchyVlr")]
+    if labels is not None:
+        eb_index = _extra_bytes_index(header)
+        if field in _COORDS or field in header.point_format.standard_dimension_names:
+            raise OutputError(f"{path}: {field!r} is a standard LAS dimension; choose another --field")
+        if field in header.point_format.extra_dimension_names:
+            header.remove_extra_dims([field])
+        header.add_extra_dims([_label_params(field)])
+        if eb_index is not None:  # laspy re-creates the Extra Bytes VLR at the end; keep the input's VLR order
+            header.vlrs.insert(eb_index, header.vlrs.pop(_extra_bytes_index(header)))
+    record = laspy.ScaleAwarePointRecord.zeros(len(src.points), header=header)
+    for name in src.points.array.dtype.names:
+        if name in record.array.dtype.names and not (labels is not None and name == field):
+            record.array[name] = src.points.array[name]
+    if labels is not None:
+        record.array[field] = labels
+    return laspy.LasData(header=header, points=record)
+
+
+def _extra_bytes_index(header: laspy.LasHeader) -> int | None:
+    return next((k for k, v in enumerate(header.vlrs) if isinstance(v, laspy.vlrs.known.ExtraBytesVlr)), None)
+
+
+def _choose_scale(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets at the floored minimum and the finest power-of-ten scale (at most 1e-6) that fits int32."""
+    lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+    offsets = np.floor(lo)
+    span = np.maximum(hi - offsets, 1.0)
+    scales = np.array([max(1e-6, 10.0 ** math.ceil(math.log10(s / 2.0e9))) for s in span])
+    return scales, offsets
+
+
+def _generic(cloud: PointCloud, labels: np.ndarray | None, field: str) -> laspy.LasData:
+    """LAS 1.4 from any cloud: point format 7 with colour, else 6; known names go to standard dimensions."""
+    n = len(cloud)
+    if not np.isfinite(cloud.xyz).all():
+        bad = int((~cloud.finite_mask()).sum())
+        raise OutputError(f"{cloud.path}: {bad} points have NaN/Inf coordinates, which LAS cannot store")
+    header = laspy.LasHeader(point_format=7 if cloud.colors is not None else 6, version="1.4")
+    header.scales, header.offsets = _choose_scale(cloud.xyz)
+    standard = set(header.point_format.standard_dimension_names)
+    skip = set(COLOR_NAMES) | ({field} if labels is not None else set())
+    others = extra_fields(cloud.fields, n, skip)
+    if cloud.intensity is not None and not _fits_standard(header, "intensity", others.get("intensity")):
+        others["intensity"] = np.rint(cloud.intensity.astype(np.float64) * 65535).astype(np.uint16)
+    extras: dict[str, np.ndarray] = {}
+    for name in [k for k in others if k in standard and not _fits_standard(header, k, others[k])]:
+        extras[f"{name[:28]}_src"] = others.pop(name)
+        warnings.warn(f"{cloud.path}: field {name!r} does not fit LAS {name}; written as extra dimension "
+                      f"{name[:28]}_src", stacklevel=3)
+    for name in [k for k in others if k not in standard]:
+        extras[name[:32]] = others.pop(name)
+    params = [laspy.ExtraBytesParams(name=k, type=v.dtype) for k, v in extras.items()]
+    if labels is not None:
+        params.append(_label_params(field))
+    if params:
+        header.add_extra_dims(params)
+    out = laspy.LasData(header=header, points=laspy.ScaleAwarePointRecord.zeros(n, header=header))
+    out.x, out.y, out.z = cloud.xyz[:, 0], cloud.xyz[:, 1], cloud.xyz[:, 2]
+    if not np.array_equal(out.xyz, cloud.xyz):
+        warnings.warn(f"{cloud.path}: coordinates quantised to LAS scales {header.scales.tolist()}", stacklevel=3)
+    if cloud.colors is not None:
+        out.red, out.green, out.blue = colors_as(cloud.colors, cloud.fields, np.uint16)
+    for name, values in {**others, **extras}.items():
+        out[name] = values
+    if labels is not None:
+        out[field] = labels
+    return out
+
+
+def _fits_standard(header: laspy.LasHeader, name: str, values: np.ndarray | None) -> bool:
+    """True when ``values`` survive being stored in the standard dimension ``name`` unchanged."""
+    if values is None:
+        return False
+    probe = laspy.ScaleAwarePointRecord.zeros(len(values), header=header)
+    try:
+        probe[name] = values
+    except (OverflowError, ValueError, TypeError):
+        return False
+    return bool(np.array_equal(np.asarray(probe[name]), values))

@@ -1,0 +1,135 @@
+"""PLY (ascii, binary little/big endian) via plyfile.
+
+Reading keeps the whole ``PlyData`` (every element, property type, comment and obj_info) so that
+writing a PLY back changes nothing but the added label property, in the input's own encoding.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+import plyfile
+
+from lrgseg.cloud import PointCloud
+from lrgseg.errors import InputError, OutputError
+from lrgseg.io.common import COLOR_NAMES, colors_as, extra_fields, normalise_colors, normalise_intensity
+
+_COLOR_SETS = (COLOR_NAMES, ("diffuse_red", "diffuse_green", "diffuse_blue"), ("r", "g", "b"))
+_INTENSITY_NAMES = ("intensity", "scalar_intensity", "scalar_Intensity", "Intensity")
+
+
+# Triangle lists are the common case; knowing their length lets plyfile read faces without a Python loop.
+_TRIANGLES = {"face": {"vertex_indices": 3, "vertex_index": 3}}
+
+
+def _read_plydata(path: Path) -> plyfile.PlyData:
+    """Read every element fast (memory-mapped) and detach the data from the file."""
+    try:
+        data = plyfile.PlyData.read(str(path), mmap="c", known_list_len=_TRIANGLES)
+    except plyfile.PlyElementParseError as exc:
+        if "unexpected list length" not in str(exc):
+            raise
+        data = plyfile.PlyData.read(str(path), mmap="c")
+    for element in data.elements:
+        element.data = np.array(element.data)
+    return data
+
+
+def read(path: Path, columns: str | None = None) -> PointCloud:
+    """Read a PLY file; the ``vertex`` element gives the points (``columns`` does not apply)."""
+    data = _read_plydata(path)
+    if "vertex" not in data:
+        raise InputError(f"{path}: PLY file has no 'vertex' element")
+    vertex = data["vertex"]
+    names = [p.name for p in vertex.properties if not isinstance(p, plyfile.PlyListProperty)]
+    missing = [c for c in "xyz" if c not in names]
+    if missing:
+        raise InputError(f"{path}: PLY vertex element has no {', '.join(missing)} property")
+    fields = {name: np.asarray(vertex.data[name]) for name in names}
+    if not len(vertex.data):
+        raise InputError(f"{path}: PLY file has 0 points")
+    xyz = np.stack([fields[c].astype(np.float64) for c in "xyz"], axis=1)
+    colors = None
+    for triple in _COLOR_SETS:
+        if all(c in fields for c in triple):
+            colors = normalise_colors(np.stack([fields[c] for c in triple], axis=1))
+            break
+    intensity = next((normalise_intensity(fields[n]) for n in _INTENSITY_NAMES if n in fields), None)
+    return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=data, format="ply", path=path)
+
+
+def _encoding(data: plyfile.PlyData) -> str:
+    return "ascii" if data.text else {"<": "binary_little_endian", ">": "binary_big_endian"}.get(
+        data.byte_order, "binary_little_endian" if np.little_endian else "binary_big_endian"
+    )
+
+
+def describe(cloud: PointCloud) -> dict:
+    """PLY details for ``lrgseg info``."""
+    data: plyfile.PlyData = cloud.source
+    return {
+        "encoding": _encoding(data),
+        "elements": {el.name: el.count for el in data.elements},
+        "comments": list(data.comments),
+    }
+
+
+def _with_label(element: plyfile.PlyElement, labels: np.ndarray, field: str) -> plyfile.PlyElement:
+    """A copy of ``element`` with an ``int`` property ``field`` (replacing one of that name in place)."""
+    props = list(element.properties)
+    label_prop = plyfile.PlyProperty(field, "i4")
+    names = [p.name for p in props]
+    if field in names:
+        props[names.index(field)] = label_prop
+    else:
+        props.append(label_prop)
+    old = element.data
+    dtype = np.dtype([(p.name, old.dtype[p.name] if p.name != field else np.dtype("i4")) for p in props])
+    new = np.empty(len(old), dtype=dtype)
+    for p in props:
+        new[p.name] = labels if p.name == field else old[p.name]
+    out = plyfile.PlyElement(element.name, props, len(new), comments=element.comments)
+    out.data = new
+    return out
+
+
+def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str) -> None:
+    """Write ``cloud`` as PLY: exactly the input PLY plus the label when it came from a PLY file."""
+    if cloud.format == "ply" and isinstance(cloud.source, plyfile.PlyData):
+        src: plyfile.PlyData = cloud.source
+        elements = [
+            _with_label(el, labels, field) if el.name == "vertex" and labels is not None else el
+            for el in src.elements
+        ]
+        out = plyfile.PlyData(elements, text=src.text, byte_order=src.byte_order, comments=src.comments,
+                              obj_info=src.obj_info)
+    else:
+        out = plyfile.PlyData([_generic_vertex(cloud, labels, field)], text=False, byte_order="<",
+                              comments=["written by lrgseg"])
+    out.write(stream)
+
+
+def _generic_vertex(cloud: PointCloud, labels: np.ndarray | None, field: str) -> plyfile.PlyElement:
+    """A vertex element from any cloud: coordinates, uchar colours, every other field, the label."""
+    n = len(cloud)
+    columns: dict[str, np.ndarray] = {}
+    for k, c in enumerate("xyz"):
+        original = cloud.fields.get(c)
+        columns[c] = original if original is not None and original.dtype.kind == "f" else cloud.xyz[:, k]
+    skip = {name for triple in _COLOR_SETS for name in triple} | ({field} if labels is not None else set())
+    if cloud.colors is not None:
+        for name, channel in zip(COLOR_NAMES, colors_as(cloud.colors, cloud.fields, np.uint8)):
+            columns[name] = channel
+    for name, values in extra_fields(cloud.fields, n, skip).items():
+        columns[name] = values
+    if labels is not None:
+        columns[field] = labels
+    bad = [name for name in columns if not name.isidentifier()]
+    if bad:
+        raise OutputError(f"field name(s) {', '.join(bad)} cannot be PLY property names")
+    arr = np.empty(n, dtype=[(name, values.dtype.newbyteorder("<")) for name, values in columns.items()])
+    for name, values in columns.items():
+        arr[name] = values
+    return plyfile.PlyElement.describe(arr, "vertex")
