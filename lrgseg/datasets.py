@@ -209,7 +209,7 @@ def read_scannet_scene(path: str | Path, *, label_map: MutableMapping[str, int] 
     folder = ply_path.parent
     try:
         vertex = PlyData.read(str(ply_path))["vertex"].data
-    except Exception as exc:  # plyfile raises many kinds of errors on damaged files
+    except Exception as exc:  # noqa: BLE001 (plyfile raises many kinds of errors on damaged files)
         raise InputError(f"{ply_path}: cannot read PLY vertices ({exc})") from None
     n = len(vertex)
     seg_path = folder / f"{scene}{_SCANNET_SEGS}"
@@ -221,16 +221,21 @@ def read_scannet_scene(path: str | Path, *, label_map: MutableMapping[str, int] 
     if groups is None:
         raise InputError(f"{agg_path}: no segGroups")
 
+    try:
+        labels = [str(g["label"]) for g in groups]
+        object_ids = np.array([g["objectId"] for g in groups], dtype=np.int64)
+        group_segments = [np.asarray(g["segments"], np.int64).reshape(-1) for g in groups]
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{agg_path}: every segGroups entry needs objectId, label and a list of segments") from None
     label_map = {} if label_map is None else label_map
-    for g in groups:
-        if g["label"] not in label_map:
-            label_map[g["label"]] = max(label_map.values(), default=-1) + 1
-    object_ids = np.array([g["objectId"] for g in groups], dtype=np.int64)
+    for label in labels:
+        if label not in label_map:
+            label_map[label] = max(label_map.values(), default=-1) + 1
     _, group_instance = np.unique(object_ids, return_inverse=True)
-    group_semantic = np.array([label_map[g["label"]] for g in groups], dtype=np.int64)
+    group_semantic = np.array([label_map[label] for label in labels], dtype=np.int64)
 
-    seg_of_group = np.concatenate([np.asarray(g["segments"], np.int64) for g in groups] or [np.zeros(0, np.int64)])
-    group_of_seg = np.repeat(np.arange(len(groups)), [len(g["segments"]) for g in groups])
+    seg_of_group = np.concatenate(group_segments or [np.zeros(0, np.int64)])
+    group_of_seg = np.repeat(np.arange(len(groups)), [len(s) for s in group_segments])
     segments, first = np.unique(seg_of_group, return_index=True)  # first listed group wins
     owner = group_of_seg[first]
     pos = np.clip(np.searchsorted(segments, seg_indices), 0, max(len(segments) - 1, 0))

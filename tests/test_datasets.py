@@ -114,6 +114,9 @@ def test_scannet_errors(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="2 segIndices for 3 mesh vertices"):
         read_scannet_scene(folder)
     (folder / "scene0001_00_vh_clean_2.0.010000.segs.json").write_text(json.dumps({"segIndices": [1, 1, 2]}))
+    (folder / "scene0001_00.aggregation.json").write_text(json.dumps({"segGroups": [{"objectId": 0}]}))
+    with pytest.raises(InputError, match="needs objectId, label and a list of segments"):
+        read_scannet_scene(folder)
     (folder / "scene0001_00.aggregation.json").unlink()
     with pytest.raises(InputError, match=r"aggregation.json: missing"):
         read_scannet_scene(folder)
@@ -203,7 +206,7 @@ def test_kitti_merge_things_stuff_and_moving(kitti_sequence: tuple[Path, dict]) 
 
 
 def test_kitti_without_poses_keeps_scan_frames(kitti_sequence: tuple[Path, dict]) -> None:
-    seq, world = kitti_sequence
+    seq, _ = kitti_sequence
     cloud = read_kitti_sequence(seq, 2, 1, poses=False)
     raw = np.fromfile(seq / "velodyne" / "000002.bin", np.float32).reshape(-1, 4)
     np.testing.assert_array_equal(cloud.xyz, raw[:-1, :3].astype(np.float64))
