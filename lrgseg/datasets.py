@@ -396,7 +396,10 @@ def read_kitti_sequence(
     thing = (labels >> 16) > 0
     instance = np.full(len(xyz), -1, np.int64)
     _, instance[thing] = np.unique(labels[thing], return_inverse=True)
-    stuff = _stuff_instances(xyz[~thing], semantic[~thing], voxel, min_voxels)
+    try:
+        stuff = _stuff_instances(xyz[~thing], semantic[~thing], voxel, min_voxels)
+    except ValueError as exc:  # voxel keys beyond the packed range: extent too large for this voxel
+        raise InputError(f"{seq}: scans {start}-{start + count - 1}: {exc}") from None
     n_things = int(instance.max(initial=-1)) + 1
     instance[~thing] = np.where(stuff >= 0, stuff + n_things, -1)
 
