@@ -1,0 +1,369 @@
+"""The ``lrgseg`` command line: ``info``, ``convert``, ``segment`` (and the subcommands registered below).
+
+Exit status: 0 success, 2 bad usage or bad input (one line ``lrgseg: error: ...`` on stderr, no
+traceback), 1 anything else (one line and a hint to rerun with ``--debug`` or ``LRGSEG_DEBUG=1``).
+Every option is checked before any file is read, so a typo never costs a long run.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from enum import Enum
+from pathlib import Path
+from typing import Any, Optional, TypeVar
+
+import typer
+from rich.console import Console
+
+from lrgseg import __version__
+from lrgseg import io as lio
+from lrgseg.errors import InputError, LrgsegError, OutputError
+
+try:  # typer >= 0.22 vendors click; older versions use the click package
+    from typer._click import exceptions as click_exceptions
+except ImportError:  # pragma: no cover - depends on the installed typer
+    from click import exceptions as click_exceptions
+
+app = typer.Typer(
+    name="lrgseg",
+    help="Class-agnostic instance segmentation of point clouds by learned region growing (LRGNet).",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+stderr = Console(stderr=True, highlight=False, soft_wrap=True)
+_DEBUG = {"on": False}
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _debug() -> bool:
+    return _DEBUG["on"] or os.environ.get("LRGSEG_DEBUG", "") not in ("", "0")
+
+
+def error_line(message: str) -> None:
+    """Print ``lrgseg: error: <message>`` as one plain line on stderr."""
+    print(f"lrgseg: error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"lrgseg: warning: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+
+
+def guarded(command: F) -> F:
+    """Decorate a command so ``LrgsegError`` exits 2 and anything unexpected exits 1, each with one line.
+
+    Warnings are shown as ``lrgseg: warning: ...`` lines. Use it under ``@app.command()`` for every
+    subcommand: ``@app.command()`` / ``@guarded`` / ``def evaluate(...)``.
+    """
+
+    @functools.wraps(command)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.showwarning = _show_warning
+            try:
+                return command(*args, **kwargs)
+            except (typer.Exit, click_exceptions.ClickException, click_exceptions.Abort):
+                raise
+            except LrgsegError as exc:
+                error_line(str(exc))
+                raise typer.Exit(2) from None
+            except KeyboardInterrupt:
+                error_line("interrupted")
+                raise typer.Exit(130) from None
+            except Exception as exc:
+                if _debug():
+                    raise
+                error_line(f"unexpected {type(exc).__name__}: {exc} "
+                           "(rerun with 'lrgseg --debug ...' or LRGSEG_DEBUG=1 for the traceback)")
+                raise typer.Exit(1) from None
+
+    return run  # type: ignore[return-value]
+
+
+def for_each(paths: Sequence[Path], work: Callable[[int, Path], None]) -> None:
+    """Run ``work`` on every path; a bad file prints its line and the rest go on; exit 2 if any failed."""
+    failed = 0
+    for k, path in enumerate(paths):
+        try:
+            work(k, path)
+        except LrgsegError as exc:
+            error_line(str(exc))
+            failed += 1
+    if failed:
+        raise typer.Exit(2)
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"lrgseg {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    debug: bool = typer.Option(False, "--debug", help="Show the full traceback of unexpected errors."),
+    version: Optional[bool] = typer.Option(None, "--version", callback=_version, is_eager=True,
+                                           help="Print the version and exit."),
+) -> None:
+    _DEBUG["on"] = debug
+
+
+# --- shared option checks -------------------------------------------------------------------------
+
+def _check_inputs(paths: Sequence[Path]) -> None:
+    for path in paths:
+        lio.format_of(path)
+        if not path.exists():
+            raise InputError(f"{path}: no such file")
+        if path.is_dir():
+            raise InputError(f"{path}: is a folder, not a point file")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()
+
+
+def _check_output(src: Path, dst: Path, force: bool) -> None:
+    lio.format_of(dst)
+    if _same_file(src, dst):
+        raise OutputError(f"{dst}: is the input file; lrgseg never overwrites its input")
+    if dst.is_dir():
+        raise OutputError(f"{dst}: is a folder")
+    if dst.exists() and not force:
+        raise OutputError(f"{dst}: already exists (use --force to replace it)")
+    if not dst.parent.is_dir():
+        raise OutputError(f"{dst}: output folder {dst.parent} does not exist")
+    if not os.access(dst.parent, os.W_OK):
+        raise OutputError(f"{dst}: output folder {dst.parent} is not writable")
+
+
+def default_output(src: Path) -> Path:
+    """``NAME.lrgseg.EXT`` beside the input (``.copc`` dropped: the output is plain LAZ)."""
+    stem = src.stem[:-5] if src.stem.lower().endswith(".copc") else src.stem
+    return src.with_name(f"{stem}.lrgseg{src.suffix}")
+
+
+def plan_outputs(inputs: Sequence[Path], output: Path | None) -> tuple[list[Path], Path | None]:
+    """Where each input's labelled file goes, and the output folder when ``-o`` names one."""
+    if output is None:
+        return [default_output(src) for src in inputs], None
+    as_dir = output.is_dir() or str(output).endswith(("/", os.sep)) or len(inputs) > 1
+    if not as_dir:
+        return [output], None
+    if output.exists() and not output.is_dir():
+        raise OutputError(f"{output}: -o must be a folder when several inputs are given")
+    outs = [output / src.name for src in inputs]
+    seen: dict[Path, Path] = {}
+    for src, dst in zip(inputs, outs):
+        if dst in seen:
+            raise OutputError(f"{seen[dst]} and {src} would both be written to {dst}")
+        seen[dst] = src
+    return outs, output
+
+
+# --- info -----------------------------------------------------------------------------------------
+
+def _human_info(info: dict) -> str:
+    lines = [f"{info['path']}: {info['format'].upper()}, {info['points']:,} points"]
+    las = info.get("las")
+    if las:
+        lines[0] += (f", LAS {las['version']} point format {las['point_format']}"
+                     f"{' COPC' if las['copc'] else ''}{' (compressed)' if las['compressed'] else ''}")
+    ply = info.get("ply")
+    if ply:
+        lines[0] += f", {ply['encoding']}"
+    if info["bounds"]:
+        lo, hi = info["bounds"]["min"], info["bounds"]["max"]
+        lines.append("  bounds     " + "  ".join(f"{a} {lo[k]:.10g} .. {hi[k]:.10g}" for k, a in enumerate("xyz")))
+    if info["non_finite_points"]:
+        lines.append(f"  non-finite {info['non_finite_points']:,} points with NaN/Inf coordinates")
+    lines.append(f"  crs        {info['crs'] or '(none)'}")
+    lines.append(f"  colour     {'yes' if info['color'] else 'no'}    intensity {'yes' if info['intensity'] else 'no'}")
+    lines.append("  fields     " + ", ".join(f"{name} {dtype}" for name, dtype in info["fields"].items()))
+    if las:
+        lines.append(f"  scales     {las['scales']}  offsets {las['offsets']}")
+        lines.append(f"  vlrs       {', '.join(las['vlrs']) or '(none)'}")
+        if las["evlrs"]:
+            lines.append(f"  evlrs      {', '.join(las['evlrs'])}")
+    return "\n".join(lines)
+
+
+@app.command()
+@guarded
+def info(
+    files: list[Path] = typer.Argument(..., help="Point files (.ply .las .laz .npy .npz .txt .xyz .pts)."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON list, one object per file."),
+    columns: Optional[str] = typer.Option(None, "--columns", help="Column names of .npy/.txt tables, e.g. xyzrgb."),
+) -> None:
+    """Show points, fields and their types, bounds, CRS, colour and intensity of each file."""
+    if columns is not None:
+        lio.parse_columns(columns)
+    results: list[dict] = []
+
+    def one(_: int, path: Path) -> None:
+        described = lio.describe(lio.read(path, columns=columns))
+        if as_json:
+            results.append(described)
+        else:
+            print(_human_info(described), flush=True)
+
+    try:
+        for_each(files, one)
+    finally:
+        if as_json:
+            print(json.dumps(results, indent=2))
+
+
+# --- convert --------------------------------------------------------------------------------------
+
+@app.command()
+@guarded
+def convert(
+    src: Path = typer.Argument(..., help="Input point file."),
+    dst: Path = typer.Argument(..., help="Output file; its extension picks the format."),
+    force: bool = typer.Option(False, "--force", "-f", help="Replace DST if it exists."),
+    columns: Optional[str] = typer.Option(None, "--columns", help="Column names of .npy/.txt tables, e.g. xyzrgb."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress messages."),
+) -> None:
+    """Convert between formats, keeping every field (same format: an exact copy, re-encoded)."""
+    if columns is not None:
+        lio.parse_columns(columns)
+    _check_inputs([src])
+    _check_output(src, dst, force)
+    start = time.perf_counter()
+    cloud = lio.read(src, columns=columns)
+    lio.write(cloud, dst)
+    if not quiet:
+        stderr.print(f"lrgseg: {src} -> {dst}: {len(cloud):,} points, {time.perf_counter() - start:.2f} s")
+
+
+# --- segment --------------------------------------------------------------------------------------
+
+class Search(str, Enum):
+    greedy = "greedy"
+    restart_np = "restart-np"
+    restart_ml = "restart-ml"
+    beam_np = "beam-np"
+    beam_ml = "beam-ml"
+
+
+class Device(str, Enum):
+    auto = "auto"
+    cpu = "cpu"
+    cuda = "cuda"
+
+
+def _check_segment_options(voxel_size: float | None, field: str, columns: str | None, model: Path | None,
+                           device: Device, seed: int) -> None:
+    if voxel_size is not None and not (math.isfinite(voxel_size) and voxel_size > 0):
+        raise LrgsegError(f"--voxel-size {voxel_size}: must be a positive number of metres (file units)")
+    if seed < 0:
+        raise LrgsegError(f"--seed {seed}: must be >= 0")
+    lio.check_field_name(field)
+    if columns is not None:
+        lio.parse_columns(columns)
+    if model is not None and not model.is_file():
+        raise InputError(f"--model {model}: no such file")
+    if device is Device.cuda:
+        import torch
+
+        if not torch.cuda.is_available():
+            raise LrgsegError("--device cuda: no CUDA device is available here (use --device auto or cpu)")
+
+
+@app.command()
+@guarded
+def segment(
+    inputs: list[Path] = typer.Argument(..., help="Point files to segment (processed in one run, model loaded once)."),
+    output: Optional[Path] = typer.Option(
+        None, "--output", "-o",
+        help="Output file (one input) or folder (outputs keep the input names). Default: NAME.lrgseg.EXT beside "
+             "each input."),
+    voxel_size: Optional[float] = typer.Option(None, "--voxel-size", help="Voxel size in file units "
+                                                                          "(default: chosen from the cloud)."),
+    search: Search = typer.Option(Search.greedy, "--search", help="Region search strategy."),
+    device: Device = typer.Option(Device.auto, "--device", help="Where the network runs."),
+    seed: int = typer.Option(0, "--seed", help="Random seed (same input, seed and device give the same labels)."),
+    model: Optional[Path] = typer.Option(None, "--model", help="Network weights (.pt); default: the bundled model."),
+    method: str = typer.Option("lrgnet", "--method", help="Segmentation method (lrgnet, or a classical baseline)."),
+    field: str = typer.Option("instance", "--field", help="Name of the label field (e.g. ClusterID for PDAL)."),
+    force: bool = typer.Option(False, "--force", "-f",
+                               help="Replace existing outputs, and replace an input field named like --field."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or messages (errors still shown)."),
+    columns: Optional[str] = typer.Option(None, "--columns", help="Column names of .npy/.txt tables, e.g. xyzrgb."),
+) -> None:
+    """Label every point with an instance id (int32, -1 = none) and write a copy of each input with that field.
+
+    Every input field is kept bit for bit. Inputs are never overwritten; existing outputs are refused
+    without --force. A bad input prints one line and the others still run (exit status 2 at the end).
+    """
+    _check_segment_options(voxel_size, field, columns, model, device, seed)
+    _check_inputs(inputs)
+    outputs, folder = plan_outputs(inputs, output)
+    if folder is not None and not folder.exists():  # a new -o folder: check what can be checked, then create it
+        if not folder.parent.is_dir():
+            raise OutputError(f"{folder}: its parent folder {folder.parent} does not exist")
+        for dst in outputs:
+            lio.format_of(dst)
+        folder.mkdir()
+    for src, dst in zip(inputs, outputs):
+        _check_output(src, dst, force)
+
+    from lrgseg import api
+
+    def one(k: int, src: Path) -> None:
+        dst = outputs[k]
+        start = time.perf_counter()
+        cloud = lio.read(src, columns=columns)
+        if not quiet:
+            stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {src}: {len(cloud):,} points")
+        labels = api.segment(cloud, voxel_size=voxel_size, search=search.value, device=device.value, seed=seed,
+                             model=model, method=method, progress=not quiet)
+        lio.write(cloud, dst, labels=labels, field=field, replace_field=force)
+        if not quiet:
+            count = len(set(labels[labels >= 0].tolist())) if len(labels) else 0
+            stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {dst}: {count} instances, "
+                         f"{int((labels < 0).sum()):,} unlabelled points, {time.perf_counter() - start:.1f} s")
+
+    for_each(inputs, one)
+
+
+# --- other subcommands register below ---
+# Add a subcommand with `@app.command()` then `@guarded` on a function; raise LrgsegError (or InputError /
+# OutputError) for the user's mistakes and use `for_each` for several files.
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console-script entry point: run the app and turn usage errors into one ``lrgseg: error:`` line."""
+    try:
+        code = app(args=list(argv) if argv is not None else None, prog_name="lrgseg", standalone_mode=False)
+    except click_exceptions.NoArgsIsHelpError as exc:
+        print(exc.ctx.get_help() if exc.ctx else str(exc))
+        code = 2
+    except click_exceptions.UsageError as exc:
+        command = exc.ctx.command_path if exc.ctx else "lrgseg"
+        error_line(f"{exc.format_message().replace('Value error, ', '')} (see '{command} --help')")
+        code = 2
+    except click_exceptions.ClickException as exc:
+        error_line(exc.format_message())
+        code = exc.exit_code
+    except (click_exceptions.Abort, typer.Abort):
+        error_line("aborted")
+        code = 130
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+if __name__ == "__main__":
+    main()
