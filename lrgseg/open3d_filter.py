@@ -57,8 +57,8 @@ def from_open3d(pcd: Any) -> PointCloud:
     """Convert a legacy or tensor Open3D cloud to an lrgseg :class:`PointCloud`.
 
     Colours (uint8, uint16 or float) and a tensor cloud's ``intensity`` attribute are normalised to
-    [0, 1] exactly as lrgseg's file readers do. Every other tensor attribute is kept in ``fields``
-    ((N,1) attributes as 1-D columns) so that :func:`to_open3d` can give it back.
+    [0, 1] exactly as lrgseg's file readers do. Every other attribute (normals, labels, ...) is kept
+    in ``fields``, (N,1) attributes as 1-D columns.
     """
     if _kind(pcd) == "legacy":
         xyz = np.asarray(pcd.points, dtype=np.float64)
@@ -70,8 +70,8 @@ def from_open3d(pcd: Any) -> PointCloud:
     xyz = attrs.pop("positions").astype(np.float64)
     n = len(xyz)
     attrs = {k: (v.reshape(n) if v.ndim == 2 and v.shape[1] == 1 else v) for k, v in attrs.items()}
-    colors = normalise_colors(attrs["colors"]) if "colors" in attrs else None
-    intensity = normalise_intensity(attrs["intensity"]) if "intensity" in attrs else None
+    colors = normalise_colors(attrs.pop("colors")) if "colors" in attrs else None
+    intensity = normalise_intensity(attrs.pop("intensity")) if "intensity" in attrs else None
     return PointCloud.from_arrays(xyz, colors=colors, intensity=intensity, **attrs)
 
 
@@ -122,9 +122,9 @@ def segment_point_cloud(
     ``progress``). The tensor cloud itself is not modified; store the result with
     :func:`add_instance_attribute`.
     """
+    kind = _kind(pcd)
     from lrgseg.api import segment
 
-    kind = _kind(pcd)
     labels = segment(
         from_open3d(pcd),
         voxel_size=voxel_size,
