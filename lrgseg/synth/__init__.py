@@ -1,0 +1,85 @@
+"""Procedural, seeded synthetic scans with instance labels: the bundled network's only training data.
+
+``generate_scene(kind, seed, **options)`` builds a random scene of analytic primitives and scans it
+with a simulated sensor (see :mod:`.scanner`), returning a :class:`~lrgseg.cloud.PointCloud` with
+two int32 fields: ``instance`` (0..K-1, one id per object, every point labelled, ids contiguous) and
+``semantic`` (class codes, see :mod:`.semantics`). Coordinates are metres, float64. The same kind,
+seed and options give identical output; all randomness comes from ``np.random.default_rng(seed)``.
+
+Scene kinds
+-----------
+``tabletop``  Kinect-like RGB-D view of objects on a table, in the camera frame (x right, y down,
+              z ahead) like the mOSD scans, thinned to 5 mm; ~25k-80k points. See :mod:`.tabletop`.
+``room``      S3DIS-like room (walls, doors, windows, beams, columns, furniture, clutter) scanned by
+              1-3 terrestrial scanners; z up, floor at 0; ~100k-300k points. See :mod:`.room`.
+``outdoor``   a 60-100 m lidar tile (terrain, buildings, trees, cars, poles, fences, bushes) from a
+              mobile, terrestrial or airborne scanner; z up; ~200k-500k points. See :mod:`.outdoor`.
+
+Options (all kinds)
+-------------------
+color : bool | None
+    Give RGB colours. None (default) picks at random: nearly always for ``tabletop`` (an RGB-D camera),
+    usually for ``room``, in some tiles only for ``outdoor``.
+intensity : bool | None
+    Give lidar-like intensity in [0, 1]. None (default) picks at random (never for ``tabletop``,
+    where a camera has none; in ``outdoor`` tiles it is often the only attribute).
+points_scale : float
+    Multiplies the number of points (rays), default 1.
+noise : float
+    Multiplies every random sensor error (depth noise, colour noise, intensity speckle); 0 gives
+    exact surfaces (and no depth quantisation). Default 1.
+
+Kind-specific options
+---------------------
+tabletop: ``n_objects`` (default random 1-12), ``frame`` ("camera" default, or "world": z up, table
+top at z = 0), ``voxel`` (thinning voxel in m, default 0.005; None keeps every pixel).
+room: ``n_scanners`` (default random 1-3).
+outdoor: ``sensor`` ("mobile", "terrestrial", "airborne"; default random), ``offset`` (None default,
+a 3-tuple added to every coordinate, or "random" for a UTM-like offset), ``size`` (tile edge in m,
+default random 60-100).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lrgseg.cloud import PointCloud
+
+from .semantics import SEMANTIC_CLASSES
+
+SCENE_KINDS = ("tabletop", "room", "outdoor")
+
+# chance that color / intensity is present when the option is None, per kind
+_COLOR_ODDS = {"tabletop": 0.95, "room": 0.85, "outdoor": 0.5}
+_INTENSITY_ODDS = {"tabletop": 0.0, "room": 0.4, "outdoor": 0.7}
+
+__all__ = ["SCENE_KINDS", "SEMANTIC_CLASSES", "generate_scene"]
+
+
+def generate_scene(
+    kind: str,
+    seed: int,
+    *,
+    color: bool | None = None,
+    intensity: bool | None = None,
+    points_scale: float = 1.0,
+    noise: float = 1.0,
+    **options,
+) -> PointCloud:
+    """Generate one labelled synthetic scan of ``kind`` (one of :data:`SCENE_KINDS`) from ``seed``."""
+    if kind not in SCENE_KINDS:
+        raise ValueError(f"unknown scene kind {kind!r}; choose one of {', '.join(SCENE_KINDS)}")
+    if points_scale <= 0 or noise < 0:
+        raise ValueError("points_scale must be > 0 and noise >= 0")
+    rng = np.random.default_rng(seed)
+    if color is None:
+        color = bool(rng.random() < _COLOR_ODDS[kind])
+    if intensity is None:
+        intensity = bool(rng.random() < _INTENSITY_ODDS[kind])
+    if kind == "tabletop":
+        from .tabletop import generate
+    elif kind == "room":
+        from .room import generate
+    else:
+        from .outdoor import generate
+    return generate(rng, color=bool(color), intensity=bool(intensity), points_scale=points_scale, noise=noise, **options)

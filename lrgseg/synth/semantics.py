@@ -1,0 +1,44 @@
+"""Semantic class codes of the synthetic scenes (one table for all scene kinds).
+
+======  ==============  ===========================================================
+code    name            used in
+======  ==============  ===========================================================
+0       floor           room, tabletop (the floor beyond the table)
+1       ceiling         room
+2       wall            room, tabletop (a wall behind the table)
+3       beam            room
+4       column          room
+5       window          room
+6       door            room
+7       table           room, tabletop (the supporting table)
+8       chair           room
+9       sofa            room
+10      bookcase        room (shelves with their books)
+11      board           room (white/black boards on walls)
+12      clutter         room (boxes, bins, monitors, ...)
+13      box             tabletop
+14      cylinder        tabletop (cans, bottles, standing or lying)
+15      sphere          tabletop (balls)
+16      bowl            tabletop (open hemispherical shells)
+20      ground          outdoor (the terrain)
+21      building        outdoor (walls and roof)
+22      tree            outdoor (trunk and crown)
+23      car             outdoor
+24      pole            outdoor (street lights, signs)
+25      fence           outdoor
+26      low_vegetation  outdoor (bushes, hedges)
+======  ==============  ===========================================================
+
+Codes 0-12 follow the S3DIS class order so room labels can be compared with S3DIS directly.
+"""
+
+FLOOR, CEILING, WALL, BEAM, COLUMN, WINDOW, DOOR, TABLE, CHAIR, SOFA, BOOKCASE, BOARD, CLUTTER = range(13)
+BOX, CYLINDER, SPHERE, BOWL = 13, 14, 15, 16
+GROUND, BUILDING, TREE, CAR, POLE, FENCE, LOW_VEGETATION = range(20, 27)
+
+SEMANTIC_CLASSES: dict[int, str] = {
+    FLOOR: "floor", CEILING: "ceiling", WALL: "wall", BEAM: "beam", COLUMN: "column", WINDOW: "window",
+    DOOR: "door", TABLE: "table", CHAIR: "chair", SOFA: "sofa", BOOKCASE: "bookcase", BOARD: "board",
+    CLUTTER: "clutter", BOX: "box", CYLINDER: "cylinder", SPHERE: "sphere", BOWL: "bowl", GROUND: "ground",
+    BUILDING: "building", TREE: "tree", CAR: "car", POLE: "pole", FENCE: "fence", LOW_VEGETATION: "low_vegetation",
+}
