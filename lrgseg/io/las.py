@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import re
+import struct
 import warnings
 from pathlib import Path
 from typing import BinaryIO
@@ -22,6 +23,11 @@ from lrgseg.io.common import COLOR_NAMES, colors_as, extra_fields, normalise_col
 
 LABEL_DESCRIPTION = "lrgseg instance id"
 _COORDS = ("X", "Y", "Z", "x", "y", "z")
+# Byte offsets in the LAS public header block (same in LAZ, whose header is not compressed).
+_CREATION_DATE_OFFSET = 90  # day of year, year: uint16 each
+_LEGACY_BY_RETURN_OFFSET = 111  # 5 x uint32
+_BOUNDS_OFFSET = 179  # max x, min x, max y, min y, max z, min z: float64
+_BY_RETURN_14_OFFSET = 255  # LAS 1.4: 15 x uint64
 
 
 def read(path: Path, columns: str | None = None) -> PointCloud:
@@ -113,11 +119,35 @@ def _label_params(field: str) -> laspy.ExtraBytesParams:
 
 def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str, compress: bool) -> None:
     """Write ``cloud`` as LAS/LAZ: the input's records untouched plus the label when it came from LAS."""
-    if cloud.format == "las" and isinstance(cloud.source, laspy.LasData):
-        out = _exact(cloud.source, labels, field, cloud.path)
-    else:
-        out = _generic(cloud, labels, field)
+    exact = cloud.format == "las" and isinstance(cloud.source, laspy.LasData)
+    out = _exact(cloud.source, labels, field, cloud.path) if exact else _generic(cloud, labels, field)
     out.write(stream, do_compress=compress)
+    if exact:
+        _restore_summary(stream, cloud.source.header)
+
+
+def _restore_summary(stream: BinaryIO, src: laspy.LasHeader) -> None:
+    """Put back the input header's summary fields that laspy recomputes or stamps on write.
+
+    The points are the input's, so its bounds, counts by return and creation date still describe them
+    (or were already off in the input): keeping them makes the header identical, not "corrected".
+    """
+    end = stream.tell()
+    stream.seek(_CREATION_DATE_OFFSET)
+    if src.creation_date is None:  # laspy stamps today's date where the input left day/year at 0
+        stream.write(bytes(4))
+    by_return = np.asarray(src.number_of_points_by_return, dtype=np.uint64)
+    if src.version.minor < 4 or src.point_format.id < 6:
+        legacy = by_return[:5]
+        if legacy.max(initial=0) <= np.iinfo(np.uint32).max:
+            stream.seek(_LEGACY_BY_RETURN_OFFSET)
+            stream.write(legacy.astype("<u4").tobytes())
+    stream.seek(_BOUNDS_OFFSET)
+    stream.write(struct.pack("<6d", src.maxs[0], src.mins[0], src.maxs[1], src.mins[1], src.maxs[2], src.mins[2]))
+    if src.version.minor >= 4:
+        stream.seek(_BY_RETURN_14_OFFSET)
+        stream.write(by_return[:15].astype("<u8").tobytes())
+    stream.seek(end)
 
 
 def _exact(src: laspy.LasData, labels: np.ndarray | None, field: str, path: Path | None) -> laspy.LasData:

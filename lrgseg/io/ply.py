@@ -47,7 +47,8 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
     missing = [c for c in "xyz" if c not in names]
     if missing:
         raise InputError(f"{path}: PLY vertex element has no {', '.join(missing)} property")
-    fields = {name: np.asarray(vertex.data[name]) for name in names}
+    # native byte order for computing; the big-endian original stays in ``source`` for writing
+    fields = {name: vertex.data[name].astype(vertex.data.dtype[name].newbyteorder("=")) for name in names}
     if not len(vertex.data):
         raise InputError(f"{path}: PLY file has 0 points")
     xyz = np.stack([fields[c].astype(np.float64) for c in "xyz"], axis=1)
