@@ -1,0 +1,214 @@
+"""Scores: agreement with scikit-learn, the protocol's matching and AP on hand-worked cases, files, speed."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sklearn.metrics import adjusted_mutual_info_score, adjusted_rand_score, normalized_mutual_info_score
+from sklearn.metrics.cluster._expected_mutual_info_fast import expected_mutual_information
+
+from lrgseg import evaluate as ev
+from lrgseg.cloud import PointCloud
+from lrgseg.errors import InputError
+
+
+def _sklearn(gt, pred):
+    keep = gt != -1
+    g, p = gt[keep], pred[keep]
+    return (normalized_mutual_info_score(g, p, average_method="geometric"),
+            adjusted_mutual_info_score(g, p, average_method="max"), adjusted_rand_score(g, p))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_info_scores_equal_sklearn(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 4000))
+    gt = rng.integers(-1, int(rng.integers(1, 40)), n) * 7 + 10_000  # sparse, offset ids like mOSD's
+    gt[rng.random(n) < 0.1] = -1
+    pred = rng.integers(-1, int(rng.integers(1, 60)), n)
+    if seed % 2:  # a prediction that mostly agrees, as a segmenter's would
+        pred = np.where(rng.random(n) < 0.85, gt // 7, pred)
+    if (gt != -1).sum() == 0:
+        gt[0] = 3
+    got = ev.scores(gt, pred)
+    for key, want in zip(("nmi", "ami", "ari"), _sklearn(gt, pred)):
+        assert np.isclose(got[key], want, rtol=0, atol=1e-12), (key, got[key], want)
+
+
+@pytest.mark.parametrize("gt, pred", [
+    ([0, 0, 0], [5, 5, 5]),  # one cluster each: a perfect match by sklearn's convention
+    ([0, 0, 1, 1], [3, 3, 3, 3]),  # one predicted cluster
+    ([0, 1, 2, 3], [0, 1, 2, 3]),
+    ([0, 0, 1, 1], [-1, -1, -1, 2]),  # -1 is just one more cluster for these scores
+])
+def test_info_scores_limit_cases_equal_sklearn(gt, pred):
+    gt, pred = np.array(gt), np.array(pred)
+    got = ev.scores(gt, pred)
+    for key, want in zip(("nmi", "ami", "ari"), _sklearn(gt, pred)):
+        assert np.isclose(got[key], want, rtol=0, atol=1e-12), (key, got[key], want)
+
+
+def test_windowed_expected_mi_equals_full_sum():
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        n = int(rng.integers(1000, 30000))
+        gt = rng.choice(30, n, p=rng.dirichlet(np.full(30, 0.3)))
+        pred = rng.choice(50, n, p=rng.dirichlet(np.full(50, 2.0)))
+        c = ev.contingency(gt, pred)
+        want = expected_mutual_information(c.matrix, c.n)
+        assert np.isclose(ev._expected_mi(c.gt_sizes, c.pred_sizes, c.n), want, rtol=1e-10, atol=1e-15)
+
+
+def test_matching_hand_worked():
+    # GT: A = points 0-5 (6), B = 6-9 (4), C = 10-11 (2).
+    gt = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 2, 2])
+    # p0 = A's first 5 points + B's first point      -> IoU(A, p0) = 5 / (6 + 6 - 5) = 5/7 > 0.5: match
+    # p1 = A's last point + B's other 3 points       -> IoU(B, p1) = 3 / (4 + 4 - 3) = 3/5 > 0.5: match
+    # p2, p3 = one point of C each                   -> IoU(C, p2) = 1 / (2 + 1 - 1) = 1/2, not > 0.5
+    pred = np.array([0, 0, 0, 0, 0, 1, 0, 1, 1, 1, 2, 3])
+    s = ev.scores(gt, pred)
+    assert s["prc"] == pytest.approx(2 / 4)  # 2 of 4 predictions matched
+    assert s["rcl"] == pytest.approx(2 / 3)  # 2 of 3 ground-truth instances matched
+    assert s["miou"] == pytest.approx((5 / 7 + 3 / 5 + 1 / 2) / 3)
+
+
+def test_miou_skips_predictions_matched_to_larger_instances():
+    # GT: A = 0-3 (4 points, visited first), B = 4-5 (2 points); a ground-truth -1 point is ignored.
+    gt = np.array([0, 0, 0, 0, 1, 1, -1])
+    # p0 = A + B's first point (+ the ignored point): IoU(A, p0) = 4 / (4 + 5 - 4) = 4/5, a match.
+    # B's other point has no instance (-1).  IoU(B, p0) = 1 / (2 + 5 - 1) = 1/6, but p0 is taken by A,
+    # so B's best IoU with a still-unmatched prediction is 0:  mIoU = (4/5 + 0) / 2 = 0.4, not (4/5 + 1/6) / 2.
+    pred = np.array([0, 0, 0, 0, 0, -1, 0])
+    s = ev.scores(gt, pred)
+    assert s["miou"] == pytest.approx(0.4)
+    assert s["prc"] == pytest.approx(1.0)  # the one real prediction is matched; -1 is not a prediction
+    assert s["rcl"] == pytest.approx(0.5)
+    assert (s["points"], s["gt_instances"], s["pred_instances"]) == (6, 2, 1)
+
+
+def _ap_case():
+    # GT: A = 0-3 (4 points), B = 4-5 (2), D = 6-13 (8).
+    gt = np.array([0] * 4 + [1] * 2 + [2] * 8)
+    # q0 = D's points 6-9 (size 4): IoU(D) = 4/8 = 0.5
+    # q1 = A's points 0-2 (size 3): IoU(A) = 3/4 = 0.75
+    # q2 = B exactly      (size 2): IoU(B) = 1
+    # A's point 3 and D's points 10-13 have no instance.
+    pred = np.array([1, 1, 1, -1, 2, 2, 0, 0, 0, 0, -1, -1, -1, -1])
+    return gt, pred
+
+
+def test_ap_hand_worked_with_size_confidence():
+    gt, pred = _ap_case()
+    s = ev.scores(gt, pred)
+    # Confidence = size: q0 (4), q1 (3), q2 (2).
+    # t = 0.50..0.70 (5 thresholds): q0 FP (0.5 is not > 0.5), q1 TP, q2 TP
+    #   precision 0, 1/2, 2/3; recall 0, 1/3, 2/3; envelope 2/3 everywhere -> AP = 1/3 * 2/3 + 1/3 * 2/3 = 4/9
+    # t = 0.75..0.95 (5 thresholds): only q2 passes -> precision 0, 0, 1/3; recall 0, 0, 1/3 -> AP = 1/9
+    assert s["ap50"] == pytest.approx(4 / 9)
+    assert s["ap"] == pytest.approx((5 * 4 / 9 + 5 * 1 / 9) / 10)
+    # t = 0.25: q0 -> D, q1 -> A, q2 -> B, all TP: precision 1, recall 1/3, 2/3, 1 -> AP = 1
+    assert s["ap25"] == pytest.approx(1.0)
+    # The protocol's matching on the same case: q1-A and q2-B; mIoU over D, A, B = (0.5 + 0.75 + 1) / 3.
+    assert (s["prc"], s["rcl"]) == (pytest.approx(2 / 3), pytest.approx(2 / 3))
+    assert s["miou"] == pytest.approx(0.75)
+
+
+def test_ap_with_given_confidence():
+    gt, pred = _ap_case()
+    # Order q1 (0.9), q2 (0.8), q0 (0.1): at 0.5 TP, TP, FP -> precision 1, 1, 2/3; recall 1/3, 2/3, 2/3
+    #   -> AP50 = 1/3 * 1 + 1/3 * 1 = 2/3.  An array indexed by label works the same as a dict.
+    for confidence in ({0: 0.1, 1: 0.9, 2: 0.8}, np.array([0.1, 0.9, 0.8])):
+        assert ev.scores(gt, pred, confidence=confidence)["ap50"] == pytest.approx(2 / 3)
+    with pytest.raises(InputError, match="confidence"):
+        ev.scores(gt, pred, confidence={0: 1.0})
+
+
+def test_ap25_greedy_takes_best_free_instance():
+    # GT: A = 0-3, B = 4-7.
+    gt = np.array([0, 0, 0, 0, 1, 1, 1, 1])
+    pred = np.array([0, 0, 0, 1, 0, 0, 1, 1])
+    # p0 = {0, 1, 2, 4, 5} (most confident): IoU(A) = 3 / (4 + 5 - 3) = 1/2, IoU(B) = 2 / (4 + 5 - 2) = 2/7;
+    #   both pass 0.25 and it takes the better one, A.
+    # p1 = {3, 6, 7}: IoU(A) = 1/6, IoU(B) = 2 / (4 + 3 - 2) = 0.4 > 0.25 and B is free: TP.
+    # (Had p0 taken B, p1 would be a false positive and AP25 = 1/2.)
+    s = ev.scores(gt, pred, confidence={0: 1.0, 1: 0.5})
+    # t = 0.25: TP, TP -> AP25 = 1.  t = 0.5: neither passes (1/2 is not > 0.5, 0.4) -> AP50 = 0.
+    assert s["ap25"] == pytest.approx(1.0)
+    assert s["ap50"] == 0.0
+
+
+def test_evaluate_scan_uses_first_point_per_voxel():
+    # Points 0 and 1 share a 1 cm voxel (point 0 is kept); point 2 is alone.
+    xyz = np.array([[0.0, 0.0, 0.0], [0.004, 0.0, 0.0], [0.05, 0.0, 0.0]]) + [500000.0, 5e6, 10.0]
+    gt = np.array([0, 0, 1])
+    pred = np.array([0, 1, 1])
+    s = ev.evaluate_scan(xyz, gt, pred, 0.01)
+    assert s["points"] == 2 and s["all_points"] == 3
+    assert s["nmi"] == 1.0 and s["ari"] == 1.0 and s["miou"] == 1.0  # kept points: gt [0, 1], pred [0, 1]
+    assert s["all_ari"] < 1.0
+    assert s["all_miou"] == pytest.approx((1 / 2 + 1 / 2) / 2)  # A vs p0: 1/2; B vs p1: 1/2
+
+
+def test_mean_row_weights_scans_equally():
+    rows = [{"scan": "a", "nmi": 1.0, "points": 10}, {"scan": "b", "nmi": 0.5, "points": 1000}]
+    assert ev.mean_row(rows) == {"scan": "mean", "nmi": 0.75, "points": 505.0}
+
+
+def _write_ply(path: Path, xyz, **fields):
+    from lrgseg import io
+
+    io.write(PointCloud.from_arrays(xyz, **fields), path)
+    return path
+
+
+def test_evaluate_files_folders_and_outputs(tmp_path):
+    rng = np.random.default_rng(0)
+    gt_dir, pred_dir = tmp_path / "gt", tmp_path / "pred"
+    gt_dir.mkdir()
+    pred_dir.mkdir()
+    for k in range(2):
+        xyz = rng.random((300, 3))
+        gt = (xyz[:, 0] > 0.5).astype(np.int32)
+        _write_ply(gt_dir / f"scan{k}.ply", xyz, instance=gt)
+        pred = gt if k == 0 else np.zeros_like(gt)
+        _write_ply(pred_dir / f"scan{k}.lrgseg.ply", xyz, instance=pred.astype(np.int32))
+    pairs = ev.pair_files(gt_dir, pred_dir)
+    assert [(g.name, p.name) for g, p in pairs] == [("scan0.ply", "scan0.lrgseg.ply"),
+                                                     ("scan1.ply", "scan1.lrgseg.ply")]
+    rows = ev.evaluate_files(pairs, voxel_size=0.05)
+    assert [r["scan"] for r in rows] == ["scan0", "scan1", "mean"]
+    assert rows[0]["nmi"] == 1.0 and rows[1]["nmi"] == 0.0 and rows[2]["nmi"] == 0.5
+    ev.write_json(rows, tmp_path / "s.json")
+    ev.write_csv(rows, tmp_path / "s.csv")
+    assert json.loads((tmp_path / "s.json").read_text())[2]["scan"] == "mean"
+    assert (tmp_path / "s.csv").read_text().splitlines()[0].startswith("scan,voxel_size,nmi")
+    # A file alone must hold both fields; a missing field names the file.
+    with pytest.raises(InputError, match=r"scan0\.ply: no field 'cluster'"):
+        ev.evaluate_files(ev.pair_files(gt_dir / "scan0.ply"), pred_field="cluster", voxel_size=0.05)
+    other = tmp_path / "other"
+    other.mkdir()
+    _write_ply(other / "unrelated.ply", rng.random((10, 3)), instance=np.zeros(10, np.int32))
+    with pytest.raises(InputError, match="no prediction for scan0.ply"):
+        ev.pair_files(gt_dir, other)
+
+
+def test_one_million_points_timing(capsys):
+    rng = np.random.default_rng(0)
+    n = 1_000_000
+    xyz = rng.random((n, 3)) * [20, 20, 3]
+    gt = (xyz[:, 0] // 2).astype(int) * 10 + (xyz[:, 1] // 2).astype(int) + 100 * (xyz[:, 2] > 1.5)  # 200
+    pred = gt + 1000 * ((xyz[:, 0] % 2) < 0.5)  # every instance split in two
+    noisy = rng.random(n) < 0.03
+    pred[noisy] = rng.integers(0, 400, noisy.sum())
+    pred[rng.random(n) < 0.01] = -1
+    start = time.perf_counter()
+    s = ev.evaluate_scan(xyz, gt, pred, 0.05)
+    seconds = time.perf_counter() - start
+    with capsys.disabled():
+        print(f"\nevaluate_scan on {n:,} points ({s['points']:,} voxels, {s['gt_instances']} GT, "
+              f"{s['pred_instances']} predicted instances): {seconds:.3f} s")
+    assert 0 < s["all_nmi"] < 1
