@@ -28,6 +28,7 @@ def segment_folder(
     field: str = "ClusterID",
     voxel_size: float | None = None,
     search: str = "greedy",
+    method: str = "lrgnet",
     seed: int = 0,
     force: bool = False,
 ) -> list[tuple[Path, int, int, float]]:
@@ -43,7 +44,7 @@ def segment_folder(
             raise LrgsegError(f"{target}: exists (use --force to replace it)")
         start = time.perf_counter()
         cloud = io.read(tile)
-        labels = segment(cloud, voxel_size=voxel_size, search=search, seed=seed)
+        labels = segment(cloud, voxel_size=voxel_size, search=search, method=method, seed=seed)
         io.write(cloud, target, labels=labels, field=field)
         instances = len(np.unique(labels[labels >= 0]))
         done.append((target, len(cloud), instances, time.perf_counter() - start))
@@ -57,12 +58,13 @@ def main() -> int:
     parser.add_argument("--field", default="ClusterID", help="label field name (default: ClusterID)")
     parser.add_argument("--voxel-size", type=float, default=None, help="voxel size in file units (default: auto)")
     parser.add_argument("--search", default="greedy")
+    parser.add_argument("--method", default="lrgnet", help="lrgnet (default) or a classical baseline")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--force", action="store_true", help="replace existing outputs")
     args = parser.parse_args()
     try:
         results = segment_folder(args.folder, args.output, field=args.field, voxel_size=args.voxel_size,
-                                 search=args.search, seed=args.seed, force=args.force)
+                                 search=args.search, method=args.method, seed=args.seed, force=args.force)
     except LrgsegError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
