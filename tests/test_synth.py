@@ -1,0 +1,98 @@
+"""Synthetic scene generator: determinism, label contract, plausible geometry, attribute options.
+
+Scenes are generated with ``points_scale`` well below 1 so the whole file runs in a few seconds.
+"""
+
+import numpy as np
+import pytest
+
+from lrgseg.synth import SCENE_KINDS, SEMANTIC_CLASSES, generate_scene
+
+SMALL = {"tabletop": 0.3, "room": 0.1, "outdoor": 0.05}
+
+
+def small(kind: str, seed: int, **kw):
+    return generate_scene(kind, seed, points_scale=SMALL[kind], **kw)
+
+
+@pytest.mark.parametrize("kind", SCENE_KINDS)
+def test_same_seed_same_scene_other_seed_other_scene(kind):
+    a, b, c = small(kind, 3), small(kind, 3), small(kind, 4)
+    assert np.array_equal(a.xyz, b.xyz)
+    assert np.array_equal(a.fields["instance"], b.fields["instance"])
+    assert (a.colors is None) == (b.colors is None)
+    if a.colors is not None:
+        assert np.array_equal(a.colors, b.colors)
+    assert len(a) != len(c) or not np.array_equal(a.xyz, c.xyz)
+
+
+@pytest.mark.parametrize("kind", SCENE_KINDS)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_labels_are_contiguous_and_every_point_is_labelled(kind, seed):
+    cloud = small(kind, seed)
+    inst, sem = cloud.fields["instance"], cloud.fields["semantic"]
+    assert inst.dtype == np.int32 and sem.dtype == np.int32
+    assert len(inst) == len(sem) == len(cloud) > 1000
+    k = int(inst.max()) + 1
+    assert inst.min() == 0 and np.all(np.bincount(inst, minlength=k) > 0)
+    assert k >= 2
+    assert set(np.unique(sem).tolist()) <= set(SEMANTIC_CLASSES)
+    # one semantic class per instance
+    pairs = np.unique(np.column_stack([inst, sem]), axis=0)
+    assert len(pairs) == k
+    assert cloud.xyz.dtype == np.float64 and np.isfinite(cloud.xyz).all()
+
+
+def test_tabletop_looks_like_a_kinect_view():
+    cloud = small("tabletop", 5, n_objects=6)
+    z = cloud.xyz[:, 2]  # camera frame: depth ahead of the camera
+    assert z.min() > 0.4 and z.max() < 3.6
+    sem = cloud.fields["semantic"]
+    assert (sem == 7).mean() > 0.3  # most of the view is the table
+    world = small("tabletop", 5, n_objects=6, frame="world")
+    table_z = world.xyz[world.fields["semantic"] == 7, 2]
+    assert abs(np.median(table_z)) < 0.01  # table top at z = 0, up to depth noise
+
+
+def test_room_is_room_sized_with_z_up():
+    cloud = small("room", 2)
+    ext = np.ptp(cloud.xyz, axis=0)
+    assert 3 < ext[0] < 11 and 3 < ext[1] < 11 and 2.5 < ext[2] < 3.8
+    sem = cloud.fields["semantic"]
+    floor = cloud.xyz[sem == 0, 2]
+    ceiling = cloud.xyz[sem == 1, 2]
+    assert abs(np.median(floor)) < 0.02 and np.median(ceiling) > 2.6
+
+
+@pytest.mark.parametrize("sensor", ["mobile", "terrestrial", "airborne"])
+def test_outdoor_sensors_and_offset(sensor):
+    cloud = small("outdoor", 1, sensor=sensor, size=60.0, offset=(500000.0, 4000000.0, 100.0))
+    xy = cloud.xyz[:, :2] - [500000.0, 4000000.0]
+    assert xy.min() >= -1e-6 and xy.max() <= 60.0 + 1e-6
+    assert (cloud.fields["semantic"] == 20).any()  # ground
+
+
+def test_color_and_intensity_options_are_honoured():
+    on = small("room", 0, color=True, intensity=True)
+    assert on.colors is not None and on.colors.dtype == np.float32
+    assert on.colors.min() >= 0 and on.colors.max() <= 1
+    assert on.intensity is not None and 0 <= on.intensity.min() and on.intensity.max() <= 1
+    off = small("outdoor", 0, color=False, intensity=False)
+    assert off.colors is None and off.intensity is None
+    seen = {small("outdoor", s).colors is not None for s in range(6)}
+    assert seen == {True, False}  # None = random per seed
+
+
+def test_noise_option_scales_sensor_noise():
+    exact = small("tabletop", 8, noise=0.0, frame="world")
+    noisy = small("tabletop", 8, noise=3.0, frame="world")
+    # median distance of table points from the table top plane z = 0 (its edges are a few points)
+    spread = [np.median(np.abs(c.xyz[c.fields["semantic"] == 7, 2])) for c in (exact, noisy)]
+    assert spread[0] < 1e-9 and spread[1] > 1e-3
+
+
+def test_bad_arguments_are_rejected():
+    with pytest.raises(ValueError, match="unknown scene kind"):
+        generate_scene("forest", 0)
+    with pytest.raises(ValueError):
+        generate_scene("outdoor", 0, sensor="satellite")
