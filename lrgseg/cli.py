@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import json
+import logging
 import math
 import os
 import sys
@@ -116,6 +117,9 @@ def _root(
                                            help="Print the version and exit."),
 ) -> None:
     _DEBUG["on"] = debug
+    if not _debug():  # laspy logs read errors itself; the one-line error we print says it all
+        logging.getLogger("laspy").addHandler(logging.NullHandler())
+        logging.getLogger("laspy").propagate = False
 
 
 # --- shared option checks -------------------------------------------------------------------------

@@ -7,7 +7,6 @@ a structured field, or an ``instance``-named array in the ``.npz``), values unto
 
 from __future__ import annotations
 
-import zipfile
 from pathlib import Path
 from typing import BinaryIO
 
@@ -66,11 +65,8 @@ def read_npy(path: Path, columns: str | None = None) -> PointCloud:
 
 def read_npz(path: Path, columns: str | None = None) -> PointCloud:
     """Read a ``.npz``: ``xyz``/``points`` (or ``x``,``y``,``z``), optional ``rgb``/``colors``, ``intensity``."""
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {key: npz[key] for key in npz.files}
-    except zipfile.BadZipFile as exc:
-        raise InputError(f"{path}: not a valid .npz file ({exc})") from None
+    with np.load(path, allow_pickle=False) as npz:
+        arrays = {key: npz[key] for key in npz.files}
     key = next((k for k in _XYZ_KEYS if k in arrays), None)
     if key is not None:
         base = _table_cloud(path, arrays[key], columns)

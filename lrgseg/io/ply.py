@@ -6,6 +6,7 @@ writing a PLY back changes nothing but the added label property, in the input's 
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import BinaryIO
 
@@ -121,8 +122,12 @@ def _generic_vertex(cloud: PointCloud, labels: np.ndarray | None, field: str) ->
         columns[c] = original if original is not None and original.dtype.kind == "f" else cloud.xyz[:, k]
     skip = {name for triple in _COLOR_SETS for name in triple} | ({field} if labels is not None else set())
     if cloud.colors is not None:
-        for name, channel in zip(COLOR_NAMES, colors_as(cloud.colors, cloud.fields, np.uint8)):
-            columns[name] = channel
+        channels = colors_as(cloud.colors, cloud.fields, np.uint8)
+        if any(np.any(np.asarray(cloud.fields.get(name, 0)) > 255) for name in COLOR_NAMES) and not all(
+                np.array_equal(ch.astype(np.uint32) * 257, cloud.fields[name]) for ch, name in zip(channels, COLOR_NAMES)):
+            warnings.warn(f"{cloud.path}: 16-bit colour written as 8-bit PLY red/green/blue (what viewers read)",
+                          stacklevel=3)
+        columns.update(zip(COLOR_NAMES, channels))
     for name, values in extra_fields(cloud.fields, n, skip).items():
         columns[name] = values
     if labels is not None:
