@@ -100,3 +100,20 @@ def test_evaluate_against_ground_truth(small_sample, tmp_path):
 
     missing = run("evaluate_against_ground_truth.py", small_sample, "--gt-field", "nope")
     assert missing.returncode == 2 and "no field 'nope'" in missing.stderr
+
+
+def test_train_on_your_scans(tmp_path):
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    for seed in (1, 2, 3):
+        assert run("make_sample.py", "-o", scans / f"s{seed}.ply", "--voxel", "0.02", "--seed", seed).returncode == 0
+    new_scan = tmp_path / "new.ply"
+    (scans / "s3.ply").rename(new_scan)
+    out = tmp_path / "run"
+    proc = run("train_on_your_scans.py", scans, "--field", "gt_instance", "--voxel-size", "0.03", "--epochs", 1,
+               "--max-samples-per-scene", 100, "--device", "cpu", "-o", out, "--try-on", new_scan, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "model.pt").is_file() and (out / "config.json").is_file()
+    assert len((out / "log.jsonl").read_text().splitlines()) == 1
+    labels = lio.read(tmp_path / "new.lrgseg.ply").fields["instance"]
+    assert labels.dtype == np.int32 and len(labels) == len(lio.read(new_scan))
