@@ -156,7 +156,8 @@ def add_instance_attribute(tpcd: Any, labels: Any, key: str = "instance") -> Any
     """Store labels in a tensor cloud as an (N,1) Int32 attribute, the shape Open3D's PLY writer keeps.
 
     Returns the same cloud, so ``o3d.t.io.write_point_cloud(path, add_instance_attribute(pcd, labels))``
-    writes a PLY whose ``instance`` vertex property lrgseg, CloudCompare and Open3D read back.
+    writes a PLY whose int ``instance`` vertex property lrgseg and Open3D read back (for CloudCompare,
+    name it ``scalar_instance``: see ``plugins/cloudcompare/README.md``).
     """
     if _kind(tpcd) != "tensor":
         raise LrgsegError(
