@@ -57,10 +57,46 @@ def spherical_rays(n_az: int, n_el: int, el_range: tuple[float, float], rng: np.
     return np.column_stack([(ce * np.cos(az_g)).ravel(), (ce * np.sin(az_g)).ravel(), np.sin(el_g).ravel()])
 
 
+CHUNK = 64
+
+
+def _chunks(origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Bounds of each run of CHUNK consecutive rays: origin centre and spread, axis and cos of half-angle.
+
+    The ray patterns here are generated in coherent order (image rows, scan columns and lines), so a
+    run of consecutive rays is a narrow cone from a small origin region.
+    """
+    n = len(dirs)
+    starts = np.arange(0, n, CHUNK)
+    counts = np.diff(np.append(starts, n))
+    axis = np.add.reduceat(dirs, starts, axis=0)
+    axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
+    cos_half = np.minimum.reduceat(dot(dirs, np.repeat(axis, counts, axis=0)), starts)
+    if origins.ndim == 1:
+        return starts, counts, np.broadcast_to(origins, axis.shape), np.zeros(len(starts)), axis, cos_half
+    oc = np.add.reduceat(origins, starts, axis=0) / counts[:, None]
+    spread = np.sqrt(np.maximum.reduceat(((origins - np.repeat(oc, counts, axis=0)) ** 2).sum(axis=1), starts))
+    return starts, counts, oc, spread, axis, cos_half
+
+
+def _chunk_candidates(chunks: tuple[np.ndarray, ...], c: np.ndarray, r: float) -> np.ndarray:
+    """Indices of the rays in chunks whose cone can reach the sphere (c, r)."""
+    starts, counts, oc, spread, axis, cos_half = chunks
+    w = c - oc
+    dist = np.sqrt(dot(w, w))
+    reach = r + spread
+    cos_w = dot(w, axis) / np.maximum(dist, 1e-12)
+    half = np.arccos(np.clip(cos_half, -1, 1)) + np.arcsin(np.clip(reach / np.maximum(dist, 1e-12), 0, 1))
+    hit = (dist <= reach) | (cos_w >= np.cos(np.minimum(half, np.pi)))
+    sel = np.flatnonzero(hit)
+    if not len(sel):
+        return np.zeros(0, dtype=np.int64)
+    cnt = counts[sel]
+    return np.repeat(starts[sel] - np.cumsum(cnt) + cnt, cnt) + np.arange(cnt.sum())
+
+
 def _cull(c: np.ndarray, r: float, o: np.ndarray, d: np.ndarray, t_best: np.ndarray) -> np.ndarray:
     """Indices of rays that pass within ``r`` of ``c`` ahead of their origin and before their current hit."""
-    if not np.isfinite(r):
-        return np.arange(len(d))
     w = c - o
     tca = mul(d, w) if w.ndim == 1 else dot(d, w)
     ww = w @ w if w.ndim == 1 else dot(w, w)
@@ -71,40 +107,49 @@ def _cull(c: np.ndarray, r: float, o: np.ndarray, d: np.ndarray, t_best: np.ndar
 def cast(scene: Scene, origins: np.ndarray, dirs: np.ndarray, rng: np.random.Generator) -> Hits:
     """First hit of every ray; ``origins`` is one (3,) origin or one per ray (n, 3).
 
-    Rays are culled per object, then per primitive, against bounding spheres, so a primitive costs
-    in proportion to the rays that can reach it.
+    Rays are culled per object by chunk cones, then per primitive against bounding spheres, so a
+    primitive costs in proportion to the rays that can reach it. Normals are computed once, at the
+    final hits.
     """
     n = len(dirs)
     single = origins.ndim == 1
+    chunks = _chunks(origins, dirs)
     t_best = np.full(n, np.inf)
-    normal = np.zeros((n, 3))
-    obj_id = np.full(n, -1, dtype=np.int64)
     prim_id = np.full(n, -1, dtype=np.int64)
-    volume = np.zeros(n, dtype=bool)
+    prims = _prims(scene)
     k = 0
-    for oi, obj in enumerate(scene.objects):
-        centers = np.array([p.center for p in obj.prims])
+    for obj in scene.objects:
         radii = np.array([p.radius for p in obj.prims])
         if np.isfinite(radii).all():
+            centers = np.array([p.center for p in obj.prims])
             oc = (centers.min(axis=0) + centers.max(axis=0)) / 2
-            orad = float((np.linalg.norm(centers - oc, axis=1) + radii).max())
-            cand = _cull(oc, orad, origins, dirs, t_best)
+            cand = _chunk_candidates(chunks, oc, float((np.linalg.norm(centers - oc, axis=1) + radii).max()))
         else:
             cand = np.arange(n)
         for prim in obj.prims:
             if len(cand):
-                sub = cand[_cull(prim.center, prim.radius, origins if single else origins[cand], dirs[cand], t_best[cand])]
+                if np.isfinite(prim.radius):
+                    oo = origins if single else origins[cand]
+                    sub = cand[_cull(prim.center, prim.radius, oo, dirs[cand], t_best[cand])]
+                else:
+                    sub = cand
                 if len(sub):
-                    t, nrm = prim.intersect(origins if single else origins[sub], dirs[sub], rng)
+                    t = prim.intersect(origins if single else origins[sub], dirs[sub], rng)
                     closer = t < t_best[sub]
                     idx = sub[closer]
                     t_best[idx] = t[closer]
-                    normal[idx] = nrm[closer]
-                    obj_id[idx] = oi
                     prim_id[idx] = k
-                    volume[idx] = prim.density > 0
             k += 1
-    return Hits(t_best, normal, obj_id, prim_id, volume)
+    prim_obj = np.array([i for i, o in enumerate(scene.objects) for _ in o.prims] + [-1])
+    normal = np.zeros((n, 3))
+    volume = np.zeros(n, dtype=bool)
+    for pk, idx in _groups(prim_id):
+        if pk >= 0:
+            p = prims[pk][1]
+            o = origins if single else origins[idx]
+            normal[idx] = p.normal(o + t_best[idx, None] * dirs[idx], dirs[idx], rng)
+            volume[idx] = p.density > 0
+    return Hits(t_best, normal, prim_obj[prim_id], prim_id, volume)
 
 
 def keep_mask(

@@ -106,47 +106,61 @@ class Prim:
             return float(np.hypot(self.size[0], self.size[2]))
         return float(np.linalg.norm(self.size))
 
-    def intersect(self, o: np.ndarray, d: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """First hit distance along each ray (inf = miss) and the world normal there.
-
-        ``o`` is (3,) or (n, 3), ``d`` (n, 3) unit directions.
-        """
+    def intersect(self, o: np.ndarray, d: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """First hit distance along each ray (inf = miss); ``o`` is (3,) or (n, 3), ``d`` (n, 3) unit."""
         if self.kind == "terrain":
             return _hit_terrain(self.terrain, o, d)
         ol = (o - self.center) @ self.rot if o.ndim == 1 else mul(o - self.center, self.rot)
         dl = mul(d, self.rot)
         ol = np.broadcast_to(ol, dl.shape)
-        if self.kind == "box" and self.density == 0:
-            t, nl = _hit_box(ol, dl, self.size)
-        elif self.kind == "cylinder":
-            t, nl = _hit_cylinder(ol, dl, self.size[0], self.size[2])
-        elif self.kind in ("sphere", "bowl"):
-            t, nl = _hit_sphere(ol, dl, self.size[0], bowl=self.kind == "bowl")
-        elif self.kind in ("ellipsoid", "box"):
-            t, nl = _hit_volume(ol, dl, self.size, self.kind, self.density, rng)
+        if self.density > 0:
+            return _hit_volume(ol, dl, self.size, self.kind, self.density, rng)
+        if self.kind == "box":
+            return _hit_box(ol, dl, self.size)
+        if self.kind == "cylinder":
+            return _hit_cylinder(ol, dl, self.size[0], self.size[2])
+        if self.kind in ("sphere", "bowl"):
+            return _hit_sphere(ol, dl, self.size[0], bowl=self.kind == "bowl")
+        raise ValueError(f"unknown primitive kind {self.kind!r}")
+
+    def normal(self, p: np.ndarray, d: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Unit world normals at hit points ``p`` (n, 3) of rays ``d``; computed once per final hit only."""
+        if self.kind == "terrain":
+            _, g = self.terrain.height(p[:, :2])
+            n = np.column_stack([-g, np.ones(len(g))])
+        elif self.density > 0:
+            # foliage has no coherent surface: a random normal, biased towards the sensor
+            n = rng.normal(size=p.shape) - d
         else:
-            raise ValueError(f"unknown primitive kind {self.kind!r}")
-        return t, mul(nl, self.rot.T)
+            pl = mul(p - self.center, self.rot)
+            if self.kind == "box":
+                q = np.abs(pl) / self.size
+                axis = q.argmax(axis=1)
+                nl = np.zeros_like(pl)
+                rows = np.arange(len(pl))
+                nl[rows, axis] = np.sign(pl[rows, axis])
+            elif self.kind == "cylinder":
+                r, hh = self.size[0], self.size[2]
+                side = np.hypot(pl[:, 0], pl[:, 1]) / r > np.abs(pl[:, 2]) / hh
+                nl = np.where(side[:, None], pl * [1.0, 1.0, 0.0], pl * [0.0, 0.0, 1.0])
+            else:
+                nl = pl
+            n = mul(nl, self.rot.T)
+        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), EPS)
 
 
-def _hit_box(o: np.ndarray, d: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Slab test; returns entry distance (rays starting inside a box miss it) and the face normal."""
+def _hit_box(o: np.ndarray, d: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Slab test: entry distance (rays starting inside a box miss it)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / np.where(np.abs(d) < EPS, EPS, d)
         t1 = (-h - o) * inv
         t2 = (h - o) * inv
-    tnear = np.minimum(t1, t2)
-    tfar = np.maximum(t1, t2).min(axis=1)
-    axis = tnear.argmax(axis=1)
-    t0 = tnear[np.arange(len(o)), axis]
-    hit = (tfar >= t0) & (t0 > 1e-6)
-    t = np.where(hit, t0, np.inf)
-    n = np.zeros_like(o)
-    n[np.arange(len(o)), axis] = -np.sign(d[np.arange(len(o)), axis])
-    return t, n
+    t0 = np.minimum(t1, t2).max(axis=1)
+    tf = np.maximum(t1, t2).min(axis=1)
+    return np.where((tf >= t0) & (t0 > 1e-6), t0, np.inf)
 
 
-def _hit_cylinder(o: np.ndarray, d: np.ndarray, r: float, hh: float) -> tuple[np.ndarray, np.ndarray]:
+def _hit_cylinder(o: np.ndarray, d: np.ndarray, r: float, hh: float) -> np.ndarray:
     a = d[:, 0] ** 2 + d[:, 1] ** 2
     b = o[:, 0] * d[:, 0] + o[:, 1] * d[:, 1]
     c = o[:, 0] ** 2 + o[:, 1] ** 2 - r * r
@@ -159,35 +173,27 @@ def _hit_cylinder(o: np.ndarray, d: np.ndarray, r: float, hh: float) -> tuple[np
         tc = (zc - o[:, 2]) / np.where(np.abs(d[:, 2]) < EPS, EPS, d[:, 2])
     pc = o[:, :2] + tc[:, None] * d[:, :2]
     tc = np.where((dot(pc, pc) <= r * r) & (tc > 1e-6), tc, np.inf)
-    side = ts <= tc
-    t = np.minimum(ts, tc)
-    p = o + np.where(np.isfinite(t), t, 0)[:, None] * d
-    n = np.zeros_like(o)
-    n[:, :2] = np.where(side[:, None], p[:, :2] / r, 0)
-    n[:, 2] = np.where(side, 0, np.sign(zc))
-    return t, n
+    return np.minimum(ts, tc)
 
 
-def _hit_sphere(o: np.ndarray, d: np.ndarray, r: float, bowl: bool) -> tuple[np.ndarray, np.ndarray]:
+def _hit_sphere(o: np.ndarray, d: np.ndarray, r: float, bowl: bool) -> np.ndarray:
     b = dot(o, d)
     c = dot(o, o) - r * r
     disc = b * b - c
     sq = np.sqrt(np.maximum(disc, 0))
     t0, t1 = -b - sq, -b + sq
     ok = disc >= 0
-    if bowl:  # keep only the lower half: first the outside, else the inside seen through the rim
-        low0 = o[:, 2] + t0 * d[:, 2] <= 0
-        low1 = o[:, 2] + t1 * d[:, 2] <= 0
-        t = np.where(ok & low0 & (t0 > 1e-6), t0, np.where(ok & low1 & (t1 > 1e-6), t1, np.inf))
-    else:
-        t = np.where(ok & (t0 > 1e-6), t0, np.inf)
-    p = o + np.where(np.isfinite(t), t, 0)[:, None] * d
-    return t, p / r
+    if not bowl:
+        return np.where(ok & (t0 > 1e-6), t0, np.inf)
+    # keep only the lower half: first the outside, else the inside seen through the rim
+    low0 = o[:, 2] + t0 * d[:, 2] <= 0
+    low1 = o[:, 2] + t1 * d[:, 2] <= 0
+    return np.where(ok & low0 & (t0 > 1e-6), t0, np.where(ok & low1 & (t1 > 1e-6), t1, np.inf))
 
 
 def _hit_volume(
     o: np.ndarray, d: np.ndarray, size: np.ndarray, kind: str, density: float, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
+) -> np.ndarray:
     """Stochastic hit inside a foliage/mesh volume: stop after Exp(1/density) metres inside it."""
     if kind == "ellipsoid":
         os, ds = o / size, d / size
@@ -205,38 +211,37 @@ def _hit_volume(
         t_in, t_out = np.minimum(t1, t2).max(axis=1), np.maximum(t1, t2).min(axis=1)
     t_in = np.maximum(t_in, 0)
     t = t_in + rng.exponential(1.0 / density, len(o))
-    t = np.where((t < t_out) & (t_out > t_in), t, np.inf)
-    # foliage has no coherent surface: a random normal, biased towards the sensor, is what PCA would see
-    n = rng.normal(size=o.shape) - d
-    return t, n / np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where((t < t_out) & (t_out > t_in), t, np.inf)
 
 
-def _hit_terrain(ter: Terrain, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _hit_terrain(ter: Terrain, o: np.ndarray, d: np.ndarray) -> np.ndarray:
     """Newton on ``g(t) = z(t) - h(xy(t))`` from the tangent plane under each ray's origin.
 
     Terrain here is gentle, so the root Newton lands on is the first hit for practically every ray;
-    rays that do not converge (skyward, grazing the horizon) are misses.
+    rays that do not converge (skyward, grazing the horizon) are misses. Only rays still moving are
+    iterated, so skyward rays cost one evaluation.
     """
     o = np.broadcast_to(o, d.shape)
     h0, g0 = ter.height(o[:, :2])
-    denom = dot(g0, d[:, :2]) - d[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (o[:, 2] - h0) / denom
-    live = np.isfinite(t) & (t > 0)
-    t = np.where(live, t, 0.0)
-    for _ in range(8):
-        p = o + t[:, None] * d
+        t0 = (o[:, 2] - h0) / (dot(g0, d[:, :2]) - d[:, 2])
+    out = np.full(len(d), np.inf)
+    idx = np.flatnonzero(np.isfinite(t0) & (t0 > 0))
+    t = t0[idx]
+    for _ in range(10):
+        p = o[idx] + t[:, None] * d[idx]
         h, g = ter.height(p[:, :2])
         gt = p[:, 2] - h
-        dg = d[:, 2] - dot(g, d[:, :2])
+        dg = d[idx, 2] - dot(g, d[idx, :2])
+        done = np.abs(gt) < 1e-4
+        out[idx[done & (t > 1e-3)]] = t[done & (t > 1e-3)]
+        move = ~done & (dg < -1e-3)
         with np.errstate(divide="ignore", invalid="ignore"):
-            step = np.where(dg < -1e-3, gt / dg, 0.0)
-        t = t - np.clip(step, -50, 50)
-    p = o + t[:, None] * d
-    h, g = ter.height(p[:, :2])
-    ok = live & (t > 1e-3) & (np.abs(p[:, 2] - h) < 1e-3)
-    n = np.column_stack([-g, np.ones(len(g))])
-    return np.where(ok, t, np.inf), n / np.linalg.norm(n, axis=1, keepdims=True)
+            t = (t - np.clip(gt / dg, -50, 50))[move]
+        idx = idx[move]
+        if not len(idx):
+            break
+    return out
 
 
 @dataclass
