@@ -225,7 +225,10 @@ def _street(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
 
 
 def _rays(sensor: str, tile: _Tile, rng: np.random.Generator, n_points: float):
-    """(origins, dirs, noise sigma at 0 m, sigma per metre, max range) for one sensor setup."""
+    """([(origin(s), dirs) per scan], noise sigma at 0 m, sigma per metre, max range) for a sensor.
+
+    Mobile and airborne rays have one origin each; a terrestrial scan has one origin for all its rays.
+    """
     S = tile.S
     if sensor == "airborne":
         alt = rng.uniform(300, 1200)
@@ -239,7 +242,7 @@ def _rays(sensor: str, tile: _Tile, rng: np.random.Generator, n_points: float):
         base = float(tile.terrain.offset)
         origins = np.column_stack([tgt[:, 0] + rng.normal(0, 1, len(tgt)), ly, np.full(len(tgt), base + alt)])
         d = np.column_stack([tgt, np.full(len(tgt), base)]) - origins
-        return origins, d / np.linalg.norm(d, axis=1, keepdims=True), 0.03, 0.0, np.inf
+        return [(origins, d / np.linalg.norm(d, axis=1, keepdims=True))], 0.03, 0.0, np.inf
     if sensor == "mobile":
         lane = tile.road_c + tile.road_n * rng.uniform(-0.3, 0.3) * tile.road_w
         s = np.linspace(-0.75 * S, 0.75 * S, max(int(n_points / 450), 10))
@@ -255,17 +258,15 @@ def _rays(sensor: str, tile: _Tile, rng: np.random.Generator, n_points: float):
         d_line = np.cos(ang)[:, None] * lat + np.sin(ang)[:, None] * up_t
         org = np.column_stack([pos, tile.h(pos) + rng.uniform(2.0, 2.8)])
         dirs = np.tile(d_line, (len(org), 1))
-        return np.repeat(org, n_per, axis=0), dirs, 0.008, 0.0002, rng.uniform(60, 120)
+        return [(np.repeat(org, n_per, axis=0), dirs)], 0.008, 0.0002, rng.uniform(60, 120)
     ns = int(rng.integers(2, 5))
-    origins, dirs = [], []
+    scans = []
     n_el = int(np.sqrt(n_points / 0.6 / ns / 2.4))
     for _ in range(ns):
         xy = tile.road_c + tile.road_dir * rng.uniform(-0.35, 0.35) * S + tile.road_n * rng.uniform(-0.6, 0.6) * tile.road_w
         o = np.array([*xy, tile.h(xy)[0] + rng.uniform(1.5, 2.0)])
-        dd = scanner.spherical_rays(int(2.4 * n_el), n_el, (-60.0, 85.0), rng)
-        origins.append(np.broadcast_to(o, dd.shape))
-        dirs.append(dd)
-    return np.concatenate(origins), np.concatenate(dirs), 0.003, 0.0001, 150.0
+        scans.append((o, scanner.spherical_rays(int(2.4 * n_el), n_el, (-60.0, 85.0), rng)))
+    return scans, 0.003, 0.0001, 150.0
 
 
 def generate(
@@ -292,14 +293,19 @@ def generate(
     _street(scene, tile, rng)
     _vegetation(scene, tile, rng)
 
-    origins, dirs, s0, s1, max_range = _rays(sensor, tile, rng, rng.uniform(200e3, 500e3) * points_scale)
-    hits = scanner.cast(scene, origins, dirs, rng)
-    keep = scanner.keep_mask(scene, hits, dirs, rng, max_range, (80.0, 89.5), min_range=0.5)
-    hits, dirs, origins = hits.select(keep), dirs[keep], origins[keep]
-    t = hits.t + rng.normal(0, 1, len(hits.t)) * (s0 + s1 * hits.t) * noise
-    xyz = origins + t[:, None] * dirs
-    inside = ((xyz[:, :2] >= 0) & (xyz[:, :2] <= tile.S)).all(axis=1)
-    xyz, dirs, hits = xyz[inside], dirs[inside], hits.select(inside)
+    scans, s0, s1, max_range = _rays(sensor, tile, rng, rng.uniform(200e3, 500e3) * points_scale)
+    parts = []
+    for origins, dirs in scans:
+        hits = scanner.cast(scene, origins, dirs, rng)
+        keep = scanner.keep_mask(scene, hits, dirs, rng, max_range, (80.0, 89.5), min_range=0.5)
+        hits, dirs = hits.select(keep), dirs[keep]
+        t = hits.t + rng.normal(0, 1, len(hits.t)) * (s0 + s1 * hits.t) * noise
+        xyz = (origins if origins.ndim == 1 else origins[keep]) + t[:, None] * dirs
+        inside = ((xyz[:, :2] >= 0) & (xyz[:, :2] <= tile.S)).all(axis=1)
+        parts.append((xyz[inside], dirs[inside], hits.select(inside)))
+    xyz = np.concatenate([p[0] for p in parts])
+    dirs = np.concatenate([p[1] for p in parts])
+    hits = scanner.Hits(*(np.concatenate([getattr(p[2], f) for p in parts]) for f in ("t", "normal", "obj", "prim", "volume")))
 
     rgb = None
     if color:
