@@ -73,7 +73,7 @@ def guarded(command: F) -> F:
             warnings.showwarning = _show_warning
             try:
                 return command(*args, **kwargs)
-            except (typer.Exit, click_exceptions.ClickException, click_exceptions.Abort):
+            except (typer.Exit, typer.Abort, click_exceptions.ClickException):
                 raise
             except LrgsegError as exc:
                 error_line(str(exc))
@@ -269,8 +269,19 @@ class Device(str, Enum):
     cuda = "cuda"
 
 
+def _known_methods() -> tuple[str, ...]:
+    try:
+        from lrgseg.baselines import METHODS
+    except ImportError:
+        METHODS = ()
+    return ("lrgnet", *METHODS)
+
+
 def _check_segment_options(voxel_size: float | None, field: str, columns: str | None, model: Path | None,
-                           device: Device, seed: int) -> None:
+                           device: Device, seed: int, method: str) -> None:
+    known = _known_methods()
+    if method not in known:
+        raise LrgsegError(f"--method {method!r}: unknown; choose from {', '.join(known)}")
     if voxel_size is not None and not (math.isfinite(voxel_size) and voxel_size > 0):
         raise LrgsegError(f"--voxel-size {voxel_size}: must be a positive number of metres (file units)")
     if seed < 0:
@@ -313,7 +324,7 @@ def segment(
     Every input field is kept bit for bit. Inputs are never overwritten; existing outputs are refused
     without --force. A bad input prints one line and the others still run (exit status 2 at the end).
     """
-    _check_segment_options(voxel_size, field, columns, model, device, seed)
+    _check_segment_options(voxel_size, field, columns, model, device, seed, method)
     _check_inputs(inputs)
     outputs, folder = plan_outputs(inputs, output)
     if folder is not None and not folder.exists():  # a new -o folder: check what can be checked, then create it
@@ -331,6 +342,7 @@ def segment(
         dst = outputs[k]
         start = time.perf_counter()
         cloud = lio.read(src, columns=columns)
+        lio.check_label_field(cloud, field, replace_field=force)
         if not quiet:
             stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {src}: {len(cloud):,} points")
         labels = api.segment(cloud, voxel_size=voxel_size, search=search.value, device=device.value, seed=seed,
@@ -363,7 +375,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     except click_exceptions.ClickException as exc:
         error_line(exc.format_message())
         code = exc.exit_code
-    except (click_exceptions.Abort, typer.Abort):
+    except typer.Abort:
         error_line("aborted")
         code = 130
     sys.exit(code if isinstance(code, int) else 0)

@@ -11,6 +11,7 @@ import plyfile
 import pytest
 from laspy.vlrs.vlrlist import VLRList
 
+from lrgseg import cli
 from lrgseg.cloud import PointCloud
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -34,6 +35,20 @@ def shared_data() -> Path:
 
 def sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def run(capsys: pytest.CaptureFixture, *args: str) -> tuple[int, str, str]:
+    """Run the console script in-process; returns (exit status, stdout, stderr)."""
+    with pytest.raises(SystemExit) as exc:
+        cli.main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return exc.value.code, out, err
+
+
+def one_error_line(err: str) -> str:
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("lrgseg: error: "), err
+    return lines[0]
 
 
 def two_boxes(n: int = 2000, seed: int = 0, origin=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:

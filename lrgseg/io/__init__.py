@@ -20,7 +20,8 @@ from lrgseg.io import arrays, las, ply, text
 from lrgseg.io.atomic import atomic_output
 from lrgseg.io.common import check_field_name, parse_columns
 
-__all__ = ["read", "write", "describe", "format_of", "SUPPORTED_EXTENSIONS", "check_field_name", "parse_columns"]
+__all__ = ["read", "write", "describe", "format_of", "SUPPORTED_EXTENSIONS", "check_field_name", "check_label_field",
+           "parse_columns"]
 
 # extension -> (format name, reader)
 _READERS: dict[str, tuple[str, Callable[..., PointCloud]]] = {
@@ -107,10 +108,7 @@ def write(
     target = format_of(path)
     labels = _check_labels(cloud, labels)
     if labels is not None:
-        check_field_name(field)
-        if not replace_field and field in _field_names(cloud):
-            raise OutputError(f"{cloud.path or 'input'}: already has a field {field!r}; "
-                              "use --force to replace it or --field to choose another name")
+        check_label_field(cloud, field, replace_field=replace_field)
     with atomic_output(path) as stream:
         if target == "ply":
             ply.write(cloud, stream, labels, field)
@@ -124,11 +122,20 @@ def write(
             text.write(cloud, stream, labels, field, suffix=path.suffix)
 
 
-def _field_names(cloud: PointCloud) -> set[str]:
+def check_label_field(cloud: PointCloud, field: str, *, replace_field: bool = False) -> None:
+    """Refuse a label name that is invalid, or already in the input (unless ``replace_field``).
+
+    Called by :func:`write`; call it before a long computation too, so that it fails early.
+    """
+    check_field_name(field)
     names = set(cloud.fields)
     if cloud.format == "npz" and isinstance(cloud.source, dict):
         names |= set(cloud.source)
-    return names
+    if field in names and not replace_field:
+        raise OutputError(f"{cloud.path or 'input'}: already has a field {field!r}; "
+                          "use --force to replace it or --field to choose another name")
+    if cloud.format == "las" and field in las.STANDARD_NAMES:
+        raise OutputError(f"{cloud.path or 'input'}: {field!r} is a standard LAS dimension; choose another --field")
 
 
 _DESCRIBERS = {"ply": ply.describe, "las": las.describe, "npy": arrays.describe_npy, "npz": arrays.describe_npz,

@@ -23,6 +23,8 @@ from lrgseg.io.common import COLOR_NAMES, colors_as, extra_fields, normalise_col
 
 LABEL_DESCRIPTION = "lrgseg instance id"
 _COORDS = ("X", "Y", "Z", "x", "y", "z")
+#: names a label can never take: coordinates and every standard dimension of point formats 0-10
+STANDARD_NAMES = frozenset(_COORDS).union(*(laspy.PointFormat(k).standard_dimension_names for k in range(11)))
 # Byte offsets in the LAS public header block (same in LAZ, whose header is not compressed).
 _CREATION_DATE_OFFSET = 90  # day of year, year: uint16 each
 _LEGACY_BY_RETURN_OFFSET = 111  # 5 x uint32
@@ -159,7 +161,7 @@ def _exact(src: laspy.LasData, labels: np.ndarray | None, field: str, path: Path
             vlrs[:] = [v for v in vlrs if type(v).__name__ not in ("CopcInfoVlr", "CopcHierarchyVlr")]
     if labels is not None:
         eb_index = _extra_bytes_index(header)
-        if field in _COORDS or field in header.point_format.standard_dimension_names:
+        if field in STANDARD_NAMES:
             raise OutputError(f"{path}: {field!r} is a standard LAS dimension; choose another --field")
         if field in header.point_format.extra_dimension_names:
             header.remove_extra_dims([field])

@@ -1,0 +1,115 @@
+"""``lrgseg info`` and ``lrgseg convert``, usage errors, and the exit-status contract."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import laspy
+import numpy as np
+import pytest
+from conftest import make_las, make_ply, one_error_line, run, sha256
+
+from lrgseg import cli, io
+
+
+def test_info_human_and_json(tmp_path: Path, capsys) -> None:
+    las = make_las(tmp_path / "tile.laz", point_format=7)
+    ply = make_ply(tmp_path / "a.ply")
+    code, out, err = run(capsys, "info", las, ply)
+    assert code == 0 and err == ""
+    assert "tile.laz: LAS, 600 points, LAS 1.4 point format 7 (compressed)" in out
+    assert "crs        EPSG:32632 WGS 84 / UTM zone 32N" in out
+    assert "a.ply: PLY, 500 points, binary_little_endian" in out and "x float64" in out
+    code, out, _ = run(capsys, "info", "--json", las, ply)
+    info = json.loads(out)
+    assert code == 0 and [i["points"] for i in info] == [600, 500]
+    assert info[0]["color"] and info[0]["intensity"] and info[0]["las"]["scales"] == [0.001, 0.001, 0.001]
+    assert info[0]["bounds"]["min"][1] > 4_999_999
+
+
+def test_info_bad_file_among_good(tmp_path: Path, capsys) -> None:
+    ply = make_ply(tmp_path / "a.ply")
+    (tmp_path / "scan.pcd").write_text("VERSION .7\n")
+    code, out, err = run(capsys, "info", tmp_path / "scan.pcd", ply)
+    assert code == 2 and "a.ply: PLY" in out
+    assert "scan.pcd: PCD is not supported" in one_error_line(err)
+
+
+def test_convert_cross_format_keeps_fields(tmp_path: Path, capsys) -> None:
+    src = make_las(tmp_path / "in.las", point_format=8)
+    before = sha256(src)
+    code, _, err = run(capsys, "convert", src, tmp_path / "out.ply", "--quiet")
+    assert code == 0
+    assert err.startswith("lrgseg: warning: ") and "16-bit colour written as 8-bit PLY" in err
+    a, b = io.read(src), io.read(tmp_path / "out.ply")
+    for name in ("x", "y", "z", "intensity", "classification", "gps_time", "nir", "point_source_id"):
+        assert np.array_equal(a.fields[name], b.fields[name]), name
+    assert sha256(src) == before
+
+
+def test_convert_same_format_is_exact(tmp_path: Path, capsys) -> None:
+    src = make_las(tmp_path / "in.las", point_format=6)
+    code, _, err = run(capsys, "convert", src, tmp_path / "out.laz")
+    assert code == 0 and "out.laz: 600 points" in err
+    a, b = laspy.read(src), laspy.read(tmp_path / "out.laz")
+    assert a.points.array.tobytes() == b.points.array.tobytes()
+    assert b.header.are_points_compressed
+
+
+def test_convert_refusals(tmp_path: Path, capsys) -> None:
+    src = make_ply(tmp_path / "in.ply")
+    before = sha256(src)
+    out = tmp_path / "out.las"
+    out.write_bytes(b"keep me")
+    code, _, err = run(capsys, "convert", src, out)
+    assert code == 2 and "out.las: already exists (use --force" in one_error_line(err)
+    assert out.read_bytes() == b"keep me"
+    code, _, err = run(capsys, "convert", src, src, "--force")
+    assert code == 2 and "never overwrites its input" in one_error_line(err)
+    code, _, err = run(capsys, "convert", src, tmp_path / "out.pcd")
+    assert code == 2 and "PCD is not supported" in one_error_line(err)
+    code, _, err = run(capsys, "convert", src, tmp_path / "missing" / "o.ply")
+    assert code == 2 and "does not exist" in one_error_line(err)
+    code, _, err = run(capsys, "convert", tmp_path / "nope.ply", tmp_path / "o.ply")
+    assert code == 2 and "nope.ply: no such file" in one_error_line(err)
+    code, _, _ = run(capsys, "convert", src, out, "--force", "-q")
+    assert code == 0 and laspy.read(out).header.point_count == 500
+    assert sha256(src) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.ply", "out.las"]
+
+
+def test_convert_columns(tmp_path: Path, capsys) -> None:
+    np.save(tmp_path / "t.npy", np.random.default_rng(0).random((10, 5)))
+    code, _, err = run(capsys, "convert", tmp_path / "t.npy", tmp_path / "o.ply")
+    assert code == 2 and "--columns" in one_error_line(err)
+    code, _, _ = run(capsys, "convert", tmp_path / "t.npy", tmp_path / "o.ply", "--columns", "xyzi_", "-q")
+    assert code == 0 and "col4" in io.read(tmp_path / "o.ply").fields
+    code, _, err = run(capsys, "convert", tmp_path / "t.npy", tmp_path / "p.ply", "--columns", "xyzw_")
+    assert code == 2 and "unknown letter 'w'" in one_error_line(err)
+
+
+def test_usage_errors_are_one_line_exit_2(capsys) -> None:
+    code, _, err = run(capsys, "bogus")
+    assert code == 2 and "No such command 'bogus'" in one_error_line(err)
+    code, _, err = run(capsys, "info")
+    assert code == 2 and "Missing argument" in one_error_line(err)
+    code, out, _ = run(capsys, "--version")
+    assert code == 0 and out.startswith("lrgseg ")
+    code, out, _ = run(capsys, "--help")
+    assert code == 0 and "segment" in out and "convert" in out
+
+
+def test_unexpected_error_exit_1_and_debug(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch) -> None:
+    src = make_ply(tmp_path / "in.ply")
+
+    def boom(*args, **kwargs):
+        raise ZeroDivisionError("oops")
+
+    monkeypatch.setattr(cli.lio, "read", boom)
+    code, _, err = run(capsys, "info", src)
+    line = one_error_line(err)
+    assert code == 1 and "unexpected ZeroDivisionError: oops" in line and "LRGSEG_DEBUG=1" in line
+    monkeypatch.setenv("LRGSEG_DEBUG", "1")
+    with pytest.raises(ZeroDivisionError):
+        cli.main(["info", str(src)])

@@ -1,0 +1,172 @@
+"""``lrgseg segment``: option checks first, output naming, refusals, batches, the api call contract."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import laspy
+import numpy as np
+import plyfile
+import pytest
+from conftest import make_las, make_ply, one_error_line, run, sha256
+
+from lrgseg import api, cli, io
+
+
+@pytest.fixture
+def fake_segment(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
+    """Replace ``lrgseg.api.segment`` by a split at the mean x; returns the keyword arguments of each call."""
+    calls: list[dict] = []
+
+    def segment(cloud, **kwargs):
+        calls.append(kwargs)
+        if not cloud.finite_mask().all():
+            warnings.warn(f"{cloud.path.name}: non-finite points labelled -1", stacklevel=2)
+        labels = (cloud.xyz[:, 0] > np.nanmean(cloud.xyz[:, 0])).astype(np.int32)
+        labels[~cloud.finite_mask()] = -1
+        return labels
+
+    monkeypatch.setattr(api, "segment", segment)
+    return calls
+
+
+def test_default_output_and_api_arguments(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
+    src = make_las(tmp_path / "tile.laz", point_format=7)
+    before = sha256(src)
+    code, _, err = run(capsys, "segment", src, "--voxel-size", "0.05", "--search", "beam-ml", "--device", "cpu",
+                       "--seed", "7", "--quiet")
+    assert code == 0 and err == ""
+    assert fake_segment == [dict(voxel_size=0.05, search="beam-ml", device="cpu", seed=7, model=None,
+                                 method="lrgnet", progress=False)]
+    x = io.read(src).xyz[:, 0]
+    out = laspy.read(tmp_path / "tile.lrgseg.laz")
+    assert np.array_equal(np.asarray(out["instance"]), (x > x.mean()).astype(np.int32))
+    assert sha256(src) == before
+
+
+def test_progress_messages_and_field_name(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
+    src = make_ply(tmp_path / "scan.ply")
+    code, _, err = run(capsys, "segment", src, "--field", "ClusterID")
+    assert code == 0 and fake_segment[0]["progress"] is True
+    assert "[1/1]" in err and "scan.lrgseg.ply" in err and "2 instances" in err
+    vertex = plyfile.PlyData.read(str(tmp_path / "scan.lrgseg.ply"))["vertex"]
+    assert vertex.ply_property("ClusterID").val_dtype == "i4"
+
+
+def test_copc_output_name_and_warning(tmp_path: Path, capsys, fake_segment: list[dict], shared_data: Path) -> None:
+    src = tmp_path / "simple.copc.laz"
+    src.write_bytes((shared_data / "las" / "simple.copc.laz").read_bytes())
+    code, _, err = run(capsys, "segment", src, "-q")
+    assert code == 0 and "lrgseg: warning:" in err and "written as plain LAZ" in err
+    assert (tmp_path / "simple.lrgseg.laz").is_file()
+
+
+def test_several_inputs_into_a_folder(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
+    inputs = [make_las(tmp_path / "a.las", point_format=6), make_ply(tmp_path / "b.ply", encoding="ascii")]
+    (tmp_path / "c.txt").write_text("0 0 0\n1 0 0\n5 0 0\n6 0 0\n")
+    inputs.append(tmp_path / "c.txt")
+    code, _, err = run(capsys, "segment", *inputs, "-o", tmp_path / "results", "-q")
+    assert code == 0 and err == ""
+    assert sorted(p.name for p in (tmp_path / "results").iterdir()) == ["a.las", "b.ply", "c.txt"]
+    assert (tmp_path / "results" / "c.txt").read_text() == "# x y z instance\n0 0 0 0\n1 0 0 0\n5 0 0 1\n6 0 0 1\n"
+    assert len(fake_segment) == 3
+
+
+def test_single_input_output_file_in_another_format(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
+    src = make_ply(tmp_path / "scan.ply")
+    code, _, _ = run(capsys, "segment", src, "-o", tmp_path / "scan.npz", "-q")
+    with np.load(tmp_path / "scan.npz") as npz:
+        assert code == 0 and npz["instance"].shape == (500,) and npz["xyz"].dtype == np.float64
+
+
+def test_refusals_leave_everything_untouched(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
+    src = make_ply(tmp_path / "scan.ply")
+    before = sha256(src)
+    existing = tmp_path / "scan.lrgseg.ply"
+    existing.write_bytes(b"old result")
+    code, _, err = run(capsys, "segment", src)
+    assert code == 2 and "scan.lrgseg.ply: already exists (use --force" in one_error_line(err)
+    assert existing.read_bytes() == b"old result" and fake_segment == []
+    code, _, err = run(capsys, "segment", src, "-o", src, "--force")
+    assert code == 2 and "never overwrites its input" in one_error_line(err)
+    code, _, err = run(capsys, "segment", src, "-o", tmp_path, "--force")  # a folder holding the input
+    assert code == 2 and "never overwrites its input" in one_error_line(err)
+    code, _, _ = run(capsys, "segment", src, "--force", "-q")
+    assert code == 0 and existing.read_bytes() != b"old result"
+    labelled = existing
+    calls = len(fake_segment)
+    code, _, err = run(capsys, "segment", labelled, "-o", tmp_path / "again.ply", "-q")
+    assert code == 2 and "already has a field 'instance'" in one_error_line(err)
+    assert not (tmp_path / "again.ply").exists() and len(fake_segment) == calls  # refused before segmenting
+    code, _, _ = run(capsys, "segment", labelled, "-o", tmp_path / "again.ply", "--force", "-q")
+    assert code == 0 and (tmp_path / "again.ply").is_file()
+    code, _, err = run(capsys, "segment", src, src, "-o", tmp_path / "twice")
+    assert code == 2 and "would both be written" in one_error_line(err)
+    assert sha256(src) == before
+
+
+@pytest.mark.parametrize(("option", "message"), [
+    (["--search", "sideways"], "Invalid value for '--search'"),
+    (["--device", "tpu"], "Invalid value for '--device'"),
+    (["--voxel-size", "0"], "--voxel-size 0.0: must be a positive"),
+    (["--voxel-size", "nan"], "must be a positive"),
+    (["--seed", "-3"], "--seed -3: must be >= 0"),
+    (["--field", "my field"], "--field 'my field'"),
+    (["--columns", "xyzq"], "unknown letter 'q'"),
+    (["--model", "missing.pt"], "--model missing.pt: no such file"),
+    (["--method", "magic"], "--method 'magic': unknown"),
+])
+def test_options_are_checked_before_reading(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch,
+                                            fake_segment: list[dict], option: list[str], message: str) -> None:
+    src = make_ply(tmp_path / "scan.ply")
+
+    def no_read(*args, **kwargs):
+        raise AssertionError("a file was read before the options were checked")
+
+    monkeypatch.setattr(cli.lio, "read", no_read)
+    code, _, err = run(capsys, "segment", src, *option)
+    assert code == 2 and message in one_error_line(err)
+    assert not (tmp_path / "scan.lrgseg.ply").exists()
+
+
+def test_cuda_request_without_cuda(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
+    torch = pytest.importorskip("torch")
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    code, _, err = run(capsys, "segment", make_ply(tmp_path / "scan.ply"), "--device", "cuda")
+    assert code == 2 and "no CUDA device" in one_error_line(err)
+
+
+def test_bad_input_in_a_batch(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
+    good = make_ply(tmp_path / "good.ply")
+    bad = tmp_path / "bad.las"
+    bad.write_bytes(b"LASF" + bytes(50))
+    nan = tmp_path / "nan.txt"
+    nan.write_text("0 0 0\nnan 1 1\n3 3 3\n")
+    code, _, err = run(capsys, "segment", bad, good, nan, "-o", tmp_path / "out", "-q")
+    lines = err.splitlines()
+    assert code == 2
+    assert [line.split(":")[1].strip() for line in lines] == ["error", "warning"]
+    assert "bad.las: cannot read as LAS" in lines[0] and "nan.txt: non-finite points" in lines[1]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["good.ply", "nan.txt"]
+    assert (tmp_path / "out" / "nan.txt").read_text().splitlines()[2] == "nan 1 1 -1"
+
+
+def test_missing_input_stops_before_any_work(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
+    good = make_ply(tmp_path / "good.ply")
+    code, _, err = run(capsys, "segment", good, tmp_path / "gone.las", "-o", tmp_path / "out")
+    assert code == 2 and "gone.las: no such file" in one_error_line(err)
+    assert fake_segment == [] and not (tmp_path / "out").exists()
+
+
+def test_real_segment_run(tmp_path: Path, capsys) -> None:
+    """One end-to-end run through the real ``lrgseg.api.segment`` (bundled model)."""
+    if not api.default_model_path().is_file():
+        pytest.skip("the bundled model is not in this checkout yet")
+    pytest.importorskip("lrgseg.baselines")
+    src = make_ply(tmp_path / "boxes.ply", n=1500, double=False, faces=False)
+    code, _, err = run(capsys, "segment", src, "--device", "cpu", "-q")
+    assert code == 0, err
+    labels = plyfile.PlyData.read(str(tmp_path / "boxes.lrgseg.ply"))["vertex"]["instance"]
+    assert labels.dtype == np.int32 and labels.shape == (1500,) and labels.max() >= 1
