@@ -18,7 +18,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from enum import Enum
 from pathlib import Path
-from typing import Any, Optional, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -38,6 +38,7 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode="markdown",
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 stderr = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -112,9 +113,9 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _root(
-    debug: bool = typer.Option(False, "--debug", help="Show the full traceback of unexpected errors."),
-    version: Optional[bool] = typer.Option(None, "--version", callback=_version, is_eager=True,
-                                           help="Print the version and exit."),
+    debug: Annotated[bool, typer.Option("--debug", help="Show the full traceback of unexpected errors.")] = False,
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
 ) -> None:
     _DEBUG["on"] = debug
     if not _debug():  # laspy logs read errors itself; the one-line error we print says it all
@@ -122,7 +123,13 @@ def _root(
         logging.getLogger("laspy").propagate = False
 
 
-# --- shared option checks -------------------------------------------------------------------------
+# --- shared options and checks ------------------------------------------------------------------
+
+ColumnsOption = Annotated[str | None, typer.Option(
+    "--columns", help="Column names of .npy/.txt tables: letters x y z r g b i and _ (kept as is), e.g. xyzrgb, "
+                      "or comma-separated names.")]
+QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or messages (errors still shown).")]
+
 
 def _check_inputs(paths: Sequence[Path]) -> None:
     for path in paths:
@@ -207,9 +214,9 @@ def _human_info(info: dict) -> str:
 @app.command()
 @guarded
 def info(
-    files: list[Path] = typer.Argument(..., help="Point files (.ply .las .laz .npy .npz .txt .xyz .pts)."),
-    as_json: bool = typer.Option(False, "--json", help="Print a JSON list, one object per file."),
-    columns: Optional[str] = typer.Option(None, "--columns", help="Column names of .npy/.txt tables, e.g. xyzrgb."),
+    files: Annotated[list[Path], typer.Argument(help="Point files (.ply .las .laz .npy .npz .txt .xyz .pts).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print a JSON list, one object per file.")] = False,
+    columns: ColumnsOption = None,
 ) -> None:
     """Show points, fields and their types, bounds, CRS, colour and intensity of each file."""
     if columns is not None:
@@ -235,11 +242,11 @@ def info(
 @app.command()
 @guarded
 def convert(
-    src: Path = typer.Argument(..., help="Input point file."),
-    dst: Path = typer.Argument(..., help="Output file; its extension picks the format."),
-    force: bool = typer.Option(False, "--force", "-f", help="Replace DST if it exists."),
-    columns: Optional[str] = typer.Option(None, "--columns", help="Column names of .npy/.txt tables, e.g. xyzrgb."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress messages."),
+    src: Annotated[Path, typer.Argument(help="Input point file.")],
+    dst: Annotated[Path, typer.Argument(help="Output file; its extension picks the format.")],
+    force: Annotated[bool, typer.Option("--force", "-f", help="Replace DST if it exists.")] = False,
+    columns: ColumnsOption = None,
+    quiet: QuietOption = False,
 ) -> None:
     """Convert between formats, keeping every field (same format: an exact copy, re-encoded)."""
     if columns is not None:
@@ -301,28 +308,34 @@ def _check_segment_options(voxel_size: float | None, field: str, columns: str | 
 @app.command()
 @guarded
 def segment(
-    inputs: list[Path] = typer.Argument(..., help="Point files to segment (processed in one run, model loaded once)."),
-    output: Optional[Path] = typer.Option(
-        None, "--output", "-o",
+    inputs: Annotated[list[Path], typer.Argument(
+        help="Point files to segment (processed in one run, model loaded once).")],
+    output: Annotated[Path | None, typer.Option(
+        "--output", "-o",
         help="Output file (one input) or folder (outputs keep the input names). Default: NAME.lrgseg.EXT beside "
-             "each input."),
-    voxel_size: Optional[float] = typer.Option(None, "--voxel-size", help="Voxel size in file units "
-                                                                          "(default: chosen from the cloud)."),
-    search: Search = typer.Option(Search.greedy, "--search", help="Region search strategy."),
-    device: Device = typer.Option(Device.auto, "--device", help="Where the network runs."),
-    seed: int = typer.Option(0, "--seed", help="Random seed (same input, seed and device give the same labels)."),
-    model: Optional[Path] = typer.Option(None, "--model", help="Network weights (.pt); default: the bundled model."),
-    method: str = typer.Option("lrgnet", "--method", help="Segmentation method (lrgnet, or a classical baseline)."),
-    field: str = typer.Option("instance", "--field", help="Name of the label field (e.g. ClusterID for PDAL)."),
-    force: bool = typer.Option(False, "--force", "-f",
-                               help="Replace existing outputs, and replace an input field named like --field."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars or messages (errors still shown)."),
-    columns: Optional[str] = typer.Option(None, "--columns", help="Column names of .npy/.txt tables, e.g. xyzrgb."),
+             "each input.")] = None,
+    voxel_size: Annotated[float | None, typer.Option(
+        "--voxel-size", help="Voxel size in file units (default: chosen from the cloud).")] = None,
+    search: Annotated[Search, typer.Option("--search", help="Region search strategy.")] = Search.greedy,
+    device: Annotated[Device, typer.Option("--device", help="Where the network runs.")] = Device.auto,
+    seed: Annotated[int, typer.Option(
+        "--seed", help="Random seed (same input, seed and device give the same labels).")] = 0,
+    model: Annotated[Path | None, typer.Option(
+        "--model", help="Network weights (.pt); default: the bundled model.")] = None,
+    method: Annotated[str, typer.Option(
+        "--method", help="Segmentation method (lrgnet, or a classical baseline).")] = "lrgnet",
+    field: Annotated[str, typer.Option(
+        "--field", help="Name of the label field (e.g. ClusterID for PDAL).")] = "instance",
+    force: Annotated[bool, typer.Option(
+        "--force", "-f", help="Replace existing outputs, and replace an input field named like --field.")] = False,
+    quiet: QuietOption = False,
+    columns: ColumnsOption = None,
 ) -> None:
     """Label every point with an instance id (int32, -1 = none) and write a copy of each input with that field.
 
-    Every input field is kept bit for bit. Inputs are never overwritten; existing outputs are refused
-    without --force. A bad input prints one line and the others still run (exit status 2 at the end).
+    Every input field is kept bit for bit. Inputs are never overwritten; existing outputs, and inputs that
+    already have the label field, are refused without --force. A bad input prints one line and the others
+    still run. Exit status: 0 done, 2 bad usage or input, 1 unexpected error.
     """
     _check_segment_options(voxel_size, field, columns, model, device, seed, method)
     _check_inputs(inputs)

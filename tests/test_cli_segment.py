@@ -37,8 +37,8 @@ def test_default_output_and_api_arguments(tmp_path: Path, capsys, fake_segment: 
     code, _, err = run(capsys, "segment", src, "--voxel-size", "0.05", "--search", "beam-ml", "--device", "cpu",
                        "--seed", "7", "--quiet")
     assert code == 0 and err == ""
-    assert fake_segment == [dict(voxel_size=0.05, search="beam-ml", device="cpu", seed=7, model=None,
-                                 method="lrgnet", progress=False)]
+    assert fake_segment == [{"voxel_size": 0.05, "search": "beam-ml", "device": "cpu", "seed": 7, "model": None,
+                             "method": "lrgnet", "progress": False}]
     x = io.read(src).xyz[:, 0]
     out = laspy.read(tmp_path / "tile.lrgseg.laz")
     assert np.array_equal(np.asarray(out["instance"]), (x > x.mean()).astype(np.int32))

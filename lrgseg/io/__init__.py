@@ -20,8 +20,16 @@ from lrgseg.io import arrays, las, ply, text
 from lrgseg.io.atomic import atomic_output
 from lrgseg.io.common import check_field_name, parse_columns
 
-__all__ = ["read", "write", "describe", "format_of", "SUPPORTED_EXTENSIONS", "check_field_name", "check_label_field",
-           "parse_columns"]
+__all__ = [
+    "SUPPORTED_EXTENSIONS",
+    "check_field_name",
+    "check_label_field",
+    "describe",
+    "format_of",
+    "parse_columns",
+    "read",
+    "write",
+]
 
 # extension -> (format name, reader)
 _READERS: dict[str, tuple[str, Callable[..., PointCloud]]] = {

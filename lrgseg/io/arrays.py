@@ -17,6 +17,7 @@ from lrgseg.errors import InputError, OutputError
 from lrgseg.io.common import (
     COLOR_NAMES,
     column_names,
+    coordinate_columns,
     extra_fields,
     normalise_colors,
     normalise_intensity,
@@ -107,12 +108,6 @@ def describe_npz(cloud: PointCloud) -> dict:
     return {"arrays": {k: f"{v.dtype}{list(v.shape)}" for k, v in cloud.source.items()}}
 
 
-def _coordinate(cloud: PointCloud, k: int) -> np.ndarray:
-    """Coordinate column ``k`` in the file's own float type when it has one (float32 stays float32)."""
-    original = cloud.fields.get("xyz"[k])
-    return original if original is not None and original.dtype.kind == "f" else cloud.xyz[:, k]
-
-
 def _label_fits(labels: np.ndarray, dtype: np.dtype) -> bool:
     return bool(np.array_equal(labels.astype(dtype).astype(np.int64), labels))
 
@@ -120,7 +115,7 @@ def _label_fits(labels: np.ndarray, dtype: np.dtype) -> bool:
 def _structured_from_fields(cloud: PointCloud, labels: np.ndarray | None, field: str) -> np.ndarray:
     """One structured record per point: x, y, z, then every other field, then the label."""
     n = len(cloud)
-    columns = {c: _coordinate(cloud, k) for k, c in enumerate("xyz")}
+    columns = coordinate_columns(cloud)
     columns.update(extra_fields(cloud.fields, n, {field} if labels is not None else set()))
     if labels is not None:
         columns[field] = labels
@@ -154,7 +149,7 @@ def write_npz(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, fi
     if cloud.format == "npz" and isinstance(cloud.source, dict):
         arrays = dict(cloud.source)
     else:
-        arrays = {"xyz": np.stack([_coordinate(cloud, k) for k in range(3)], axis=1)}
+        arrays = {"xyz": np.stack(list(coordinate_columns(cloud).values()), axis=1)}
         for name, values in cloud.fields.items():
             if name.lower() not in ("x", "y", "z") and not (labels is not None and name == field) \
                     and np.ndim(values) >= 1 and len(values) == len(cloud):

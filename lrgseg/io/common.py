@@ -119,6 +119,15 @@ def colors_as(cloud_colors: np.ndarray, fields: dict[str, np.ndarray], dtype: np
     return [scaled[:, k] for k in range(3)]
 
 
+def coordinate_columns(cloud) -> dict[str, np.ndarray]:
+    """x, y, z columns in the file's own float type when it has one (float32 stays float32), else float64."""
+    out = {}
+    for k, name in enumerate(COORD_NAMES):
+        original = cloud.fields.get(name)
+        out[name] = original if original is not None and original.dtype.kind == "f" else cloud.xyz[:, k]
+    return out
+
+
 def extra_fields(fields: dict[str, np.ndarray], n: int, skip: set[str]) -> dict[str, np.ndarray]:
     """Per-point fields other than coordinates and ``skip``, flattened to 1-D columns (``name_k`` for 2-D ones)."""
     out: dict[str, np.ndarray] = {}

@@ -15,7 +15,14 @@ import plyfile
 
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError, OutputError
-from lrgseg.io.common import COLOR_NAMES, colors_as, extra_fields, normalise_colors, normalise_intensity
+from lrgseg.io.common import (
+    COLOR_NAMES,
+    colors_as,
+    coordinate_columns,
+    extra_fields,
+    normalise_colors,
+    normalise_intensity,
+)
 
 _COLOR_SETS = (COLOR_NAMES, ("diffuse_red", "diffuse_green", "diffuse_blue"), ("r", "g", "b"))
 _INTENSITY_NAMES = ("intensity", "scalar_intensity", "scalar_Intensity", "Intensity")
@@ -113,23 +120,25 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
     out.write(stream)
 
 
+def _genuine_16bit(fields: dict[str, np.ndarray]) -> bool:
+    """True for 16-bit colour channels that are not 8-bit values scaled by 257 (or stored as is)."""
+    channels = [fields.get(name) for name in COLOR_NAMES]
+    return all(c is not None and c.dtype.kind in "iu" for c in channels) and any(
+        c.max(initial=0) > 255 and bool(np.any(c % 257)) for c in channels)
+
+
 def _generic_vertex(cloud: PointCloud, labels: np.ndarray | None, field: str) -> plyfile.PlyElement:
     """A vertex element from any cloud: coordinates, uchar colours, every other field, the label."""
     n = len(cloud)
-    columns: dict[str, np.ndarray] = {}
-    for k, c in enumerate("xyz"):
-        original = cloud.fields.get(c)
-        columns[c] = original if original is not None and original.dtype.kind == "f" else cloud.xyz[:, k]
-    skip = {name for triple in _COLOR_SETS for name in triple} | ({field} if labels is not None else set())
+    columns = coordinate_columns(cloud)
+    skip = {field} if labels is not None else set()
     if cloud.colors is not None:
-        channels = colors_as(cloud.colors, cloud.fields, np.uint8)
-        if any(np.any(np.asarray(cloud.fields.get(name, 0)) > 255) for name in COLOR_NAMES) and not all(
-                np.array_equal(ch.astype(np.uint32) * 257, cloud.fields[name]) for ch, name in zip(channels, COLOR_NAMES)):
+        if _genuine_16bit(cloud.fields):
             warnings.warn(f"{cloud.path}: 16-bit colour written as 8-bit PLY red/green/blue (what viewers read)",
                           stacklevel=3)
-        columns.update(zip(COLOR_NAMES, channels))
-    for name, values in extra_fields(cloud.fields, n, skip).items():
-        columns[name] = values
+        columns.update(zip(COLOR_NAMES, colors_as(cloud.colors, cloud.fields, np.uint8)))
+        skip |= {name for triple in _COLOR_SETS for name in triple}
+    columns.update(extra_fields(cloud.fields, n, skip))
     if labels is not None:
         columns[field] = labels
     bad = [name for name in columns if not name.isidentifier()]

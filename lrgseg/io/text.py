@@ -17,7 +17,14 @@ import numpy as np
 
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError
-from lrgseg.io.common import COLUMN_LETTERS, column_names, extra_fields, normalise_intensity, table_cloud_parts
+from lrgseg.io.common import (
+    COLUMN_LETTERS,
+    column_names,
+    coordinate_columns,
+    extra_fields,
+    normalise_intensity,
+    table_cloud_parts,
+)
 
 _STR = np.dtypes.StringDType()
 _NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^[+-]?(nan|inf|infinity)$", re.IGNORECASE)
@@ -39,7 +46,7 @@ class TextSource:
 
 def _is_comment(line: str) -> bool:
     stripped = line.lstrip()
-    return stripped.startswith("#") or stripped.startswith("//")
+    return stripped.startswith(("#", "//"))
 
 
 def _split(line: str, delimiter: str | None) -> list[str]:
@@ -148,8 +155,7 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
                 lines = np.insert(lines, src.data_rows[0], names)
         newline = src.newline
     else:
-        columns = {c: cloud.fields[c] if c in cloud.fields and cloud.fields[c].dtype.kind == "f" else cloud.xyz[:, k]
-                   for k, c in enumerate("xyz")}
+        columns = coordinate_columns(cloud)
         columns.update(extra_fields(cloud.fields, len(cloud), {field} if labels is not None else set()))
         if labels is not None:
             columns[field] = labels
