@@ -82,7 +82,7 @@ def _buildings(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
         wall = random_color(rng, sat=(0.05, 0.4), val=(0.45, 0.9), hue=rng.uniform(0.0, 0.15))
         roof = random_color(rng, sat=(0.1, 0.6), val=(0.15, 0.6), hue=rng.choice([0.0, 0.03, 0.6]))
         bld = scene.add(BUILDING, palette(rng, wall, 4, 0.03), rng, texture=rng.uniform(0.3, 1.5), mix=0.5,
-                        reflectance=rng.uniform(0.3, 0.7))
+                        reflectance=rng.uniform(0.3, 0.7), smooth=True)
         bld.prims.append(box([*xy, (z0 + top) / 2], [length / 2, width / 2, (top - z0) / 2], yaw))
         roof_pal = palette(rng, roof, 3, 0.03)
         ov = rng.uniform(0.0, 0.6)
@@ -107,7 +107,8 @@ def _tree(scene: Scene, tile: _Tile, rng: np.random.Generator, xy: np.ndarray) -
     trunk_h = rng.uniform(1.5, 4.5)
     r_crown = rng.uniform(1.5, 4.5) * (0.6 if conifer else 1.0)
     crown = palette(rng, random_color(rng, sat=(0.3, 0.8), val=(0.15, 0.5), hue=rng.uniform(0.2, 0.4)), 5, 0.05)
-    tree = scene.add(TREE, crown, rng, texture=rng.uniform(0.3, 1.0), mix=0.2, reflectance=rng.uniform(0.3, 0.6))
+    tree = scene.add(TREE, crown, rng, texture=rng.uniform(0.3, 1.0), mix=0.2, reflectance=rng.uniform(0.3, 0.6),
+                     smooth=True)
     dens = rng.uniform(0.5, 2.5)
     if conifer:
         zc, rr = g + trunk_h, r_crown
@@ -152,7 +153,7 @@ def _vegetation(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
             if xy is None:
                 continue
             hh = rng.uniform(0.4, 1.0)
-            veg = scene.add(LOW_VEGETATION, palette(rng, green, 4, 0.05), rng, texture=0.3, reflectance=0.4)
+            veg = scene.add(LOW_VEGETATION, palette(rng, green, 4, 0.05), rng, texture=0.3, reflectance=0.4, smooth=True)
             g = tile.h(footprint(xy, half, yaw))
             veg.prims.append(foliage([*xy, g.mean() + hh - 0.2], [*half, hh + 0.2], rng.uniform(3, 8), yaw, shape="box"))
         else:
@@ -160,7 +161,7 @@ def _vegetation(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
             xy = tile.spot(rng, np.array([rad, rad]), 0.0)
             if xy is None:
                 continue
-            veg = scene.add(LOW_VEGETATION, palette(rng, green, 4, 0.05), rng, texture=0.3, reflectance=0.4)
+            veg = scene.add(LOW_VEGETATION, palette(rng, green, 4, 0.05), rng, texture=0.3, reflectance=0.4, smooth=True)
             g = float(tile.h(xy)[0])
             for _ in range(int(rng.integers(1, 4))):
                 rr = rad * rng.uniform(0.6, 1.0, 3) * [1, 1, 0.7]
@@ -287,7 +288,7 @@ def generate(
     tile = _Tile(rng, float(rng.uniform(60, 100) if size is None else size))
     scene = Scene()
     grd = random_color(rng, sat=(0.2, 0.6), val=(0.2, 0.5), hue=rng.uniform(0.08, 0.3))
-    ground = scene.add(GROUND, palette(rng, grd, 5, 0.05), rng, texture=rng.uniform(0.5, 3), mix=0.3, reflectance=0.35)
+    ground = scene.add(GROUND, palette(rng, grd, 5, 0.05), rng, texture=rng.uniform(0.5, 3), mix=0.3, reflectance=0.35, smooth=True)
     ground.prims.append(Prim("terrain", np.zeros(3), np.eye(3), np.zeros(3), terrain=tile.terrain))
     _buildings(scene, tile, rng)
     _street(scene, tile, rng)

@@ -86,14 +86,14 @@ def _shell(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     L, W, H = room.L, room.W, room.H
     th = rng.uniform(0.15, 0.3)
     fcol = random_color(rng, sat=(0.0, 0.5), val=(0.2, 0.6))
-    floor = scene.add(FLOOR, palette(rng, fcol, 4, 0.03), rng, texture=rng.uniform(0.05, 0.5), mix=0.4, reflectance=0.3)
+    floor = scene.add(FLOOR, palette(rng, fcol, 4, 0.03), rng, texture=rng.uniform(0.05, 0.5), mix=0.4, reflectance=0.3, smooth=True)
     floor.prims.append(box([L / 2, W / 2, -0.05], [L / 2 + th, W / 2 + th, 0.05]))
     ccol = random_color(rng, sat=(0.0, 0.1), val=(0.75, 0.95))
     ceil = scene.add(CEILING, palette(rng, ccol, 3, 0.03), rng, texture=rng.choice([0.6, 1.2]), mix=0.5, reflectance=0.7)
     ceil.prims.append(box([L / 2, W / 2, H + 0.05], [L / 2 + th, W / 2 + th, 0.05]))
     wcol = random_color(rng, sat=(0.0, 0.3), val=(0.6, 0.95))
     for o, u, n, length in room.walls:
-        wall = scene.add(WALL, palette(rng, wcol + rng.normal(0, 0.01, 3), 3, 0.015), rng, texture=0.3, mix=0.6, reflectance=0.6)
+        wall = scene.add(WALL, palette(rng, wcol + rng.normal(0, 0.01, 3), 3, 0.015), rng, texture=0.3, mix=0.6, reflectance=0.6, smooth=True)
         c = o + u * length / 2 - n * th / 2
         wall.prims.append(box([*c, H / 2], [length / 2 + th, th / 2, H / 2], float(np.arctan2(u[1], u[0]))))
 
@@ -137,7 +137,7 @@ def _wall_fixtures(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
         if s is None:
             continue
         glass = random_color(rng, sat=(0.1, 0.4), val=(0.15, 0.5), hue=rng.uniform(0.5, 0.65))
-        win = scene.add(WINDOW, palette(rng, glass, 4, 0.08), rng, texture=0.2, mix=0.2, reflectance=0.2, returns=0.6)
+        win = scene.add(WINDOW, palette(rng, glass, 4, 0.08), rng, texture=0.2, mix=0.6, reflectance=0.2, returns=0.6, smooth=True)
         fr = palette(rng, random_color(rng, sat=(0, 0.15), val=(0.6, 0.95)), 2, 0.01)
         _framed(win, room, w, s, width, z0, z1, rng.uniform(-0.05, 0.02), fr, rng)
     for _ in range(int(rng.integers(0, 3))):
@@ -185,23 +185,26 @@ def _chair(scene: Scene, rng, xy: np.ndarray, yaw: float, style: dict) -> None:
 
 def _tables_and_chairs(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     """1-4 groups of 1-3 identical tables in a row (touching), with chairs along their long sides."""
-    for _ in range(int(rng.integers(1, 5))):
+    for _ in range(int(rng.integers(1, 7))):
         n = int(rng.choice([1, 1, 2, 3]))
         tl, tw, h = rng.uniform(1.0, 2.0), rng.uniform(0.6, 1.0), rng.uniform(0.7, 0.78)
         yaw = rng.choice([0.0, np.pi / 2]) + rng.normal(0, 0.03)
-        c0 = rng.uniform([0.8, 0.8], [room.L - 0.8, room.W - 0.8])
         u = _rot2(yaw) @ np.array([1.0, 0.0])
-        centers = [c0 + u * (i - (n - 1) / 2) * (tl + rng.uniform(0.0, 0.005)) for i in range(n)]
-        poly = footprint(c0, np.array([n * tl / 2 + 0.05, tw / 2 + 0.05]), yaw)
-        if not room.floor_free(poly, 0.5):
+        for _try in range(15):
+            c0 = rng.uniform([0.8, 0.8], [room.L - 0.8, room.W - 0.8])
+            poly = footprint(c0, np.array([n * tl / 2 + 0.05, tw / 2 + 0.05]), yaw)
+            if room.floor_free(poly, 0.5):
+                break
+        else:
             continue
+        centers = [c0 + u * (i - (n - 1) / 2) * (tl + rng.uniform(0.0, 0.005)) for i in range(n)]
         room.floor.append(poly)
         tcol = random_color(rng, sat=(0.0, 0.5), val=(0.3, 0.9), hue=rng.uniform(0.03, 0.12))
         style = {"pal": palette(rng, random_color(rng, sat=(0.1, 0.8), val=(0.1, 0.7)), 3, 0.03),
                  "w": rng.uniform(0.42, 0.5), "d": rng.uniform(0.42, 0.5), "h": rng.uniform(0.42, 0.48),
                  "back": rng.uniform(0.3, 0.5), "office": rng.random() < 0.5}
         for c in centers:
-            table = scene.add(TABLE, palette(rng, tcol, 3, 0.02), rng, texture=0.1, mix=0.6, reflectance=0.5)
+            table = scene.add(TABLE, palette(rng, tcol, 3, 0.02), rng, texture=0.1, mix=0.6, reflectance=0.5, smooth=True)
             th = rng.uniform(0.025, 0.05)
             _part(table, c, yaw, (0, 0, h - th / 2), (tl / 2, tw / 2, th / 2))
             for sx in (-1, 1):
@@ -237,7 +240,7 @@ def _table_clutter(scene: Scene, rng, c: np.ndarray, yaw: float, tl: float, tw: 
 
 def _wall_furniture(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     """Bookcases (with books) and sofas standing against walls."""
-    for _ in range(int(rng.integers(0, 4))):
+    for _ in range(int(rng.integers(0, 5))):
         w = int(rng.integers(4))
         width, depth, height = rng.uniform(0.8, 2.0), rng.uniform(0.3, 0.42), rng.uniform(1.5, 2.2)
         s = room.wall_slot(w, width, 0, height)
@@ -277,7 +280,7 @@ def _wall_furniture(scene: Scene, room: _Room, rng: np.random.Generator) -> None
         if not room.floor_free(poly, 0.0):
             continue
         room.floor.append(poly)
-        sofa = scene.add(SOFA, palette(rng, random_color(rng, val=(0.15, 0.8)), 3, 0.03), rng, texture=0.04, mix=0.6, reflectance=0.3)
+        sofa = scene.add(SOFA, palette(rng, random_color(rng, val=(0.15, 0.8)), 3, 0.03), rng, texture=0.04, mix=0.6, reflectance=0.3, smooth=True)
         arm = rng.uniform(0.12, 0.25)
         _part(sofa, xy, yaw, (0, 0.05, 0.22), (width / 2 - arm, depth / 2 - 0.05, 0.22))
         _part(sofa, xy, yaw, (0, -depth / 2 + 0.1, 0.42), (width / 2 - arm, 0.1, 0.42))
@@ -287,13 +290,15 @@ def _wall_furniture(scene: Scene, room: _Room, rng: np.random.Generator) -> None
 
 def _floor_clutter(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     """Stacks of cardboard boxes (touching, same brown), bins and potted plants on the floor."""
-    for _ in range(int(rng.integers(0, 6))):
+    for _ in range(int(rng.integers(1, 10))):
         kind = rng.choice(["boxes", "bin", "plant"], p=[0.5, 0.3, 0.2])
-        xy = rng.uniform([0.3, 0.3], [room.L - 0.3, room.W - 0.3])
-        yaw = rng.uniform(0, np.pi)
+        # clutter gathers along walls
+        w = int(rng.integers(4))
+        xy, yaw = room.frame(w, rng.uniform(0.3, room.walls[w][3] - 0.3), rng.uniform(0.3, 1.0))
         if kind == "boxes":
             d = rng.uniform(0.25, 0.7, 3)
             n = int(rng.integers(1, 4))
+            xy, _ = room.frame(w, rng.uniform(0.5, room.walls[w][3] - 0.5), d[1] / 2 + rng.uniform(0.0, 0.3))
             if not room.floor_free(footprint(xy, d[:2] / 2, yaw)):
                 continue
             room.floor.append(footprint(xy, d[:2] / 2, yaw))

@@ -186,17 +186,34 @@ def _groups(ids: np.ndarray):
     return zip(uniq, np.split(order, start[1:]))
 
 
+def _cell_hash(cell: np.ndarray, salt: int) -> np.ndarray:
+    h = (cell[:, 0] * 73856093) ^ (cell[:, 1] * 19349663) ^ (cell[:, 2] * 83492791) ^ salt
+    return (h ^ (h >> 13)) & 0x7FFFFFFF
+
+
 def texture_colors(scene: Scene, xyz: np.ndarray, prim: np.ndarray) -> np.ndarray:
-    """Base colour of each point: its object's palette, chosen per texture cell in the primitive's frame."""
+    """Base colour of each point: its object's palette, chosen per texture cell in the primitive's frame.
+
+    Blocky cells look like printed packaging and books; ``smooth`` objects blend the palette colours
+    of the 8 surrounding lattice points (value noise), which looks like paint, grass and bark.
+    """
     prims = _prims(scene)
     out = np.empty((len(xyz), 3))
     for k, idx in _groups(prim):
         obj, p = prims[k]
-        local = mul(xyz[idx] - p.center, p.rot)
-        cell = np.floor(local / obj.texture).astype(np.int64)
-        h = (cell[:, 0] * 73856093) ^ (cell[:, 1] * 19349663) ^ (cell[:, 2] * 83492791) ^ (obj.key + 7919 * k)
         colors = obj.palette if p.palette is None else np.atleast_2d(p.palette)
-        pal = colors[(h % len(colors)).astype(np.int64)]
+        local = mul(xyz[idx] - p.center, p.rot) / obj.texture
+        salt = obj.key + 7919 * int(k)
+        if obj.smooth:
+            base = np.floor(local).astype(np.int64)
+            f = local - base
+            f = f * f * (3 - 2 * f)
+            pal = np.zeros((len(idx), 3))
+            for corner in np.ndindex(2, 2, 2):
+                w = np.prod(np.where(np.array(corner, bool), f, 1 - f), axis=1)
+                pal += w[:, None] * colors[_cell_hash(base + corner, salt) % len(colors)]
+        else:
+            pal = colors[_cell_hash(np.floor(local).astype(np.int64), salt) % len(colors)]
         out[idx] = pal * (1 - obj.mix) + colors[0] * obj.mix
     return out
 
@@ -211,10 +228,13 @@ def shade(base: np.ndarray, normal: np.ndarray, dirs: np.ndarray, light: np.ndar
 def lidar_intensity(
     scene: Scene, hits: Hits, dirs: np.ndarray, rng: np.random.Generator, noise: float
 ) -> np.ndarray:
-    """Intensity in [0, 1]: reflectance times cosine of incidence, mildly falling with range, plus speckle."""
+    """Intensity in [0, 1]: reflectance times cosine of incidence, plus speckle.
+
+    No range term: scanners' exported intensities are usually range-corrected already.
+    """
     refl = np.array([o.reflectance for o in scene.objects])[hits.obj]
     cosi = np.where(hits.volume, 0.6, np.abs(dot(hits.normal, dirs)))
-    val = refl * (0.35 + 0.65 * cosi) / (1 + hits.t / 150.0)
+    val = refl * (0.35 + 0.65 * cosi)
     val = val * (1 + rng.normal(0, 0.08 * noise, len(val)))
     return np.clip(val, 0, 1).astype(np.float32)
 

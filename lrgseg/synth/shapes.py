@@ -249,8 +249,8 @@ class Obj:
     """One ground-truth instance: its primitives and how it looks to the sensors.
 
     ``palette`` (k, 3) colours are assigned per texture cell of edge ``texture`` metres (a hash of
-    the cell), so a box gets printed patches, a wall faint blotches; ``mix`` blends the palette with
-    the first colour (0 = full pattern). ``reflectance`` drives lidar intensity, ``returns`` is the
+    the cell), so a box gets printed patches, a wall faint blotches; ``smooth`` blends neighbouring
+    cells instead (paint, grass); ``mix`` blends the palette with the first colour (0 = full pattern). ``reflectance`` drives lidar intensity, ``returns`` is the
     chance a ray that hits it gives a point at all (glass, black plastic).
     """
 
@@ -258,6 +258,7 @@ class Obj:
     palette: np.ndarray
     texture: float = 0.05
     mix: float = 0.0
+    smooth: bool = False
     reflectance: float = 0.5
     returns: float = 1.0
     prims: list[Prim] = field(default_factory=list)

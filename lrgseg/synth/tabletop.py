@@ -34,15 +34,20 @@ class _Placed:
     flat_top: bool
 
 
-def _object_color(rng: np.random.Generator, prev: np.ndarray | None) -> tuple[np.ndarray, float, float]:
-    """Palette, texture cell size and pattern mix of one object; sometimes a near copy of the last one."""
+def _object_color(rng: np.random.Generator, prev: np.ndarray | None) -> dict:
+    """Palette and texture of one object; sometimes a near copy of the previous object's colour.
+
+    The base colour fills about half the cells, the rest are print colours, in blocky (packaging)
+    or smooth (painted, glossy) patterns from 1 to 6 cm.
+    """
     if prev is not None and rng.random() < 0.3:
         base = np.clip(prev + rng.normal(0, 0.04, 3), 0, 1)
     else:
         base = random_color(rng)
-    k = int(rng.integers(2, 6))
-    pal = np.vstack([base, [random_color(rng) for _ in range(k - 1)]])
-    return pal, float(rng.uniform(0.005, 0.04)), float(rng.choice([0.0, rng.uniform(0.3, 0.9)]))
+    k = int(rng.integers(1, 5))
+    pal = np.vstack([np.repeat(base[None], k, axis=0), [random_color(rng) for _ in range(k)]])
+    return {"palette": pal, "texture": float(rng.uniform(0.01, 0.06)), "smooth": bool(rng.random() < 0.4),
+            "mix": float(rng.choice([0.0, rng.uniform(0.3, 0.9)]))}
 
 
 def _shape(rng: np.random.Generator) -> tuple[str, np.ndarray, float]:
@@ -69,9 +74,9 @@ def _shape(rng: np.random.Generator) -> tuple[str, np.ndarray, float]:
 
 
 def _add_object(scene: Scene, rng, kind: str, half: np.ndarray, height: float, xy, z0: float, yaw: float, colour):
-    pal, tex, mix = colour
     sem = {"box": BOX, "cylinder": CYLINDER, "lying_cylinder": CYLINDER, "sphere": SPHERE, "bowl": BOWL}[kind]
-    obj = scene.add(sem, pal, rng, texture=tex, mix=mix, returns=float(rng.uniform(0.97, 1.0)))
+    look = dict(colour)
+    obj = scene.add(sem, look.pop("palette"), rng, returns=float(rng.uniform(0.97, 1.0)), **look)
     c = np.array([xy[0], xy[1], z0 + height / 2])
     if kind == "box":
         obj.prims.append(box(c, [half[0], half[1], height / 2], yaw))
@@ -124,7 +129,7 @@ def _layout(scene: Scene, rng: np.random.Generator, n: int, region: np.ndarray) 
                 continue
             colour = _object_color(rng, prev_colour)
             _add_object(scene, rng, kind, half, height, xy, z0, yaw, colour)
-            prev_colour = colour[0][0]
+            prev_colour = colour["palette"][0]
             placed.append(_Placed(poly, z0, z0 + height, yaw, half, kind == "box"))
             break
 
@@ -142,22 +147,22 @@ def _camera(rng: np.random.Generator, target: np.ndarray) -> tuple[np.ndarray, n
     return c, np.column_stack([right, down, f])
 
 
-def _surroundings(scene: Scene, rng: np.random.Generator) -> None:
-    """The table (one instance), and sometimes the floor and a wall behind the table."""
-    w, d, th = rng.uniform(1.0, 2.2), rng.uniform(0.7, 1.4), rng.uniform(0.02, 0.05)
-    cy = rng.uniform(-0.1, 0.25)
+def _surroundings(scene: Scene, rng: np.random.Generator, near: float, far: float) -> None:
+    """The table (one instance) from ``near`` m in front of the scene centre to ``far`` m behind it,
+    and sometimes the floor below and a wall behind the table."""
+    x0, x1, th = -rng.uniform(0.5, 1.1), rng.uniform(0.5, 1.1), rng.uniform(0.02, 0.05)
     tcol = random_color(rng, sat=(0.0, 0.25), val=(0.55, 0.95), hue=rng.uniform(0.05, 0.15))
-    table = scene.add(TABLE, palette(rng, tcol, 4, 0.025), rng, texture=rng.uniform(0.01, 0.08), mix=0.4)
-    table.prims.append(box([0, cy, -th / 2], [w / 2, d / 2, th / 2]))
+    table = scene.add(TABLE, palette(rng, tcol, 4, 0.025), rng, texture=rng.uniform(0.01, 0.08), mix=0.4, smooth=True)
+    table.prims.append(box([(x0 + x1) / 2, (far - near) / 2, -th / 2], [(x1 - x0) / 2, (far + near) / 2, th / 2]))
     height = rng.uniform(0.7, 0.8)
     if rng.random() < 0.6:
         fcol = random_color(rng, sat=(0.0, 0.4), val=(0.2, 0.7))
-        floor = scene.add(FLOOR, palette(rng, fcol, 3, 0.03), rng, texture=0.1, mix=0.5)
+        floor = scene.add(FLOOR, palette(rng, fcol, 3, 0.03), rng, texture=0.1, mix=0.5, smooth=True)
         floor.prims.append(box([0, 0, -height - 0.05], [4, 4, 0.05]))
     if rng.random() < 0.5:
         wcol = random_color(rng, sat=(0.0, 0.2), val=(0.6, 0.95))
-        wall = scene.add(WALL, palette(rng, wcol, 3, 0.015), rng, texture=0.2, mix=0.6)
-        y = cy + d / 2 + rng.uniform(0.0, 0.1)
+        wall = scene.add(WALL, palette(rng, wcol, 3, 0.015), rng, texture=0.2, mix=0.6, smooth=True)
+        y = far + rng.uniform(0.0, 0.1)
         wall.prims.append(box([0, y + 0.05, 0.5 - height], [4, 0.05, 1.5]))
 
 
@@ -174,18 +179,21 @@ def generate(
 ) -> PointCloud:
     """Build and scan one table-top scene; see :func:`lrgseg.synth.generate_scene` for the options."""
     scene = Scene()
-    _surroundings(scene, rng)
-    region = np.array([rng.uniform(0.1, 0.35), rng.uniform(0.08, 0.25)])
+    cam, rcam = _camera(rng, np.array([*rng.normal(0, 0.05, 2), 0.05]))
+    # the camera stands in front of the table's near edge (or at most 10 cm over it), like mOSD's tripod
+    near = rng.uniform(0.2, max(0.25, 0.1 - cam[1]))
+    far = rng.uniform(0.3, 1.0)
+    _surroundings(scene, rng, near, far)
+    region = np.array([rng.uniform(0.1, 0.35), rng.uniform(0.08, max(0.1, min(0.25, near - 0.05, far - 0.05)))])
     n = int(rng.integers(1, 13)) if n_objects is None else int(n_objects)
     _layout(scene, rng, n, region)
-    cam, rcam = _camera(rng, np.array([*rng.uniform(-region, region) * 0.3, 0.05]))
 
     # 480x360 rays over the 640x480 field of view: after the 5 mm thinning this matches a full-resolution
     # Kinect out to 2.2 m at a third of the cost
     width, height = (np.array([480, 360]) * np.sqrt(points_scale)).round().astype(int)
     dirs = mul(scanner.pinhole_rays(int(width), int(height), 57.0), rcam.T)
     hits = scanner.cast(scene, cam, dirs, rng)
-    keep = scanner.keep_mask(scene, hits, dirs, rng, rng.uniform(1.6, 3.5), (65.0, 85.0), min_range=0.45)
+    keep = scanner.keep_mask(scene, hits, dirs, rng, rng.uniform(1.4, 3.0), (65.0, 85.0), min_range=0.45)
     hits, dirs = hits.select(keep), dirs[keep]
     if voxel:
         sel = scanner.voxel_first(cam + hits.t[:, None] * dirs, voxel / np.sqrt(points_scale))
