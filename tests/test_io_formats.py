@@ -156,3 +156,18 @@ def test_ply_to_las_and_back(tmp_path: Path) -> None:
     again = io.read(tmp_path / "o.ply")
     assert np.array_equal(again.fields["red"], src.fields["red"])
     assert np.array_equal(again.fields["nx"], src.fields["nx"])
+
+
+@pytest.mark.parametrize("ext", [".ply", ".las", ".laz", ".npy", ".npz", ".txt", ".xyz", ".pts"])
+def test_in_memory_cloud_to_every_format(tmp_path: Path, small_cloud, ext: str) -> None:
+    """A cloud built in Python (no source file) writes to every format and reads back with its labels."""
+    labels = (small_cloud.xyz[:, 0] > 1.5).astype(np.int32)
+    out = tmp_path / f"o{ext}"
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*quantised to LAS scales")
+        io.write(small_cloud, out, labels=labels)
+    columns = {".npy": None, ".pts": "x,y,z,red,green,blue,intensity,instance"}.get(ext)
+    back = io.read(out, columns=columns)
+    assert np.allclose(back.xyz, small_cloud.xyz, rtol=0, atol=1e-6)
+    assert np.allclose(back.colors, small_cloud.colors, atol=0.5 / 255)
+    assert np.array_equal(back.fields["instance"], labels)

@@ -18,7 +18,7 @@ from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError, LrgsegError, OutputError
 from lrgseg.io import arrays, las, ply, text
 from lrgseg.io.atomic import atomic_output
-from lrgseg.io.common import check_field_name, parse_columns
+from lrgseg.io.common import check_field_name, cloud_name, parse_columns
 
 __all__ = [
     "SUPPORTED_EXTENSIONS",
@@ -93,7 +93,7 @@ def _check_labels(cloud: PointCloud, labels: np.ndarray | None) -> np.ndarray | 
         return None
     labels = np.asarray(labels)
     if labels.shape != (len(cloud),):
-        raise OutputError(f"labels have shape {labels.shape}, expected ({len(cloud)},) for {cloud.path}")
+        raise OutputError(f"{cloud_name(cloud)}: labels have shape {labels.shape}, expected ({len(cloud)},)")
     if labels.dtype.kind not in "iu" or (labels.size and (labels.min() < -1 or labels.max() > np.iinfo(np.int32).max)):
         raise OutputError(f"labels must be integers in -1..{np.iinfo(np.int32).max}")
     return labels.astype(np.int32)
@@ -140,10 +140,10 @@ def check_label_field(cloud: PointCloud, field: str, *, replace_field: bool = Fa
     if cloud.format == "npz" and isinstance(cloud.source, dict):
         names |= set(cloud.source)
     if field in names and not replace_field:
-        raise OutputError(f"{cloud.path or 'input'}: already has a field {field!r}; "
+        raise OutputError(f"{cloud_name(cloud)}: already has a field {field!r}; "
                           "use --force to replace it or --field to choose another name")
     if cloud.format == "las" and field in las.STANDARD_NAMES:
-        raise OutputError(f"{cloud.path or 'input'}: {field!r} is a standard LAS dimension; choose another --field")
+        raise OutputError(f"{cloud_name(cloud)}: {field!r} is a standard LAS dimension; choose another --field")
 
 
 _DESCRIBERS = {"ply": ply.describe, "las": las.describe, "npy": arrays.describe_npy, "npz": arrays.describe_npz,

@@ -16,8 +16,10 @@ from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError, OutputError
 from lrgseg.io.common import (
     COLOR_NAMES,
+    cloud_name,
     column_names,
     coordinate_columns,
+    export_fields,
     extra_fields,
     normalise_colors,
     normalise_intensity,
@@ -116,7 +118,7 @@ def _structured_from_fields(cloud: PointCloud, labels: np.ndarray | None, field:
     """One structured record per point: x, y, z, then every other field, then the label."""
     n = len(cloud)
     columns = coordinate_columns(cloud)
-    columns.update(extra_fields(cloud.fields, n, {field} if labels is not None else set()))
+    columns.update(extra_fields(export_fields(cloud), n, {field} if labels is not None else set()))
     if labels is not None:
         columns[field] = labels
     arr = np.empty(n, dtype=[(k, v.dtype) for k, v in columns.items()])
@@ -139,7 +141,7 @@ def write_npy(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, fi
         arr = out
     elif labels is not None:
         if not _label_fits(labels, arr.dtype):
-            raise OutputError(f"{cloud.path}: labels do not fit the array's {arr.dtype} values; write .npz instead")
+            raise OutputError(f"{cloud_name(cloud)}: labels do not fit the array's {arr.dtype} values; write .npz instead")
         arr = np.concatenate([arr, labels.astype(arr.dtype)[:, None]], axis=1)
     np.save(stream, arr, allow_pickle=False)
 
@@ -150,7 +152,7 @@ def write_npz(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, fi
         arrays = dict(cloud.source)
     else:
         arrays = {"xyz": np.stack(list(coordinate_columns(cloud).values()), axis=1)}
-        for name, values in cloud.fields.items():
+        for name, values in export_fields(cloud).items():
             if name.lower() not in ("x", "y", "z") and not (labels is not None and name == field) \
                     and np.ndim(values) >= 1 and len(values) == len(cloud):
                 arrays[name] = values

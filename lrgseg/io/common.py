@@ -17,6 +17,8 @@ from lrgseg.errors import InputError, OutputError
 COLUMN_LETTERS = {"x": "x", "y": "y", "z": "z", "r": "red", "g": "green", "b": "blue", "i": "intensity"}
 DEFAULT_COLUMNS = {3: "xyz", 4: "xyzi", 6: "xyzrgb", 7: "xyzrgbi"}
 COLOR_NAMES = ("red", "green", "blue")
+COLOR_SETS = (COLOR_NAMES, ("diffuse_red", "diffuse_green", "diffuse_blue"), ("r", "g", "b"))
+INTENSITY_NAMES = ("intensity", "scalar_intensity", "scalar_Intensity", "Intensity")
 COORD_NAMES = ("x", "y", "z")
 _FIELD_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,31}$")
 
@@ -117,6 +119,23 @@ def colors_as(cloud_colors: np.ndarray, fields: dict[str, np.ndarray], dtype: np
     top = np.iinfo(dtype).max
     scaled = np.rint(cloud_colors.astype(np.float64) * top).astype(dtype)
     return [scaled[:, k] for k in range(3)]
+
+
+def cloud_name(cloud) -> str:
+    """How messages name a cloud: its file, or "input cloud" for one built in Python."""
+    return str(cloud.path) if cloud.path is not None else "input cloud"
+
+
+def export_fields(cloud) -> dict[str, np.ndarray]:
+    """The fields to write to another format: the file's own, plus colour (uint8) and intensity
+    (float32 in [0,1]) when the cloud has them only as normalised arrays (a cloud built in Python)."""
+    fields = dict(cloud.fields)
+    if cloud.colors is not None and not any(all(c in fields for c in triple) for triple in COLOR_SETS):
+        rgb = np.rint(cloud.colors.astype(np.float64) * 255).astype(np.uint8)
+        fields.update({name: rgb[:, k] for k, name in enumerate(COLOR_NAMES)})
+    if cloud.intensity is not None and not any(name in fields for name in INTENSITY_NAMES):
+        fields["intensity"] = cloud.intensity
+    return fields
 
 
 def coordinate_columns(cloud) -> dict[str, np.ndarray]:

@@ -19,7 +19,15 @@ import numpy as np
 
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError, OutputError
-from lrgseg.io.common import COLOR_NAMES, colors_as, extra_fields, normalise_colors, normalise_intensity
+from lrgseg.io.common import (
+    COLOR_NAMES,
+    cloud_name,
+    colors_as,
+    export_fields,
+    extra_fields,
+    normalise_colors,
+    normalise_intensity,
+)
 
 LABEL_DESCRIPTION = "lrgseg instance id"
 _COORDS = ("X", "Y", "Z", "x", "y", "z")
@@ -182,7 +190,7 @@ def _extra_bytes_index(header: laspy.LasHeader) -> int | None:
 
 
 def _choose_scale(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Offsets at the floored minimum and the finest power-of-ten scale (at most 1e-6) that fits int32."""
+    """Offsets at the floored minimum; the finest power-of-ten scale that fits int32, but no finer than 1e-6."""
     lo, hi = xyz.min(axis=0), xyz.max(axis=0)
     offsets = np.floor(lo)
     span = np.maximum(hi - offsets, 1.0)
@@ -195,18 +203,20 @@ def _generic(cloud: PointCloud, labels: np.ndarray | None, field: str) -> laspy.
     n = len(cloud)
     if not np.isfinite(cloud.xyz).all():
         bad = int((~cloud.finite_mask()).sum())
-        raise OutputError(f"{cloud.path}: {bad} points have NaN/Inf coordinates, which LAS cannot store")
+        raise OutputError(f"{cloud_name(cloud)}: {bad} points have NaN/Inf coordinates, which LAS cannot store")
     header = laspy.LasHeader(point_format=7 if cloud.colors is not None else 6, version="1.4")
     header.scales, header.offsets = _choose_scale(cloud.xyz)
     standard = set(header.point_format.standard_dimension_names)
     skip = set(COLOR_NAMES) | ({field} if labels is not None else set())
-    others = extra_fields(cloud.fields, n, skip)
-    if cloud.intensity is not None and not _fits_standard(header, "intensity", others.get("intensity")):
+    fields = export_fields(cloud)
+    others = extra_fields(fields, n, skip)
+    probe = laspy.ScaleAwarePointRecord.zeros(n, header=header)
+    if cloud.intensity is not None and not _fits_standard(probe, "intensity", others.get("intensity")):
         others["intensity"] = np.rint(cloud.intensity.astype(np.float64) * 65535).astype(np.uint16)
     extras: dict[str, np.ndarray] = {}
-    for name in [k for k in others if k in standard and not _fits_standard(header, k, others[k])]:
+    for name in [k for k in others if k in standard and not _fits_standard(probe, k, others[k])]:
         extras[f"{name[:28]}_src"] = others.pop(name)
-        warnings.warn(f"{cloud.path}: field {name!r} does not fit LAS {name}; written as extra dimension "
+        warnings.warn(f"{cloud_name(cloud)}: field {name!r} does not fit LAS {name}; written as extra dimension "
                       f"{name[:28]}_src", stacklevel=3)
     for name in [k for k in others if k not in standard]:
         extras[name[:32]] = others.pop(name)
@@ -218,9 +228,9 @@ def _generic(cloud: PointCloud, labels: np.ndarray | None, field: str) -> laspy.
     out = laspy.LasData(header=header, points=laspy.ScaleAwarePointRecord.zeros(n, header=header))
     out.x, out.y, out.z = cloud.xyz[:, 0], cloud.xyz[:, 1], cloud.xyz[:, 2]
     if not np.array_equal(out.xyz, cloud.xyz):
-        warnings.warn(f"{cloud.path}: coordinates quantised to LAS scales {header.scales.tolist()}", stacklevel=3)
+        warnings.warn(f"{cloud_name(cloud)}: coordinates quantised to LAS scales {header.scales.tolist()}", stacklevel=3)
     if cloud.colors is not None:
-        out.red, out.green, out.blue = colors_as(cloud.colors, cloud.fields, np.uint16)
+        out.red, out.green, out.blue = colors_as(cloud.colors, fields, np.uint16)
     for name, values in {**others, **extras}.items():
         out[name] = values
     if labels is not None:
@@ -228,11 +238,10 @@ def _generic(cloud: PointCloud, labels: np.ndarray | None, field: str) -> laspy.
     return out
 
 
-def _fits_standard(header: laspy.LasHeader, name: str, values: np.ndarray | None) -> bool:
-    """True when ``values`` survive being stored in the standard dimension ``name`` unchanged."""
+def _fits_standard(probe: laspy.ScaleAwarePointRecord, name: str, values: np.ndarray | None) -> bool:
+    """True when ``values`` survive being stored in the standard dimension ``name`` (of ``probe``) unchanged."""
     if values is None:
         return False
-    probe = laspy.ScaleAwarePointRecord.zeros(len(values), header=header)
     try:
         probe[name] = values
     except (OverflowError, ValueError, TypeError):

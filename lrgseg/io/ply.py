@@ -17,16 +17,16 @@ from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError, OutputError
 from lrgseg.io.common import (
     COLOR_NAMES,
+    COLOR_SETS,
+    INTENSITY_NAMES,
+    cloud_name,
     colors_as,
     coordinate_columns,
+    export_fields,
     extra_fields,
     normalise_colors,
     normalise_intensity,
 )
-
-_COLOR_SETS = (COLOR_NAMES, ("diffuse_red", "diffuse_green", "diffuse_blue"), ("r", "g", "b"))
-_INTENSITY_NAMES = ("intensity", "scalar_intensity", "scalar_Intensity", "Intensity")
-
 
 # Triangle lists are the common case; knowing their length lets plyfile read faces without a Python loop.
 _TRIANGLES = {"face": {"vertex_indices": 3, "vertex_index": 3}}
@@ -61,11 +61,11 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
         raise InputError(f"{path}: PLY file has 0 points")
     xyz = np.stack([fields[c].astype(np.float64) for c in "xyz"], axis=1)
     colors = None
-    for triple in _COLOR_SETS:
+    for triple in COLOR_SETS:
         if all(c in fields for c in triple):
             colors = normalise_colors(np.stack([fields[c] for c in triple], axis=1))
             break
-    intensity = next((normalise_intensity(fields[n]) for n in _INTENSITY_NAMES if n in fields), None)
+    intensity = next((normalise_intensity(fields[n]) for n in INTENSITY_NAMES if n in fields), None)
     return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=data, format="ply", path=path)
 
 
@@ -130,15 +130,16 @@ def _genuine_16bit(fields: dict[str, np.ndarray]) -> bool:
 def _generic_vertex(cloud: PointCloud, labels: np.ndarray | None, field: str) -> plyfile.PlyElement:
     """A vertex element from any cloud: coordinates, uchar colours, every other field, the label."""
     n = len(cloud)
+    fields = export_fields(cloud)
     columns = coordinate_columns(cloud)
     skip = {field} if labels is not None else set()
     if cloud.colors is not None:
-        if _genuine_16bit(cloud.fields):
-            warnings.warn(f"{cloud.path}: 16-bit colour written as 8-bit PLY red/green/blue (what viewers read)",
+        if _genuine_16bit(fields):
+            warnings.warn(f"{cloud_name(cloud)}: 16-bit colour written as 8-bit PLY red/green/blue (what viewers read)",
                           stacklevel=3)
-        columns.update(zip(COLOR_NAMES, colors_as(cloud.colors, cloud.fields, np.uint8)))
-        skip |= {name for triple in _COLOR_SETS for name in triple}
-    columns.update(extra_fields(cloud.fields, n, skip))
+        columns.update(zip(COLOR_NAMES, colors_as(cloud.colors, fields, np.uint8)))
+        skip |= {name for triple in COLOR_SETS for name in triple}
+    columns.update(extra_fields(fields, n, skip))
     if labels is not None:
         columns[field] = labels
     bad = [name for name in columns if not name.isidentifier()]

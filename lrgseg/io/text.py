@@ -21,6 +21,7 @@ from lrgseg.io.common import (
     COLUMN_LETTERS,
     column_names,
     coordinate_columns,
+    export_fields,
     extra_fields,
     normalise_intensity,
     table_cloud_parts,
@@ -53,6 +54,18 @@ def _split(line: str, delimiter: str | None) -> list[str]:
     return [t for t in re.split(r"\s+" if delimiter is None else re.escape(delimiter), line.strip()) if t]
 
 
+def _delimiter(line: str) -> str | None:
+    return "," if "," in line else ";" if ";" in line else None
+
+
+def _next_data_line(path: Path, lines: list[str], start: int) -> int:
+    """Index of the first non-blank, non-comment line from ``start``; no such line means no points."""
+    found = next((k for k in range(start, len(lines)) if lines[k].strip() and not _is_comment(lines[k])), None)
+    if found is None:
+        raise InputError(f"{path}: text file has 0 points")
+    return found
+
+
 def _header_names(tokens: list[str]) -> list[str]:
     names = []
     for token in tokens:
@@ -72,25 +85,17 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
         raise InputError(f"{path}: not a text point file (not UTF-8 text)") from None
     newline = "\r\n" if "\r\n" in text[:4096] else "\n"
     lines = text.splitlines()
-    first = next((k for k, line in enumerate(lines) if line.strip() and not _is_comment(line)), None)
-    if first is None:
-        raise InputError(f"{path}: text file has 0 points")
-    sample = lines[first]
-    delimiter = "," if "," in sample else ";" if ";" in sample else None
-    header_row, names = None, None
-    tokens = _split(sample, delimiter)
+    first = _next_data_line(path, lines, 0)
+    tokens = _split(lines[first], _delimiter(lines[first]))
     if len(tokens) == 1 and tokens[0].isdigit():  # PTS point count
-        first = next((k for k in range(first + 1, len(lines)) if lines[k].strip() and not _is_comment(lines[k])), None)
-        if first is None:
-            raise InputError(f"{path}: text file has 0 points")
-        delimiter = "," if "," in lines[first] else ";" if ";" in lines[first] else None
-        tokens = _split(lines[first], delimiter)
+        first = _next_data_line(path, lines, first + 1)
+    delimiter = _delimiter(lines[first])
+    tokens = _split(lines[first], delimiter)
+    header_row, names = None, None
     if not all(_NUMBER.match(t) for t in tokens):  # a header line naming the columns
         header_row, names = first, _header_names(tokens)
-        first = next((k for k in range(first + 1, len(lines)) if lines[k].strip() and not _is_comment(lines[k])), None)
-        if first is None:
-            raise InputError(f"{path}: text file has 0 points")
-    elif first > 0 and _is_comment(lines[first - 1]):
+        first = _next_data_line(path, lines, first + 1)
+    elif first > 0 and _is_comment(lines[first - 1]):  # or a comment just above the data naming them
         candidate = _header_names(_split(lines[first - 1].lstrip().lstrip("/#"), delimiter))
         if len(candidate) == len(tokens) and {"x", "y", "z"} <= set(candidate):
             header_row, names = first - 1, candidate
@@ -156,7 +161,7 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
         newline = src.newline
     else:
         columns = coordinate_columns(cloud)
-        columns.update(extra_fields(cloud.fields, len(cloud), {field} if labels is not None else set()))
+        columns.update(extra_fields(export_fields(cloud), len(cloud), {field} if labels is not None else set()))
         if labels is not None:
             columns[field] = labels
         rows = _to_text(columns.pop("x"))
