@@ -171,3 +171,17 @@ def test_in_memory_cloud_to_every_format(tmp_path: Path, small_cloud, ext: str) 
     assert np.allclose(back.xyz, small_cloud.xyz, rtol=0, atol=1e-6)
     assert np.allclose(back.colors, small_cloud.colors, atol=0.5 / 255)
     assert np.array_equal(back.fields["instance"], labels)
+
+
+def test_ascii_ply_with_mixed_polygons(tmp_path: Path) -> None:
+    """Faces of 3 and 4 vertices take plyfile's general path; the vertices still round-trip exactly."""
+    (tmp_path / "m.ply").write_text(
+        "ply\nformat ascii 1.0\ncomment mixed\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 2\nproperty list uchar int vertex_indices\nend_header\n"
+        "0 0 0\n1 0 0\n1 1 0.1\n0 1 0\n3 0 1 2\n4 0 1 2 3\n")
+    cloud = io.read(tmp_path / "m.ply")
+    io.write(cloud, tmp_path / "o.ply", labels=np.array([0, 0, 1, 1], np.int32))
+    out = plyfile.PlyData.read(str(tmp_path / "o.ply"))
+    assert out.text and out.comments == ["mixed"]
+    assert np.array_equal(out["vertex"]["z"], np.float32([0, 0, 0.1, 0])) and list(out["vertex"]["instance"]) == [0, 0, 1, 1]
+    assert [list(f) for f in out["face"]["vertex_indices"]] == [[0, 1, 2], [0, 1, 2, 3]]

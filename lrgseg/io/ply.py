@@ -6,6 +6,8 @@ writing a PLY back changes nothing but the added label property, in the input's 
 
 from __future__ import annotations
 
+import io
+import re
 import warnings
 from pathlib import Path
 from typing import BinaryIO
@@ -32,8 +34,85 @@ from lrgseg.io.common import (
 _TRIANGLES = {"face": {"vertex_indices": 3, "vertex_index": 3}}
 
 
+_STR = np.dtypes.StringDType()
+_END_HEADER = re.compile(rb"^end_header[ \t]*\r?\n", re.MULTILINE)
+_ELEMENT_COUNT = re.compile(rb"^(element[ \t]+\S+[ \t]+)(\d+)", re.MULTILINE)
+
+
+def _read_ascii(path: Path) -> plyfile.PlyData | None:
+    """Read an ASCII PLY with numpy instead of plyfile's per-row loop; None where that does not apply.
+
+    plyfile parses the header (given with element counts set to 0); every element is then one
+    ``np.loadtxt`` call. Lists of varying length (polygons of mixed sizes) return None.
+    """
+    raw = path.read_bytes()
+    end = _END_HEADER.search(raw)
+    if end is None or not raw.startswith(b"ply") or b"format ascii" not in raw[: end.start()]:
+        return None
+    header = raw[: end.end()]
+    counts = [int(m.group(2)) for m in _ELEMENT_COUNT.finditer(header)]
+    skeleton = plyfile.PlyData.read(io.BytesIO(_ELEMENT_COUNT.sub(rb"\g<1>0", header)))
+    lines = raw[end.end():].decode("ascii").splitlines()
+    if len(lines) < sum(counts):
+        raise ValueError(f"{len(lines)} data lines for {sum(counts)} records")
+    elements, start = [], 0
+    for element, count in zip(skeleton.elements, counts):
+        rows = lines[start:start + count]
+        start += count
+        lists = [p for p in element.properties if isinstance(p, plyfile.PlyListProperty)]
+        if not lists:
+            data = np.loadtxt(rows, dtype=element.dtype(), ndmin=1) if count else np.empty(0, element.dtype())
+        elif len(lists) == 1 and len(element.properties) == 1 and count:
+            try:
+                table = np.loadtxt(rows, dtype=np.float64, ndmin=2)
+            except ValueError:  # rows of different lengths
+                return None
+            if not np.all(table[:, 0] == table.shape[1] - 1):
+                return None
+            data = np.empty(count, dtype=[(lists[0].name, lists[0].val_dtype, (table.shape[1] - 1,))])
+            data[lists[0].name] = table[:, 1:]
+        else:
+            return None
+        out = plyfile.PlyElement(element.name, element.properties, count, comments=element.comments)
+        out.data = data
+        elements.append(out)
+    return plyfile.PlyData(elements, text=True, comments=skeleton.comments, obj_info=skeleton.obj_info)
+
+
+def _write_ascii(data: plyfile.PlyData, stream: BinaryIO) -> bool:
+    """Write an ASCII PLY with vectorised formatting; False (nothing written) where that does not apply."""
+    if any(isinstance(p, plyfile.PlyListProperty) and el.data.dtype[p.name].shape == ()
+           for el in data.elements for p in el.properties):
+        return False  # variable-length lists: leave them to plyfile
+    stream.write(data.header.encode("ascii") + b"\n")
+    for el in data.elements:
+        if not len(el.data):
+            continue
+        parts = []
+        for p in el.properties:
+            values = el.data[p.name]
+            if isinstance(p, plyfile.PlyListProperty):
+                parts.append(np.full(len(values), str(values.shape[1]), dtype=_STR))
+                parts.extend(_number_text(values[:, k]) for k in range(values.shape[1]))
+            else:
+                parts.append(_number_text(values))
+        rows = parts[0]
+        for part in parts[1:]:
+            rows = np.strings.add(np.strings.add(rows, " "), part)
+        stream.write(("\n".join(rows.tolist()) + "\n").encode("ascii"))
+    return True
+
+
+def _number_text(values: np.ndarray) -> np.ndarray:
+    """Shortest text that reads back to exactly the value (float32 printed via float64)."""
+    return (values.astype(np.float64) if values.dtype.kind == "f" else values).astype(_STR)
+
+
 def _read_plydata(path: Path) -> plyfile.PlyData:
-    """Read every element fast (memory-mapped) and detach the data from the file."""
+    """Read every element fast (numpy for ASCII, memory-mapped binary) and detach the data from the file."""
+    data = _read_ascii(path)
+    if data is not None:
+        return data
     try:
         data = plyfile.PlyData.read(str(path), mmap="c", known_list_len=_TRIANGLES)
     except plyfile.PlyElementParseError as exc:
@@ -114,6 +193,8 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
         ]
         out = plyfile.PlyData(elements, text=src.text, byte_order=src.byte_order, comments=src.comments,
                               obj_info=src.obj_info)
+        if out.text and _write_ascii(out, stream):
+            return
     else:
         out = plyfile.PlyData([_generic_vertex(cloud, labels, field)], text=False, byte_order="<",
                               comments=["written by lrgseg"])
