@@ -36,6 +36,8 @@ class _Tile:
             slope=rng.normal(0, 0.04, 2), offset=float(rng.uniform(-2, 2)),
             amp=rng.uniform(-3, 5, n), mean=rng.uniform(-0.2 * size, 1.2 * size, (n, 2)), sigma=rng.uniform(10, 40, n),
         )
+        g = np.linspace(0, size, 9)
+        self.terrain.ref = float(self.terrain.height(np.stack(np.meshgrid(g, g), -1).reshape(-1, 2))[0].mean())
         ang = rng.uniform(0, np.pi)
         self.road_dir = np.array([np.cos(ang), np.sin(ang)])
         self.road_n = np.array([-self.road_dir[1], self.road_dir[0]])
@@ -116,13 +118,15 @@ def _tree(scene: Scene, tile: _Tile, rng: np.random.Generator, xy: np.ndarray) -
             tree.prims.append(foliage([*(xy + rng.normal(0, 0.1, 2)), zc + rr], [rr, rr, rr * 1.3], dens))
             zc, rr = zc + rr * 1.2, rr * 0.7
         top = zc
-    else:
+    else:  # a crown envelope filled with 4-10 smaller, overlapping clumps of leaves
         zc = g + trunk_h + r_crown * 0.8
-        for _ in range(int(rng.integers(1, 5))):
-            rad = r_crown * rng.uniform(0.6, 1.0, 3) * [1, 1, rng.uniform(0.7, 1.1)]
-            tree.prims.append(foliage([*(xy + rng.normal(0, r_crown * 0.3, 2)), zc + rng.normal(0, r_crown * 0.2)], rad, dens,
-                                      rng.uniform(0, np.pi)))
-        top = zc
+        env = r_crown * np.array([1.0, 1.0, rng.uniform(0.6, 1.0)])
+        for _ in range(int(rng.integers(4, 11))):
+            u = rng.normal(size=3)
+            off = u / np.linalg.norm(u) * rng.random() ** (1 / 3) * env * 0.7
+            rad = r_crown * rng.uniform(0.3, 0.6, 3) * [1, 1, rng.uniform(0.6, 1.0)]
+            tree.prims.append(foliage([*(xy + off[:2]), zc + off[2]], rad, dens, rng.uniform(0, np.pi)))
+        top = zc + env[2] * 0.7
     r = rng.uniform(0.1, 0.35)
     trunk = cylinder([*xy, (g - 0.3 + top) / 2], r, (top - g + 0.3) / 2)
     trunk.palette = palette(rng, random_color(rng, sat=(0.2, 0.5), val=(0.15, 0.4), hue=0.07), 3, 0.03)
@@ -233,15 +237,16 @@ def _rays(sensor: str, tile: _Tile, rng: np.random.Generator, n_points: float):
     S = tile.S
     if sensor == "airborne":
         alt = rng.uniform(300, 1200)
-        spacing = 1 / np.sqrt(n_points / (S * S) / 1.3)
+        spacing = 1 / np.sqrt(n_points / (S * S))
         g = np.arange(-2, S + 2, spacing)
-        tx, ty = np.meshgrid(g, g)
-        tgt = np.column_stack([tx.ravel(), ty.ravel()]) + rng.uniform(-0.5, 0.5, (tx.size, 2)) * spacing
+        iy, ix = np.divmod(np.arange(len(g) ** 2), len(g))
+        order = np.lexsort((ix % 8, iy % 8, ix // 8, iy // 8))  # 8x8 tiles keep ray chunks compact
+        tgt = np.column_stack([g[ix[order]], g[iy[order]]]) + rng.uniform(-0.5, 0.5, (len(order), 2)) * spacing
         swath = alt * np.tan(np.radians(20))
         line_y = np.arange(-rng.uniform(0, swath), S + swath, swath * rng.uniform(1.0, 1.6))
         ly = line_y[np.abs(tgt[:, 1:2] - line_y).argmin(axis=1)]
-        base = float(tile.terrain.offset)
-        origins = np.column_stack([tgt[:, 0] + rng.normal(0, 1, len(tgt)), ly, np.full(len(tgt), base + alt)])
+        base = tile.terrain.ref
+        origins = np.column_stack([tgt[:, 0] + rng.normal(0, 0.1, len(tgt)), ly, np.full(len(tgt), base + alt)])
         d = np.column_stack([tgt, np.full(len(tgt), base)]) - origins
         return [(origins, d / np.linalg.norm(d, axis=1, keepdims=True))], 0.03, 0.0, np.inf
     if sensor == "mobile":
@@ -262,7 +267,7 @@ def _rays(sensor: str, tile: _Tile, rng: np.random.Generator, n_points: float):
         return [(np.repeat(org, n_per, axis=0), dirs)], 0.008, 0.0002, rng.uniform(60, 120)
     ns = int(rng.integers(2, 5))
     scans = []
-    n_el = int(np.sqrt(n_points / 0.6 / ns / 2.4))
+    n_el = int(np.sqrt(n_points / 0.45 / ns / 2.4))
     for _ in range(ns):
         xy = tile.road_c + tile.road_dir * rng.uniform(-0.35, 0.35) * S + tile.road_n * rng.uniform(-0.6, 0.6) * tile.road_w
         o = np.array([*xy, tile.h(xy)[0] + rng.uniform(1.5, 2.0)])

@@ -126,11 +126,14 @@ def cast(scene: Scene, origins: np.ndarray, dirs: np.ndarray, rng: np.random.Gen
             cand = _chunk_candidates(chunks, oc, float((np.linalg.norm(centers - oc, axis=1) + radii).max()))
         else:
             cand = np.arange(n)
+        if len(obj.prims) > 1 and len(cand):  # gather once for all of the object's primitives
+            d_cand, o_cand = dirs[cand], (origins if single else origins[cand])
         for prim in obj.prims:
             if len(cand):
                 if np.isfinite(prim.radius):
-                    oo = origins if single else origins[cand]
-                    sub = cand[_cull(prim.center, prim.radius, oo, dirs[cand], t_best[cand])]
+                    if len(obj.prims) == 1:
+                        d_cand, o_cand = dirs[cand], (origins if single else origins[cand])
+                    sub = cand[_cull(prim.center, prim.radius, o_cand, d_cand, t_best[cand])]
                 else:
                     sub = cand
                 if len(sub):

@@ -68,6 +68,7 @@ class Terrain:
     amp: np.ndarray  # (H,)
     mean: np.ndarray  # (H, 2)
     sigma: np.ndarray  # (H,)
+    ref: float = 0.0  # typical height over the area of interest: the first guess for rays from high up
 
     def height(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Height (n,) and gradient (n, 2) at the points ``xy`` (n, 2)."""
@@ -215,7 +216,8 @@ def _hit_volume(
 
 
 def _hit_terrain(ter: Terrain, o: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Newton on ``g(t) = z(t) - h(xy(t))`` from the tangent plane under each ray's origin.
+    """Newton on ``g(t) = z(t) - h(xy(t))`` from the tangent plane under each ray's origin
+    (from the plane at ``ref`` for origins more than 50 m up).
 
     Terrain here is gentle, so the root Newton lands on is the first hit for practically every ray;
     rays that do not converge (skyward, grazing the horizon) are misses. Only rays still moving are
@@ -225,6 +227,8 @@ def _hit_terrain(ter: Terrain, o: np.ndarray, d: np.ndarray) -> np.ndarray:
     h0, g0 = ter.height(o[:, :2])
     with np.errstate(divide="ignore", invalid="ignore"):
         t0 = (o[:, 2] - h0) / (dot(g0, d[:, :2]) - d[:, 2])
+        high = o[:, 2] - h0 > 50  # airborne: the plane at the typical height is a far better start
+        t0 = np.where(high, (o[:, 2] - ter.ref) / -d[:, 2], t0)
     out = np.full(len(d), np.inf)
     idx = np.flatnonzero(np.isfinite(t0) & (t0 > 0))
     t = t0[idx]
