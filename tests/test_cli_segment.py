@@ -161,12 +161,14 @@ def test_missing_input_stops_before_any_work(tmp_path: Path, capsys, fake_segmen
 
 
 def test_real_segment_run(tmp_path: Path, capsys) -> None:
-    """One end-to-end run through the real ``lrgseg.api.segment`` (bundled model)."""
-    if not api.default_model_path().is_file():
-        pytest.skip("the bundled model is not in this checkout yet")
-    pytest.importorskip("lrgseg.baselines")
+    """End to end through the real ``lrgseg.api.segment``: the bundled network if present, else a baseline."""
+    baselines = pytest.importorskip("lrgseg.baselines")
+    method = "lrgnet" if api.default_model_path().is_file() else next(iter(baselines.METHODS))
     src = make_ply(tmp_path / "boxes.ply", n=1500, double=False, faces=False)
-    code, _, err = run(capsys, "segment", src, "--device", "cpu", "-q")
+    code, _, err = run(capsys, "segment", src, "--device", "cpu", "--method", method, "-q")
     assert code == 0, err
     labels = plyfile.PlyData.read(str(tmp_path / "boxes.lrgseg.ply"))["vertex"]["instance"]
     assert labels.dtype == np.int32 and labels.shape == (1500,) and labels.max() >= 1
+    code, _, _ = run(capsys, "segment", src, "--device", "cpu", "--method", method, "-q", "-o", tmp_path / "again.ply")
+    again = plyfile.PlyData.read(str(tmp_path / "again.ply"))["vertex"]["instance"]
+    assert code == 0 and np.array_equal(again, labels)  # same input, seed and device: same labels
