@@ -113,3 +113,39 @@ def test_unexpected_error_exit_1_and_debug(tmp_path: Path, capsys, monkeypatch: 
     monkeypatch.setenv("LRGSEG_DEBUG", "1")
     with pytest.raises(ZeroDivisionError):
         cli.main(["info", str(src)])
+
+
+def _bad_inputs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
+    """name -> (bad file, words its error line must contain)."""
+    las = make_las(tmp_path / "good.las")
+    (tmp_path / "cut.las").write_bytes(las.read_bytes()[:-700])
+    (tmp_path / "empty.ply").write_bytes(b"")
+    (tmp_path / "none.txt").write_text("# header only\n")
+    (tmp_path / "scan.pcd").write_text("VERSION .7\n")
+    (tmp_path / "scan.e57").write_bytes(b"ASTM-E57")
+    return {
+        "missing": (tmp_path / "missing.laz", "missing.laz: no such file"),
+        "truncated": (tmp_path / "cut.las", "cut.las: LAS file is truncated: its header says 600 points, it holds"),
+        "empty": (tmp_path / "empty.ply", "empty.ply: file is empty (0 bytes)"),
+        "no points": (tmp_path / "none.txt", "none.txt: text file has 0 points"),
+        "pcd": (tmp_path / "scan.pcd", "scan.pcd: PCD is not supported"),
+        "e57": (tmp_path / "scan.e57", "scan.e57: E57 is not supported"),
+    }
+
+
+@pytest.mark.parametrize("case", ["missing", "truncated", "empty", "no points", "pcd", "e57"])
+@pytest.mark.parametrize("command", ["convert", "segment", "info"])
+def test_bad_input_one_line_exit_2_nothing_written(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch,
+                                                   case: str, command: str) -> None:
+    from lrgseg import api
+
+    monkeypatch.setattr(api, "segment", lambda cloud, **kw: np.zeros(len(cloud), np.int32))
+    bad, words = _bad_inputs(tmp_path)[case]
+    before = sha256(bad) if bad.exists() else None
+    listing = sorted(p.name for p in tmp_path.iterdir())
+    args = {"convert": ["convert", bad, tmp_path / "out.ply"], "segment": ["segment", bad, "-o", tmp_path / "out.ply"],
+            "info": ["info", bad]}[command]
+    code, out, err = run(capsys, *args)
+    assert code == 2 and words in one_error_line(err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == listing  # nothing written, not even a temporary file
+    assert (sha256(bad) if bad.exists() else None) == before

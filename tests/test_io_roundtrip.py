@@ -166,3 +166,13 @@ def test_npy_npz_txt_roundtrip(tmp_path: Path) -> None:
     assert lines[2:] == [f"{row} {lab}" for row, lab in zip(rows, labels)]
     back = io.read(tmp_path / "o.txt")
     assert np.array_equal(back.xyz, table[:, :3]) and np.array_equal(back.fields["instance"], labels)
+
+
+@pytest.mark.parametrize("name", [f"las/{n}" for n in LAS_FILES] + [f"ply/{n}" for n in PLY_FILES])
+def test_shared_convert_to_npz_keeps_every_field(shared_data: Path, tmp_path: Path, name: str) -> None:
+    src = io.read(shared_data / name)
+    io.write(src, tmp_path / "out.npz")
+    back = io.read(tmp_path / "out.npz")
+    assert np.array_equal(back.xyz, src.xyz)
+    for field, values in src.fields.items():
+        assert back.fields[field].dtype == values.dtype and np.array_equal(back.fields[field], values), field

@@ -44,6 +44,9 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
     """Read a LAS/LAZ/COPC file in one ``laspy.read`` (``columns`` does not apply)."""
     las = laspy.read(path)
     n = len(las.points)
+    if n != las.header.point_count:  # laspy only logs this
+        raise InputError(f"{path}: LAS file is truncated: its header says {las.header.point_count:,} points, "
+                         f"it holds {n:,}")
     if n == 0:
         raise InputError(f"{path}: LAS file has 0 points")
     fields: dict[str, np.ndarray] = {"x": np.asarray(las.x), "y": np.asarray(las.y), "z": np.asarray(las.z)}
