@@ -170,7 +170,8 @@ def plan_outputs(inputs: Sequence[Path], output: Path | None) -> tuple[list[Path
     """Where each input's labelled file goes, and the output folder when ``-o`` names one."""
     if output is None:
         return [default_output(src) for src in inputs], None
-    as_dir = output.is_dir() or str(output).endswith(("/", os.sep)) or len(inputs) > 1
+    # a folder: an existing one, several inputs, or a new name without extension (`-o results/`)
+    as_dir = output.is_dir() or len(inputs) > 1 or (not output.exists() and not output.suffix)
     if not as_dir:
         return [output], None
     if output.exists() and not output.is_dir():

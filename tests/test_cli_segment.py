@@ -78,6 +78,8 @@ def test_single_input_output_file_in_another_format(tmp_path: Path, capsys, fake
     code, _, _ = run(capsys, "segment", src, "-o", tmp_path / "scan.npz", "-q")
     with np.load(tmp_path / "scan.npz") as npz:
         assert code == 0 and npz["instance"].shape == (500,) and npz["xyz"].dtype == np.float64
+    code, _, _ = run(capsys, "segment", src, "-o", f"{tmp_path / 'new'}/", "-q")  # a new folder
+    assert code == 0 and (tmp_path / "new" / "scan.ply").is_file()
 
 
 def test_refusals_leave_everything_untouched(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
