@@ -145,7 +145,7 @@ def test_bad_input_one_line_exit_2_nothing_written(tmp_path: Path, capsys, monke
     listing = sorted(p.name for p in tmp_path.iterdir())
     args = {"convert": ["convert", bad, tmp_path / "out.ply"], "segment": ["segment", bad, "-o", tmp_path / "out.ply"],
             "info": ["info", bad]}[command]
-    code, out, err = run(capsys, *args)
+    code, _, err = run(capsys, *args)
     assert code == 2 and words in one_error_line(err)
     assert sorted(p.name for p in tmp_path.iterdir()) == listing  # nothing written, not even a temporary file
     assert (sha256(bad) if bad.exists() else None) == before
