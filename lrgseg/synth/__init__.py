@@ -9,11 +9,11 @@ seed and options give identical output; all randomness comes from ``np.random.de
 Scene kinds
 -----------
 ``tabletop``  Kinect-like RGB-D view of objects on a table, in the camera frame (x right, y down,
-              z ahead) like the mOSD scans, thinned to 5 mm; ~25k-80k points. See :mod:`.tabletop`.
+              z ahead) like the mOSD scans, thinned to 5 mm; ~25k-75k points. See :mod:`.tabletop`.
 ``room``      S3DIS-like room (walls, doors, windows, beams, columns, furniture, clutter) scanned by
               1-3 terrestrial scanners; z up, floor at 0; ~100k-300k points. See :mod:`.room`.
 ``outdoor``   a 60-100 m lidar tile (terrain, buildings, trees, cars, poles, fences, bushes) from a
-              mobile, terrestrial or airborne scanner; z up; ~200k-500k points. See :mod:`.outdoor`.
+              mobile, terrestrial or airborne scanner; z up; ~190k-550k points. See :mod:`.outdoor`.
 
 Options (all kinds)
 -------------------

@@ -267,7 +267,7 @@ def _rays(sensor: str, tile: _Tile, rng: np.random.Generator, n_points: float):
         return [(np.repeat(org, n_per, axis=0), dirs)], 0.008, 0.0002, rng.uniform(60, 120)
     ns = int(rng.integers(2, 5))
     scans = []
-    n_el = int(np.sqrt(n_points / 0.45 / ns / 2.4))
+    n_el = int(np.sqrt(n_points / 0.5 / ns / 2.4))
     for _ in range(ns):
         xy = tile.road_c + tile.road_dir * rng.uniform(-0.35, 0.35) * S + tile.road_n * rng.uniform(-0.6, 0.6) * tile.road_w
         o = np.array([*xy, tile.h(xy)[0] + rng.uniform(1.5, 2.0)])

@@ -193,7 +193,7 @@ def generate(
     width, height = (np.array([480, 360]) * np.sqrt(points_scale)).round().astype(int)
     dirs = mul(scanner.pinhole_rays(int(width), int(height), 57.0), rcam.T)
     hits = scanner.cast(scene, cam, dirs, rng)
-    keep = scanner.keep_mask(scene, hits, dirs, rng, rng.uniform(1.4, 3.0), (65.0, 85.0), min_range=0.45)
+    keep = scanner.keep_mask(scene, hits, dirs, rng, rng.uniform(1.3, 2.2), (65.0, 85.0), min_range=0.45)
     hits, dirs = hits.select(keep), dirs[keep]
     if voxel:
         sel = scanner.voxel_first(cam + hits.t[:, None] * dirs, voxel / np.sqrt(points_scale))
