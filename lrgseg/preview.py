@@ -1,0 +1,136 @@
+"""Headless PNG previews of a labelling: a top view and an oblique view, optionally beside the ground truth.
+
+Why a hand-made projection instead of mplot3d: a 3-D scatter of 200k points in matplotlib takes
+many seconds and draws far points over near ones.  Here points are rotated once, sorted by depth
+and drawn as a 2-D scatter (painter's order), which takes about a second with the Agg backend.
+When the ground truth is given, every predicted instance matched to a ground-truth instance
+(IoU > 0.5, the evaluation's matching) takes that instance's colour, so agreement shows as equal
+colours and errors stand out.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .errors import OutputError
+
+MAX_POINTS = 200_000
+GREY = (0.72, 0.72, 0.72)
+
+
+def palette(n: int) -> np.ndarray:
+    """``n`` distinct RGB colours: matplotlib's tab20 (strong shades first), then golden-angle hues."""
+    from matplotlib import colormaps
+    from matplotlib.colors import hsv_to_rgb
+
+    tab = np.array(colormaps["tab20"].colors)
+    base = np.concatenate([tab[0::2], tab[1::2]])  # the 10 strong, then the 10 light shades
+    base = np.delete(base, [7, 17], axis=0)  # tab20's greys look like "no instance"
+    if n <= len(base):
+        return base[:n]
+    k = np.arange(n - len(base))
+    hsv = np.stack([(k * 0.618034) % 1.0, 0.55 + 0.4 * ((k // 7) % 2), 0.95 - 0.25 * ((k // 3) % 2)], axis=1)
+    return np.concatenate([base, hsv_to_rgb(hsv)])
+
+
+def _colours(labels: np.ndarray, slot_of: dict[int, int] | None = None) -> np.ndarray:
+    """RGB per point: instance ``k`` gets palette slot ``slot_of[k]`` (the others the next free
+    slots, in label order), ``-1`` grey."""
+    ids = np.unique(labels[labels >= 0])
+    slots = dict(slot_of or {})
+    used, nxt = set(slots.values()), 0
+    for i in ids.tolist():
+        if i not in slots:
+            while nxt in used:
+                nxt += 1
+            slots[i] = nxt
+            used.add(nxt)
+    out = np.tile(np.array(GREY), (len(labels), 1))
+    if len(ids):
+        lookup = np.array([slots[i] for i in ids.tolist()])
+        colours = palette(int(lookup.max()) + 1)
+        valid = labels >= 0
+        out[valid] = colours[lookup[np.searchsorted(ids, labels[valid])]]
+    return out
+
+
+def _matched_slots(gt: np.ndarray, pred: np.ndarray) -> tuple[dict[int, int], dict[int, int]]:
+    """Palette slots: ground truth by descending size; a matched prediction shares its instance's slot."""
+    from .evaluate import contingency
+
+    c = contingency(gt, pred)
+    sizes = c.gt_sizes
+    gt_slot = {int(c.gt_ids[r]): s for s, r in enumerate(np.argsort(-sizes, kind="stable"))}
+    coo = c.matrix.tocoo()
+    inter = coo.data.astype(np.float64)
+    iou = inter / (sizes[coo.row] + c.pred_sizes[coo.col] - inter)
+    hit = (iou > 0.5) & (c.pred_ids[coo.col] >= 0)
+    pred_slot = {int(c.pred_ids[j]): gt_slot[int(c.gt_ids[i])] for i, j in zip(coo.row[hit], coo.col[hit])}
+    return gt_slot, pred_slot
+
+
+def _view(ax, xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: float, size: float) -> None:
+    """Orthographic view from ``azimuth``/``elevation`` degrees; far points drawn first."""
+    az, el = np.radians(azimuth), np.radians(elevation)
+    right = np.array([np.cos(az), np.sin(az), 0.0])
+    toward = np.array([-np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)])  # to the viewer
+    up = np.cross(toward, right)
+    p = xyz - xyz.mean(axis=0)
+    order = np.argsort(p @ toward, kind="stable")
+    ax.scatter(p[order] @ right, p[order] @ up, c=colours[order], s=size, marker=".", linewidths=0,
+               rasterized=True)
+    ax.set_aspect("equal")
+    ax.set_axis_off()
+
+
+def render_preview(xyz: np.ndarray, labels: np.ndarray, path: str | Path, *, gt: np.ndarray | None = None,
+                   title: str | None = None, max_points: int = MAX_POINTS, seed: int = 0) -> Path:
+    """Write a PNG with a top view (looking down z) and an oblique view of ``labels``; with ``gt``,
+    the ground truth is drawn beside it in matching colours (ground-truth ``-1`` in grey).
+
+    At most ``max_points`` points are drawn (a fixed random subset), which keeps a 10M-point tile
+    to a second or two.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    xyz = np.asarray(xyz, dtype=np.float64)
+    labels = np.asarray(labels).astype(np.int64).ravel()
+    finite = np.isfinite(xyz).all(axis=1)
+    keep = np.flatnonzero(finite)
+    if len(keep) > max_points:
+        keep = np.sort(np.random.default_rng(seed).choice(keep, max_points, replace=False))
+    if gt is not None:
+        gt = np.asarray(gt).astype(np.int64).ravel()
+        gt_slot, pred_slot = _matched_slots(gt, labels)
+        panels = [("prediction", _colours(labels[keep], pred_slot)), ("ground truth", _colours(gt[keep], gt_slot))]
+    else:
+        panels = [("instances", _colours(labels[keep]))]
+    pts = xyz[keep]
+    size = float(np.clip(6e4 / max(len(pts), 1), 0.3, 8.0))
+    fig, axes = plt.subplots(2, len(panels), figsize=(6.0 * len(panels), 9.0), squeeze=False)
+    n_pred = len(np.unique(labels[labels >= 0]))
+    for col, (name, colours) in enumerate(panels):
+        count = n_pred if col == 0 else len(np.unique(gt[gt >= 0]))
+        _view(axes[0, col], pts, colours, 0.0, 90.0, size)
+        axes[0, col].set_title(f"{name}: {count} instances, top", fontsize=10)
+        _view(axes[1, col], pts, colours, -35.0, 35.0, size)
+        axes[1, col].set_title(f"{name}, oblique", fontsize=10)
+    if title:
+        fig.suptitle(title, fontsize=12)
+    fig.tight_layout()
+    path = Path(path)
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write the preview ({exc.strerror or exc})") from None
+    finally:
+        plt.close(fig)
+    return path
+
+
+__all__ = ["render_preview", "palette"]
