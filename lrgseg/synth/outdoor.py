@@ -20,7 +20,7 @@ from lrgseg.cloud import PointCloud
 from . import scanner
 from .semantics import BUILDING, CAR, FENCE, GROUND, LOW_VEGETATION, POLE, TREE
 from .shapes import (
-    Prim, Scene, Terrain, box, cylinder, footprint, foliage, mul, overlaps, palette, random_color, rot_x, rot_z,
+    Prim, Scene, Terrain, box, cylinder, footprint, foliage, mul, overlaps, palette, random_color, rot_x, rot_z, unit,
 )
 
 SENSORS = ("mobile", "terrestrial", "airborne")
@@ -248,7 +248,7 @@ def _rays(sensor: str, tile: _Tile, rng: np.random.Generator, n_points: float):
         base = tile.terrain.ref
         origins = np.column_stack([tgt[:, 0] + rng.normal(0, 0.1, len(tgt)), ly, np.full(len(tgt), base + alt)])
         d = np.column_stack([tgt, np.full(len(tgt), base)]) - origins
-        return [(origins, d / np.linalg.norm(d, axis=1, keepdims=True))], 0.03, 0.0, np.inf
+        return [(origins, unit(d))], 0.03, 0.0, np.inf
     if sensor == "mobile":
         lane = tile.road_c + tile.road_n * rng.uniform(-0.3, 0.3) * tile.road_w
         s = np.linspace(-0.75 * S, 0.75 * S, max(int(n_points / 450), 10))

@@ -15,7 +15,7 @@ import numpy as np
 
 from lrgseg.cloud import PointCloud
 
-from .shapes import Scene, dot, mul
+from .shapes import Scene, dot, mul, unit
 
 
 @dataclass
@@ -37,8 +37,7 @@ def pinhole_rays(width: int, height: int, fov_h_deg: float) -> np.ndarray:
     """Unit ray directions (height*width, 3) of a pinhole camera in its own frame (x right, y down, z ahead)."""
     f = (width / 2) / np.tan(np.radians(fov_h_deg) / 2)
     u, v = np.meshgrid(np.arange(width) + 0.5 - width / 2, np.arange(height) + 0.5 - height / 2)
-    d = np.column_stack([u.ravel() / f, v.ravel() / f, np.ones(u.size)])
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
+    return unit(np.column_stack([u.ravel() / f, v.ravel() / f, np.ones(u.size)]))
 
 
 def spherical_rays(n_az: int, n_el: int, el_range: tuple[float, float], rng: np.random.Generator) -> np.ndarray:
@@ -75,7 +74,8 @@ def _chunks(origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, ...]:
     if origins.ndim == 1:
         return starts, counts, np.broadcast_to(origins, axis.shape), np.zeros(len(starts)), axis, cos_half
     oc = np.add.reduceat(origins, starts, axis=0) / counts[:, None]
-    spread = np.sqrt(np.maximum.reduceat(((origins - np.repeat(oc, counts, axis=0)) ** 2).sum(axis=1), starts))
+    off = origins - np.repeat(oc, counts, axis=0)
+    spread = np.sqrt(np.maximum.reduceat(dot(off, off), starts))
     return starts, counts, oc, spread, axis, cos_half
 
 
@@ -213,7 +213,9 @@ def texture_colors(scene: Scene, xyz: np.ndarray, prim: np.ndarray) -> np.ndarra
             f = f * f * (3 - 2 * f)
             pal = np.zeros((len(idx), 3))
             for corner in np.ndindex(2, 2, 2):
-                w = np.prod(np.where(np.array(corner, bool), f, 1 - f), axis=1)
+                w = np.ones(len(idx))
+                for a in range(3):
+                    w = w * (f[:, a] if corner[a] else 1 - f[:, a])
                 pal += w[:, None] * colors[_cell_hash(base + corner, salt) % len(colors)]
         else:
             pal = colors[_cell_hash(np.floor(local).astype(np.int64), salt) % len(colors)]

@@ -37,6 +37,11 @@ def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", a, b)
 
 
+def unit(v: np.ndarray) -> np.ndarray:
+    """Rows of ``v`` scaled to unit length."""
+    return v / np.sqrt(dot(v, v))[:, None]
+
+
 def rot_z(yaw: float) -> np.ndarray:
     """Rotation about the world z axis (columns are the rotated x, y, z axes)."""
     c, s = np.cos(yaw), np.sin(yaw)
@@ -136,7 +141,8 @@ class Prim:
             pl = mul(p - self.center, self.rot)
             if self.kind == "box":
                 q = np.abs(pl) / self.size
-                axis = q.argmax(axis=1)
+                axis = np.where(q[:, 0] >= q[:, 1], 0, 1)
+                axis = np.where(q[:, 2] > q[np.arange(len(q)), axis], 2, axis)
                 nl = np.zeros_like(pl)
                 rows = np.arange(len(pl))
                 nl[rows, axis] = np.sign(pl[rows, axis])
@@ -147,17 +153,30 @@ class Prim:
             else:
                 nl = pl
             n = mul(nl, self.rot.T)
-        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), EPS)
+        return n / np.maximum(np.sqrt(dot(n, n)), EPS)[:, None]
+
+
+def _slabs(o: np.ndarray, d: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Entry and exit distances of rays through an axis-aligned box of half extents ``h``.
+
+    Column by column: numpy reduces over a length-3 axis far slower than it combines three columns.
+    """
+    t_in = np.full(len(d), -np.inf)
+    t_out = np.full(len(d), np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for a in range(3):
+            da = d[:, a]
+            inv = 1.0 / np.where(np.abs(da) < EPS, EPS, da)
+            t1 = (-h[a] - o[:, a]) * inv
+            t2 = (h[a] - o[:, a]) * inv
+            t_in = np.maximum(t_in, np.minimum(t1, t2))
+            t_out = np.minimum(t_out, np.maximum(t1, t2))
+    return t_in, t_out
 
 
 def _hit_box(o: np.ndarray, d: np.ndarray, h: np.ndarray) -> np.ndarray:
     """Slab test: entry distance (rays starting inside a box miss it)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / np.where(np.abs(d) < EPS, EPS, d)
-        t1 = (-h - o) * inv
-        t2 = (h - o) * inv
-    t0 = np.minimum(t1, t2).max(axis=1)
-    tf = np.maximum(t1, t2).min(axis=1)
+    t0, tf = _slabs(o, d, h)
     return np.where((tf >= t0) & (t0 > 1e-6), t0, np.inf)
 
 
@@ -206,10 +225,7 @@ def _hit_volume(
         t_in, t_out = (-b - sq) / a, (-b + sq) / a
         t_out = np.where(disc >= 0, t_out, -np.inf)
     else:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / np.where(np.abs(d) < EPS, EPS, d)
-            t1, t2 = (-size - o) * inv, (size - o) * inv
-        t_in, t_out = np.minimum(t1, t2).max(axis=1), np.maximum(t1, t2).min(axis=1)
+        t_in, t_out = _slabs(o, d, size)
     t_in = np.maximum(t_in, 0)
     t = t_in + rng.exponential(1.0 / density, len(o))
     return np.where((t < t_out) & (t_out > t_in), t, np.inf)

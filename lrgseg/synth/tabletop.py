@@ -1,12 +1,12 @@
 """Table-top scenes seen by a Kinect-like RGB-D camera, after the mOSD scans.
 
 A table (sometimes with the floor and a wall behind it) holds 1-12 boxes, cylinders, balls and bowls,
-standing, lying, touching side by side and stacked, often in similar colours, viewed from 0.6-1.3 m
+standing, lying, touching side by side and stacked, often in similar colours, viewed from 0.55-1.0 m
 looking down 30-60 degrees. The camera is a 640x480 pinhole with a 57 degree horizontal field of view;
-depth noise grows with z^2 (1.5 mm at 1 m), depth is quantised the way a structured-light disparity is,
+depth noise grows with z^2 (1.5 mm at 1 m, mostly spatially correlated), depth is quantised the way a
+structured-light disparity is,
 surfaces at grazing angles and points the projector cannot see (it sits 7.5 cm beside the camera) are
 lost, and the cloud is thinned to the first point of each 5 mm voxel as the mOSD scans were.
-Rays are cast at 480x360 over the 640x480 field of view (see ``generate``).
 """
 
 from __future__ import annotations
@@ -14,14 +14,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from lrgseg.cloud import PointCloud
 
 from . import scanner
-from .shapes import Scene, mul, box, cylinder, footprint, overlaps, palette, random_color, rot_y, rot_z, sphere
+from .shapes import Scene, dot, mul, box, cylinder, footprint, overlaps, palette, random_color, rot_y, rot_z, sphere
 from .semantics import BOWL, BOX, CYLINDER, FLOOR, SPHERE, TABLE, WALL
 
 FOCAL_BASELINE = 580.0 * 0.075  # Kinect focal length (px) times projector baseline (m)
+WHITE = (0.0007, 0.0004)  # independent depth error: a + b z^2 (m)
+SMOOTH = 0.0012  # spatially correlated depth error: SMOOTH z^2 (m)
 
 
 @dataclass
@@ -136,7 +139,7 @@ def _layout(scene: Scene, rng: np.random.Generator, n: int, region: np.ndarray) 
 
 def _camera(rng: np.random.Generator, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Camera centre and rotation (columns: right, down, forward in world) looking at ``target``."""
-    dist, el, az = rng.uniform(0.7, 1.3), np.radians(rng.uniform(30, 60)), np.radians(rng.uniform(-35, 35))
+    dist, el, az = rng.uniform(0.55, 1.0), np.radians(rng.uniform(30, 60)), np.radians(rng.uniform(-35, 35))
     c = target + dist * np.array([np.cos(el) * np.sin(az), -np.cos(el) * np.cos(az), np.sin(el)])
     f = (target - c) / np.linalg.norm(target - c)
     right = np.cross(f, [0.0, 0.0, 1.0])
@@ -166,6 +169,20 @@ def _surroundings(scene: Scene, rng: np.random.Generator, near: float, far: floa
         wall.prims.append(box([0, y + 0.05, 0.5 - height], [4, 0.05, 1.5]))
 
 
+def _depth_error(rng: np.random.Generator, h: int, w: int, noise: float) -> np.ndarray:
+    """Per-pixel standard-normal depth errors (h*w, 2): independent, and smooth over ~16 pixels.
+
+    A structured-light camera matches disparity over a window, so most of its z^2 error is correlated
+    between neighbouring pixels: a global sigma of 1.5 mm at 1 m, yet planes look locally flatter
+    (mOSD table patches: ~0.9 mm at 0.7 m, ~1.1 mm at 1.3 m), which WHITE and SMOOTH reproduce.
+    """
+    if noise == 0:
+        return np.zeros((h * w, 2))
+    coarse = rng.normal(0, 1, (h // 16 + 2, w // 16 + 2))
+    smooth = ndimage.zoom(coarse, 16, order=1)[:h, :w].ravel()
+    return np.column_stack([rng.normal(0, 1, h * w), smooth]) * noise
+
+
 def generate(
     rng: np.random.Generator,
     *,
@@ -188,27 +205,26 @@ def generate(
     n = int(rng.integers(1, 13)) if n_objects is None else int(n_objects)
     _layout(scene, rng, n, region)
 
-    # 480x360 rays over the 640x480 field of view: after the 5 mm thinning this matches a full-resolution
-    # Kinect out to 2.2 m at a third of the cost
-    width, height = (np.array([480, 360]) * np.sqrt(points_scale)).round().astype(int)
+    width, height = (np.array([640, 480]) * np.sqrt(points_scale)).round().astype(int)
     dirs = mul(scanner.pinhole_rays(int(width), int(height), 57.0), rcam.T)
     hits = scanner.cast(scene, cam, dirs, rng)
-    keep = scanner.keep_mask(scene, hits, dirs, rng, rng.uniform(1.3, 2.2), (65.0, 85.0), min_range=0.45)
+    keep = scanner.keep_mask(scene, hits, dirs, rng, rng.uniform(1.25, 1.8), (65.0, 85.0), min_range=0.45)
+    err = _depth_error(rng, int(height), int(width), noise)[keep]
     hits, dirs = hits.select(keep), dirs[keep]
-    if voxel:
-        sel = scanner.voxel_first(cam + hits.t[:, None] * dirs, voxel / np.sqrt(points_scale))
-        hits, dirs = hits.select(sel), dirs[sel]
     t = hits.t
-    if noise > 0:  # axial noise ~ z^2, then disparity quantisation to 1/8 pixel
+    if noise > 0:
         z = t * mul(dirs, rcam[:, 2])
-        zn = z + rng.normal(0, 0.0015 * noise, len(z)) * z * z
-        zn = FOCAL_BASELINE / (np.round(FOCAL_BASELINE / zn * 8) / 8)
+        zn = z + err[:, 0] * (WHITE[0] + WHITE[1] * z * z) + err[:, 1] * SMOOTH * z * z
+        zn = FOCAL_BASELINE / (np.round(FOCAL_BASELINE / zn * 8) / 8)  # disparity in 1/8 pixel steps
         t = t * zn / z
     xyz = cam + t[:, None] * dirs
+    if voxel:  # thinned after the noise, as a real scan is
+        sel = scanner.voxel_first(xyz, voxel / np.sqrt(points_scale))
+        xyz, dirs, hits = xyz[sel], dirs[sel], hits.select(sel)
     # the projector 7.5 cm to the camera's side must light a point for the camera to measure it
     proj = cam + 0.075 * rcam[:, 0]
     to_pt = xyz - proj
-    dist = np.linalg.norm(to_pt, axis=1)
+    dist = np.sqrt(dot(to_pt, to_pt))
     lit = scanner.cast(scene, proj, to_pt / dist[:, None], rng).t > dist - 0.01
     xyz, dirs, hits = xyz[lit], dirs[lit], hits.select(lit)
 
