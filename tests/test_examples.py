@@ -17,7 +17,9 @@ from lrgseg.synth import generate_scene
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 SAMPLE = EXAMPLES / "sample_tabletop.ply"
-FAST = ["--voxel-size", "0.03"]  # a few hundred voxels per scan keeps every example to seconds
+# A classical method on a few hundred voxels per scan keeps every example to seconds and independent of
+# the bundled network; test_open3d_filter.py and test_plugins.py also run the network when it is installed.
+FAST = ["--voxel-size", "0.03", "--method", "smoothness"]
 
 
 def run(script: str, *args: object, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -55,7 +57,7 @@ def test_segment_las_folder(tmp_path):
         lio.write(PointCloud.from_arrays(scene.xyz + [431000.0, 4582000.0, 10.0], colors=scene.colors),
                   tiles / name)
     out = tmp_path / "labelled"
-    proc = run("segment_las_folder.py", tiles, "-o", out, "--voxel-size", "0.3")
+    proc = run("segment_las_folder.py", tiles, "-o", out, "--voxel-size", "0.3", "--method", "smoothness")
     assert proc.returncode == 0, proc.stderr
     for name in ("a.las", "b.laz"):
         src, dst = laspy.read(tiles / name), laspy.read(out / name)

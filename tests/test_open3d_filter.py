@@ -11,6 +11,7 @@ import pytest
 o3d = pytest.importorskip("open3d")
 
 from lrgseg import io as lio  # noqa: E402
+from lrgseg.api import default_model_path  # noqa: E402
 from lrgseg.cloud import PointCloud  # noqa: E402
 from lrgseg.errors import LrgsegError  # noqa: E402
 from lrgseg.open3d_filter import (  # noqa: E402
@@ -48,19 +49,23 @@ def test_conversion_matches_lrgseg_reader(scan_ply):
         np.testing.assert_array_equal(cloud.colors, ref.colors)
 
 
-def test_labels_equal_cli(scan_ply, tmp_path):
+@pytest.mark.parametrize("method", ["smoothness", "lrgnet"])
+def test_labels_equal_cli(scan_ply, tmp_path, method):
+    if method == "lrgnet" and not default_model_path().is_file():
+        pytest.skip("the bundled network is not installed")
     out = tmp_path / "cli.ply"
-    proc = run_cli("segment", str(scan_ply), "-o", str(out), "--voxel-size", "0.02", "--seed", "3", "--quiet")
+    proc = run_cli("segment", str(scan_ply), "-o", str(out), "--voxel-size", "0.02", "--seed", "3",
+                   "--method", method, "--quiet")
     assert proc.returncode == 0, proc.stderr
     cli = lio.read(out).fields["instance"]
     assert cli.dtype == np.int32 and len(np.unique(cli[cli >= 0])) > 1
 
-    legacy = segment_point_cloud(o3d.io.read_point_cloud(str(scan_ply)), voxel_size=0.02, seed=3)
+    legacy = segment_point_cloud(o3d.io.read_point_cloud(str(scan_ply)), voxel_size=0.02, seed=3, method=method)
     assert isinstance(legacy, np.ndarray) and legacy.dtype == np.int32
     np.testing.assert_array_equal(legacy, cli)
 
     tpcd = o3d.t.io.read_point_cloud(str(scan_ply))
-    tensor = segment_point_cloud(tpcd, voxel_size=0.02, seed=3)
+    tensor = segment_point_cloud(tpcd, voxel_size=0.02, seed=3, method=method)
     assert isinstance(tensor, o3d.core.Tensor)
     assert tensor.dtype == o3d.core.int32 and tuple(tensor.shape) == (len(cli),)
     assert tensor.device == tpcd.device

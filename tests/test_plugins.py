@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from lrgseg import io as lio
+from lrgseg.api import default_model_path
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
 from lrgseg.synth import generate_scene
@@ -73,9 +74,12 @@ def tile_las(tmp_path_factory):
     return path
 
 
-def test_stage_follows_pdal_contract_and_matches_cli(tile_las, tmp_path):
+@pytest.mark.parametrize("method", ["smoothness", "lrgnet"])
+def test_stage_follows_pdal_contract_and_matches_cli(tile_las, tmp_path, method):
+    if method == "lrgnet" and not default_model_path().is_file():
+        pytest.skip("the bundled network is not installed")
     stage = load_stage()
-    stage.pdalargs = {"voxel_size": 0.5, "seed": 2, "field": "ClusterID"}
+    stage.pdalargs = {"voxel_size": 0.5, "seed": 2, "field": "ClusterID", "method": method}
     ins = pdal_ins(tile_las, added={"ClusterID": np.int32})
     assert ins["Red"].dtype == np.uint16 and ins["Intensity"].dtype == np.uint16
     outs: dict[str, np.ndarray] = {}
@@ -86,7 +90,7 @@ def test_stage_follows_pdal_contract_and_matches_cli(tile_las, tmp_path):
 
     out = tmp_path / "cli.las"
     proc = run_cli("segment", str(tile_las), "-o", str(out), "--voxel-size", "0.5", "--seed", "2",
-                   "--field", "ClusterID", "--quiet")
+                   "--field", "ClusterID", "--method", method, "--quiet")
     assert proc.returncode == 0, proc.stderr
     np.testing.assert_array_equal(labels, laspy.read(out)["ClusterID"])
 
