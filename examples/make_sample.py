@@ -21,7 +21,7 @@ from lrgseg.cloud import PointCloud
 from lrgseg.synth import generate_scene
 
 HERE = Path(__file__).resolve().parent
-SEED, N_OBJECTS, VOXEL = 12, 8, 0.008
+SEED, N_OBJECTS, VOXEL = 21, 8, 0.008
 
 
 def make_sample(seed: int = SEED, n_objects: int = N_OBJECTS, voxel: float = VOXEL) -> PointCloud:

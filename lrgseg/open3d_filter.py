@@ -24,9 +24,6 @@ from lrgseg.io.common import normalise_colors, normalise_intensity
 if TYPE_CHECKING:
     from pathlib import Path
 
-GREY = (0.5, 0.5, 0.5)
-_GOLDEN = 0.6180339887498949
-
 
 def _open3d() -> Any:
     try:
@@ -171,15 +168,17 @@ def add_instance_attribute(tpcd: Any, labels: Any, key: str = "instance") -> Any
 
 
 def instance_colors(labels: np.ndarray) -> np.ndarray:
-    """(N,3) float colours in [0, 1]: well-separated hues per instance (golden-ratio steps), grey for -1."""
-    from matplotlib.colors import hsv_to_rgb
+    """(N,3) float colours in [0, 1]: instance ``k`` gets slot ``k`` of lrgseg's preview palette, -1 grey.
+
+    The same palette as ``lrgseg.preview``, so a cloud painted here and a preview PNG agree.
+    """
+    from lrgseg.preview import GREY, palette
 
     labels = np.asarray(labels).reshape(-1)
-    hue = (labels.astype(np.float64) * _GOLDEN) % 1.0
-    band = np.abs(labels) % 3
-    hsv = np.stack([hue, 0.85 - 0.2 * (band == 1), 0.95 - 0.25 * (band == 2)], axis=1)
-    rgb = hsv_to_rgb(hsv)
-    rgb[labels < 0] = GREY
+    rgb = np.tile(np.asarray(GREY, dtype=np.float64), (len(labels), 1))
+    valid = labels >= 0
+    if valid.any():
+        rgb[valid] = palette(int(labels[valid].max()) + 1)[labels[valid]]
     return rgb
 
 

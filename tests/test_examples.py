@@ -74,7 +74,7 @@ def test_open3d_segment_and_view(small_sample, tmp_path):
     o3d = pytest.importorskip("open3d")
     png, labelled = tmp_path / "view.png", tmp_path / "labelled.ply"
     proc = run("open3d_segment_and_view.py", small_sample, "-o", png, "--labels-out", labelled, *FAST,
-               "--size", 320, 240)
+               "--gt-field", "gt_instance", "--size", 320, 240)
     assert proc.returncode == 0, proc.stderr
     import matplotlib.image
 

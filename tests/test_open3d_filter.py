@@ -15,13 +15,13 @@ from lrgseg.api import default_model_path  # noqa: E402
 from lrgseg.cloud import PointCloud  # noqa: E402
 from lrgseg.errors import LrgsegError  # noqa: E402
 from lrgseg.open3d_filter import (  # noqa: E402
-    GREY,
     add_instance_attribute,
     colorize_instances,
     from_open3d,
     segment_point_cloud,
     to_open3d,
 )
+from lrgseg.preview import GREY  # noqa: E402
 from lrgseg.synth import generate_scene  # noqa: E402
 
 
