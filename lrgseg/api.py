@@ -1,0 +1,187 @@
+"""The Python API behind the command line: segment a :class:`~lrgseg.cloud.PointCloud`.
+
+``segment`` validates the cloud, thins it to one point per voxel, computes features, grows regions
+with the bundled (or given) network or runs a classical method, fills in small segments, and
+returns one int32 label per input point (-1: no instance; instances 0..K-1), the convention of
+Open3D's ``cluster_dbscan``.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .cloud import PointCloud
+from .errors import InputError, LrgsegError
+from .features import Scan, prepare_scan, suggest_voxel_size
+
+DEFAULT_MODEL = "lrgnet-default.pt"
+MIN_SEGMENT = 10  #: regions of at most this many voxel points are filled in from their neighbours
+
+
+def default_model_path() -> Path:
+    """The network shipped inside the package."""
+    return Path(str(resources.files("lrgseg") / "models" / DEFAULT_MODEL))
+
+
+def resolve_device(device: str):
+    """``auto`` -> CUDA when present, else CPU; a clear error when CUDA is asked for and absent."""
+    import torch
+
+    if device not in ("auto", "cpu", "cuda") and not device.startswith("cuda:"):
+        raise LrgsegError(f"unknown device {device!r}; use auto, cpu or cuda")
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise LrgsegError("--device cuda was requested but no CUDA device is available to PyTorch "
+                          f"(torch {torch.__version__}); use --device cpu or auto")
+    return torch.device(device)
+
+
+@functools.lru_cache(maxsize=4)
+def _load(path: str, device: str):
+    from .model import load_checkpoint
+
+    return load_checkpoint(path, device)
+
+
+def load_model(model: str | Path | None = None, device: str = "auto"):
+    """The checkpoint at ``model`` (default: the bundled one) on the resolved device, cached."""
+    dev = resolve_device(device)
+    path = Path(model) if model is not None else default_model_path()
+    if model is None and not path.is_file():
+        raise LrgsegError(f"the bundled model {path.name} is missing from this installation; pass --model")
+    return _load(str(path.resolve()), str(dev)), dev
+
+
+def prepare(cloud: PointCloud, voxel_size: float | None = None) -> tuple[Scan, np.ndarray, float]:
+    """Validate ``cloud`` and prepare its finite points.  Returns the scan, the finite mask, the voxel size."""
+    name = cloud.path.name if cloud.path is not None else "input"
+    if len(cloud) == 0:
+        raise InputError(f"{name}: the cloud has no points")
+    finite = cloud.finite_mask()
+    dropped = int((~finite).sum())
+    if dropped == len(cloud):
+        raise InputError(f"{name}: no point has finite coordinates")
+    if dropped:
+        warnings.warn(f"{name}: {dropped} point(s) with NaN/Inf coordinates are ignored and labelled -1",
+                      stacklevel=2)
+    xyz = cloud.local_xyz()[finite]
+    if voxel_size is None:
+        try:
+            voxel_size = suggest_voxel_size(xyz)
+        except ValueError:
+            raise InputError(f"{name}: all points are identical; there is nothing to segment") from None
+    if not np.isfinite(voxel_size) or voxel_size <= 0:
+        raise InputError(f"{name}: the voxel size must be a positive number, got {voxel_size}")
+    try:
+        scan = prepare_scan(cloud, voxel_size, points_mask=finite)
+    except ValueError as exc:  # voxel keys out of range: a voxel far too small for the extent
+        raise InputError(f"{name}: {exc}") from None
+    if len(scan) < 2:
+        raise InputError(f"{name}: all points fall into one {voxel_size:g} voxel; use a smaller --voxel-size")
+    return scan, finite, float(voxel_size)
+
+
+def segment_scan_labels(scan: Scan, *, method: str = "lrgnet", search: str = "greedy", device: str = "auto",
+                        seed: int = 0, model: str | Path | None = None, truth: np.ndarray | None = None,
+                        progress=None) -> np.ndarray:
+    """Labels per kept voxel point of a prepared scan (-1 only where nothing could be assigned)."""
+    from .baselines import METHODS, fill_unlabelled, run_baseline
+
+    if method in METHODS:
+        return run_baseline(method, scan)
+    from .engine import GrowContext
+    from .search import STRATEGIES, NetworkPolicy, OraclePolicy, segment_scan
+
+    if search not in STRATEGIES:
+        raise LrgsegError(f"unknown search strategy {search!r}; choose from {', '.join(STRATEGIES)}")
+    if method == "oracle":
+        if truth is None:
+            raise LrgsegError("method 'oracle' needs a ground-truth field")
+        policy = OraclePolicy(truth)
+    elif method == "lrgnet":
+        import torch
+
+        checkpoint, dev = load_model(model, device)
+        if dev.type == "cpu":
+            torch.set_num_threads(1)  # per-step tensors are small: one thread is fastest (measured)
+        policy = NetworkPolicy(checkpoint.model, dev, scan.features)
+    else:
+        raise LrgsegError(f"unknown method {method!r}; choose from lrgnet, oracle, {', '.join(METHODS)}")
+    labels, _ = segment_scan(GrowContext(scan), policy, strategy=search, seed=seed, min_size=MIN_SEGMENT,
+                             progress=progress)
+    return fill_unlabelled(scan, labels, min_size=MIN_SEGMENT)
+
+
+def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str = "greedy", device: str = "auto",
+            seed: int = 0, model: str | Path | None = None, method: str = "lrgnet", progress: bool = False,
+            truth_field: str | None = None) -> np.ndarray:
+    """Instance labels for every point of ``cloud``.
+
+    Parameters
+    ----------
+    voxel_size : size of the voxels the cloud is thinned to (cloud units); ``None`` picks 1.5 times the
+        median point spacing, rounded to a 1-2-5 step.
+    search : ``greedy`` | ``restart-np`` | ``restart-ml`` | ``beam-np`` | ``beam-ml``.
+    device : ``auto`` | ``cpu`` | ``cuda``.
+    seed : makes the stochastic strategies reproducible (greedy ignores it).
+    model : a checkpoint written by ``lrgseg train``; default the bundled network.
+    method : ``lrgnet``, ``oracle`` (decisions from ``truth_field``) or a classical baseline
+        (see :data:`lrgseg.baselines.METHODS`).
+    progress : show a progress bar on stderr.
+
+    Returns
+    -------
+    (N,) int32: -1 for points with non-finite coordinates, instances 0..K-1 otherwise.
+    """
+    scan, finite, _ = prepare(cloud, voxel_size)
+    truth = None
+    if truth_field is not None:
+        if truth_field not in cloud.fields:
+            raise InputError(f"no field {truth_field!r} in the cloud")
+        truth = np.asarray(cloud.fields[truth_field])[finite][scan.grid.kept]
+    report = None
+    bar = None
+    if progress:
+        from rich.progress import Progress
+
+        bar = Progress(transient=True, console=_stderr_console())
+        task = bar.add_task("growing", total=len(scan))
+        bar.start()
+
+        def report(done: int) -> None:
+            bar.update(task, completed=done)
+
+    try:
+        voxel_labels = segment_scan_labels(scan, method=method, search=search, device=device, seed=seed,
+                                           model=model, truth=truth, progress=report)
+    finally:
+        if bar is not None:
+            bar.stop()
+    labels = np.full(len(cloud), -1, dtype=np.int32)
+    labels[finite] = scan.grid.expand(voxel_labels)
+    return compact_labels(labels)
+
+
+def compact_labels(labels: np.ndarray) -> np.ndarray:
+    """Renumber instances 0..K-1 in order of first appearance, keeping -1."""
+    labels = np.asarray(labels)
+    out = np.full(labels.shape, -1, dtype=np.int32)
+    valid = labels >= 0
+    if valid.any():
+        uniq, first, inverse = np.unique(labels[valid], return_index=True, return_inverse=True)
+        rank = np.empty(len(uniq), np.int64)
+        rank[np.argsort(first)] = np.arange(len(uniq))
+        out[valid] = rank[inverse]
+    return out
+
+
+def _stderr_console():
+    from rich.console import Console
+
+    return Console(stderr=True)

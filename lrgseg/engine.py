@@ -1,0 +1,165 @@
+"""The region-growing engine (paper Algorithm 1), shared by inference, search and training simulation.
+
+Every step costs O(size of the region and its frontier), never O(points in the scan):
+
+* the 26-voxel adjacency is built once per scan (:class:`lrgseg.features.Scan`);
+* a region is a sorted index array; its frontier (neighbours not in the region, not in a finished
+  region, not rejected by this region) is maintained incrementally from the points added each step;
+* the add decision is taken for **every** frontier point, not only the J sampled ones: the sampled
+  sets only form the global feature (:meth:`lrgseg.model.LRGNet.score_points`).  The reference can
+  add at most J points a step, so a large wall takes hundreds of steps; here a region grows by its
+  whole frontier ring per step (steps ~ region radius in voxels);
+* removal is decided for the points added in the last ``remove_window`` steps (older members have
+  already survived that many removal decisions), which keeps a step O(frontier) even for the
+  ground of a LiDAR tile.  A removed point is rejected for the rest of that region (no oscillation).
+
+Termination (paper section III-D): the frontier is empty, a step adds nothing, or the region makes
+no net progress (it removes at least as much as it adds) for two consecutive steps; plus a
+``max_steps`` safety cap.  The paper's third test, "the union box stopped growing", stops convex
+objects early: once a box's first faces span its extent, adding the remaining faces never enlarges
+the box (measured with the oracle on synthetic boxes: each box split into two regions).  Rejection
+of removed points already rules out the add/remove oscillation that test guards against.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .features import Scan
+
+
+def csr_neighbours(indptr: np.ndarray, indices: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """All column indices of the given CSR rows, concatenated (vectorised, duplicates kept)."""
+    starts, ends = indptr[rows], indptr[rows + 1]
+    lengths = ends - starts
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, dtype=indices.dtype)
+    offsets = np.repeat(starts - np.cumsum(lengths) + lengths, lengths)
+    return indices[offsets + np.arange(total)]
+
+
+@dataclass
+class Region:
+    """One growing region and the book-keeping its termination tests need."""
+
+    members: np.ndarray  #: sorted point indices
+    frontier: np.ndarray  #: sorted point indices adjacent to members and still available
+    rejected: np.ndarray  #: sorted indices removed from this region (never re-added by it)
+    seed: int = -1  #: the point the region grew from
+    recent: list = field(default_factory=list)  #: indices added in each of the last steps
+    box_min: np.ndarray = None
+    box_max: np.ndarray = None
+    stuck: int = 0
+    steps: int = 0
+    loglik: float = 0.0
+    stop: str = ""  #: why growing stopped ("" while it goes on)
+
+    @property
+    def done(self) -> bool:
+        return bool(self.stop)
+
+
+class GrowContext:
+    """Per-scan state shared by all regions: adjacency, voxel keys, finished points."""
+
+    def __init__(self, scan: Scan, *, remove_window: int = 2, max_steps: int = 2000):
+        self.scan = scan
+        self.indptr = scan.neighbors.indptr.astype(np.int64)
+        self.indices = scan.neighbors.indices.astype(np.int64)
+        self.keys = scan.grid.keys
+        self.visited = np.zeros(len(scan), dtype=bool)
+        self.remove_window = remove_window
+        self.max_steps = max_steps
+
+    def _available(self, candidates: np.ndarray, region: Region) -> np.ndarray:
+        cand = np.unique(candidates)
+        cand = cand[~self.visited[cand]]
+        if len(region.members):
+            cand = cand[~_contains(region.members, cand)]
+        if len(region.rejected):
+            cand = cand[~_contains(region.rejected, cand)]
+        return cand
+
+    def start(self, seed: int) -> Region:
+        members = np.array([seed], dtype=np.int64)
+        region = Region(members=members, frontier=np.zeros(0, np.int64), rejected=np.zeros(0, np.int64),
+                        seed=int(seed), recent=[members], box_min=self.keys[seed].copy(), box_max=self.keys[seed].copy())
+        region.frontier = self._available(csr_neighbours(self.indptr, self.indices, members), region)
+        if len(region.frontier) == 0:
+            region.stop = "noneighbor"
+        return region
+
+    def removal_candidates(self, region: Region) -> np.ndarray:
+        """Members whose removal is decided this step: those added in the last ``remove_window`` steps."""
+        return np.concatenate(region.recent) if region.recent else region.members[:0]
+
+    def apply(self, region: Region, add: np.ndarray, remove: np.ndarray, loglik: float = 0.0) -> Region:
+        """A new region after adding frontier points ``add`` and removing members ``remove``."""
+        add = np.unique(add)
+        remove = np.unique(remove)
+        members = region.members
+        if len(remove) >= len(members):  # never remove every point (the seed region must survive)
+            remove = remove[:0]
+        if len(remove):
+            members = members[~_contains(remove, members)]
+        members = np.union1d(members, add)
+        rejected = np.union1d(region.rejected, remove) if len(remove) else region.rejected
+        recent = ([add] + region.recent)[: self.remove_window]
+        if len(remove):
+            recent = [r[~_contains(remove, r)] for r in recent]
+        new = Region(members=members, frontier=region.frontier, rejected=rejected, seed=region.seed, recent=recent,
+                     box_min=region.box_min, box_max=region.box_max, stuck=region.stuck,
+                     steps=region.steps + 1, loglik=region.loglik + loglik)
+        # Frontier: old frontier minus what was added, plus the available neighbours of the added points.
+        keep = region.frontier[~_contains(add, region.frontier)] if len(add) else region.frontier
+        fresh = self._available(csr_neighbours(self.indptr, self.indices, add), new) if len(add) else keep[:0]
+        new.frontier = np.union1d(keep, fresh)
+        if len(add) == 0:
+            new.stop = "noexpand"
+            return new
+        lo = np.minimum(region.box_min, self.keys[add].min(axis=0))
+        hi = np.maximum(region.box_max, self.keys[add].max(axis=0))
+        new.box_min, new.box_max = lo, hi
+        new.stuck = 0 if len(members) > len(region.members) else region.stuck + 1
+        if new.stuck >= 2:
+            new.stop = "stuck"
+        elif len(new.frontier) == 0:
+            new.stop = "noneighbor"
+        elif new.steps >= self.max_steps:
+            new.stop = "maxsteps"
+        return new
+
+    def finish(self, region: Region) -> None:
+        """Mark a final region's points as taken, whatever its size (as the paper does)."""
+        self.visited[region.members] = True
+
+    def seeds(self) -> np.ndarray:
+        """Seed order: ascending curvature (flat areas first), ties by index."""
+        return np.lexsort((np.arange(len(self.scan)), self.scan.curvature))
+
+
+def _contains(sorted_array: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Vectorised membership test of ``values`` in a sorted unique array."""
+    if len(sorted_array) == 0:
+        return np.zeros(len(values), dtype=bool)
+    pos = np.searchsorted(sorted_array, values)
+    pos[pos == len(sorted_array)] = 0
+    return sorted_array[pos] == values
+
+
+def sample_indices(pool: np.ndarray, size: int, rng: np.random.Generator) -> np.ndarray:
+    """``size`` indices from ``pool``: without replacement when it is large enough, otherwise every
+    point once and the rest drawn with replacement (max-pooling is blind to the duplicates)."""
+    if len(pool) >= size:
+        return pool[rng.choice(len(pool), size, replace=False)]
+    extra = pool[rng.integers(0, len(pool), size - len(pool))]
+    return np.concatenate([pool, extra])
+
+
+def centre(features: np.ndarray, members: np.ndarray) -> np.ndarray:
+    """The region's per-column median, subtracted from every set that the network sees."""
+    return np.median(features[members], axis=0)
+

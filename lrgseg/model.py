@@ -1,0 +1,216 @@
+"""The LRGNet network (paper section III-B) and its self-describing checkpoint file.
+
+Two point-wise branches encode the region's inlier points and its neighbour (frontier) points; their
+max-pooled outputs form one global feature that, together with each point's early (second-layer)
+feature, drives a *remove* head on inliers and an *add* head on neighbours.
+
+The reference concatenates the global feature to every point before the first head layer, so that
+layer costs ``P x (G + S) x H`` per sample.  A linear layer on a concatenation is the sum of two
+linear layers, so here the global part ``W_g g`` is computed once per sample and broadcast: the
+per-point cost drops to ``P x S x H`` (S = 64 instead of 1088) with identical expressive power.
+That also lets the engine score *every* frontier point with a global feature from a sample of them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from .errors import LrgsegError
+from .features import FEATURE_COLUMNS
+
+CHECKPOINT_FORMAT = "lrgseg-lrgnet"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class ModelConfig:
+    """Everything a checkpoint must agree on with the code that runs it."""
+
+    feature_columns: tuple[str, ...] = FEATURE_COLUMNS
+    encoder_widths: tuple[int, ...] = (64, 64, 64, 128, 512)
+    head_widths: tuple[int, ...] = (256, 128)
+    skip_layer: int = 1  #: index of the encoder layer whose output feeds the heads per point
+    inlier_points: int = 256  #: I, points sampled from the region per step
+    neighbor_points: int = 256  #: J, points sampled from the frontier per step
+    coordinates: str = "voxel-units"  #: how xyz enters the features (see lrgseg.features)
+
+    @property
+    def num_features(self) -> int:
+        return len(self.feature_columns)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ModelConfig":
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = set(data) - known
+        if unknown:
+            raise LrgsegError(f"checkpoint has unknown configuration keys {sorted(unknown)}; upgrade lrgseg")
+        data = dict(data)
+        for key in ("feature_columns", "encoder_widths", "head_widths"):
+            if key in data:
+                data[key] = tuple(data[key])
+        return cls(**data)
+
+
+def _mlp(widths: list[int], final_activation: bool) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])):
+        layers.append(nn.Linear(a, b))
+        if final_activation or i < len(widths) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class Encoder(nn.Module):
+    """Shared per-point MLP; returns the skip-layer feature and the last-layer feature."""
+
+    def __init__(self, in_features: int, widths: tuple[int, ...], skip_layer: int):
+        super().__init__()
+        self.early = _mlp([in_features, *widths[: skip_layer + 1]], final_activation=True)
+        self.late = _mlp(list(widths[skip_layer:]), final_activation=True)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        early = self.early(x)
+        return early, self.late(early)
+
+
+class Head(nn.Module):
+    """Per-point binary classifier whose first layer is split into a global and a per-point part."""
+
+    def __init__(self, global_width: int, point_width: int, widths: tuple[int, ...]):
+        super().__init__()
+        self.global_proj = nn.Linear(global_width, widths[0])
+        self.point_proj = nn.Linear(point_width, widths[0], bias=False)
+        self.rest = nn.Sequential(nn.ReLU(), _mlp([*widths, 1], final_activation=False))
+
+    def forward(self, global_part: torch.Tensor, point_feature: torch.Tensor) -> torch.Tensor:
+        """``global_part``: (..., H) already projected; ``point_feature``: (..., P, S) -> logits (..., P)."""
+        return self.rest(self.point_proj(point_feature) + global_part.unsqueeze(-2)).squeeze(-1)
+
+
+class LRGNet(nn.Module):
+    """Add/remove classifier for one region-growing step."""
+
+    def __init__(self, config: ModelConfig | None = None):
+        super().__init__()
+        self.config = config or ModelConfig()
+        c = self.config
+        skip_width = c.encoder_widths[c.skip_layer]
+        global_width = 2 * c.encoder_widths[-1]
+        self.inlier_encoder = Encoder(c.num_features, c.encoder_widths, c.skip_layer)
+        self.neighbor_encoder = Encoder(c.num_features, c.encoder_widths, c.skip_layer)
+        self.remove_head = Head(global_width, skip_width, c.head_widths)
+        self.add_head = Head(global_width, skip_width, c.head_widths)
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                nn.init.xavier_uniform_(module.weight)
+                if module.bias is not None:
+                    nn.init.zeros_(module.bias)
+
+    def global_feature(self, inliers: torch.Tensor, neighbors: torch.Tensor):
+        """Encode the sampled sets (B, I, F) and (B, J, F); return the global feature and skip features."""
+        in_early, in_late = self.inlier_encoder(inliers)
+        nb_early, nb_late = self.neighbor_encoder(neighbors)
+        g = torch.cat([in_late.amax(dim=-2), nb_late.amax(dim=-2)], dim=-1)
+        return g, in_early, nb_early
+
+    def forward(self, inliers: torch.Tensor, neighbors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Remove logits (B, I) for the inliers and add logits (B, J) for the neighbours."""
+        g, in_early, nb_early = self.global_feature(inliers, neighbors)
+        remove = self.remove_head(self.remove_head.global_proj(g), in_early)
+        add = self.add_head(self.add_head.global_proj(g), nb_early)
+        return remove, add
+
+    def score_points(self, g: torch.Tensor, points: torch.Tensor, owner: torch.Tensor, head: str) -> torch.Tensor:
+        """Logits for any number of points (N, F), each belonging to sample ``owner[n]`` of ``g`` (B, G).
+
+        Used by the engine to decide on every frontier point, not only the J sampled ones.
+        """
+        encoder = self.neighbor_encoder if head == "add" else self.inlier_encoder
+        mod = self.add_head if head == "add" else self.remove_head
+        early = encoder.early(points)
+        hidden = mod.point_proj(early) + mod.global_proj(g)[owner]
+        return mod.rest(hidden).squeeze(-1)
+
+
+def _balanced_bce(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean loss over the positives plus mean over the negatives, across the batch."""
+    per_point = nn.functional.binary_cross_entropy_with_logits(logits, target.float(), reduction="none")
+    pos = target.bool()
+    loss = per_point.new_zeros(())
+    if pos.any():
+        loss = loss + per_point[pos].mean()
+    if (~pos).any():
+        loss = loss + per_point[~pos].mean()
+    return loss
+
+
+def step_loss(remove_logits, add_logits, remove_target, add_target) -> torch.Tensor:
+    """Class-balanced cross-entropy on both heads.  The reference balances only the remove head; with
+    a tight frontier most neighbours belong to the region too (measured: 80-97 % on synthetic scenes),
+    so an unbalanced add loss would learn to add everything."""
+    return _balanced_bce(add_logits, add_target) + _balanced_bce(remove_logits, remove_target)
+
+
+@dataclass
+class Checkpoint:
+    model: LRGNet
+    meta: dict = field(default_factory=dict)
+    path: Path | None = None
+
+    @property
+    def digest(self) -> str:
+        return self.meta.get("sha256", "")
+
+
+def save_checkpoint(model: LRGNet, path: str | Path, meta: dict | None = None) -> None:
+    """Write a versioned checkpoint that carries its own configuration (atomically)."""
+    path = Path(path)
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "config": asdict(model.config),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "meta": dict(meta or {}),
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> Checkpoint:
+    """Load and validate a checkpoint; refuse clearly when it does not match this code."""
+    path = Path(path)
+    if not path.is_file():
+        raise LrgsegError(f"{path}: model file not found")
+    raw = path.read_bytes()
+    try:
+        import io
+
+        payload = torch.load(io.BytesIO(raw), map_location=device, weights_only=True)
+    except Exception as exc:  # torch raises many types for corrupt or foreign files
+        raise LrgsegError(f"{path}: not an lrgseg model checkpoint ({type(exc).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise LrgsegError(f"{path}: not an lrgseg model checkpoint")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise LrgsegError(f"{path}: checkpoint version {payload.get('version')} is not supported "
+                          f"(this lrgseg reads version {CHECKPOINT_VERSION})")
+    config = ModelConfig.from_dict(payload["config"])
+    if tuple(config.feature_columns) != FEATURE_COLUMNS:
+        raise LrgsegError(f"{path}: model expects features {list(config.feature_columns)}, "
+                          f"this lrgseg computes {list(FEATURE_COLUMNS)}")
+    if config.coordinates != "voxel-units":
+        raise LrgsegError(f"{path}: model uses coordinates {config.coordinates!r}; lrgseg computes 'voxel-units'")
+    model = LRGNet(config)
+    try:
+        model.load_state_dict(payload["state_dict"])
+    except RuntimeError as exc:
+        raise LrgsegError(f"{path}: weights do not match the stored configuration: {exc}") from None
+    model.to(device).eval()
+    meta = dict(payload.get("meta", {}))
+    meta["sha256"] = hashlib.sha256(raw).hexdigest()
+    return Checkpoint(model=model, meta=meta, path=path)

@@ -1,0 +1,191 @@
+"""Policies that decide add/remove per step, and the search strategies of paper section III-E.
+
+A *policy* maps a batch of regions to add probabilities for every frontier point and remove
+probabilities for every removal candidate: :class:`NetworkPolicy` runs LRGNet (all regions of a
+batch in one forward pass), :class:`OraclePolicy` reads a ground-truth field (tests, diagnostics).
+
+Strategies:
+
+* ``greedy``: thresholds 0.5, deterministic;
+* ``restart-np`` / ``restart-ml``: ``restarts`` stochastic runs from the same seed, advanced in
+  lockstep so each step is one batched forward pass; keep the largest region (np) or the one with
+  the highest summed step log-likelihood (ml; the reference's accumulator bug is not reproduced);
+* ``beam-np`` / ``beam-ml``: a beam of ``beam_width`` regions, each expanded by ``beam_width``
+  stochastic candidates per step (all in one forward pass), best ``beam_width`` kept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .engine import GrowContext, Region, centre, sample_indices
+from .model import LRGNet
+
+STRATEGIES = ("greedy", "restart-np", "restart-ml", "beam-np", "beam-ml")
+_EPS = 1e-6
+
+
+@dataclass
+class Decision:
+    p_add: np.ndarray  #: probability for each frontier point
+    p_remove: np.ndarray  #: probability for each removal candidate
+    candidates: np.ndarray  #: the removal candidates the probabilities refer to
+
+
+class NetworkPolicy:
+    """LRGNet decisions; every frontier point is scored with the global feature of a J-sample."""
+
+    def __init__(self, model: LRGNet, device: torch.device, features: np.ndarray):
+        self.model = model.eval()
+        self.device = device
+        self.features = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32)).to(device)
+        self.features_np = features
+        self.I = model.config.inlier_points
+        self.J = model.config.neighbor_points
+
+    @torch.inference_mode()
+    def __call__(self, ctx: GrowContext, regions: list[Region], rng: np.random.Generator) -> list[Decision]:
+        b = len(regions)
+        inl_idx, nb_idx, medians, cands = [], [], [], []
+        for r in regions:
+            inl_idx.append(sample_indices(r.members, self.I, rng))
+            nb_idx.append(sample_indices(r.frontier, self.J, rng))
+            medians.append(centre(self.features_np, r.members))
+            cands.append(ctx.removal_candidates(r))
+        med = torch.from_numpy(np.stack(medians).astype(np.float32)).to(self.device)  # (B, F)
+        feats = self.features
+        inl = feats[torch.from_numpy(np.stack(inl_idx)).to(self.device)] - med[:, None]
+        nb = feats[torch.from_numpy(np.stack(nb_idx)).to(self.device)] - med[:, None]
+        g, _, _ = self.model.global_feature(inl, nb)
+        front_all = np.concatenate([r.frontier for r in regions])
+        cand_all = np.concatenate(cands)
+        front_owner = np.repeat(np.arange(b), [len(r.frontier) for r in regions])
+        cand_owner = np.repeat(np.arange(b), [len(c) for c in cands])
+        fo = torch.from_numpy(front_owner).to(self.device)
+        co = torch.from_numpy(cand_owner).to(self.device)
+        add = self.model.score_points(g, feats[torch.from_numpy(front_all).to(self.device)] - med[fo], fo, "add")
+        rem = self.model.score_points(g, feats[torch.from_numpy(cand_all).to(self.device)] - med[co], co, "remove")
+        p_add = torch.sigmoid(add).double().cpu().numpy()
+        p_rem = torch.sigmoid(rem).double().cpu().numpy()
+        a_split = np.cumsum([len(r.frontier) for r in regions])[:-1]
+        c_split = np.cumsum([len(c) for c in cands])[:-1]
+        return [Decision(pa, pr, c) for pa, pr, c in zip(np.split(p_add, a_split), np.split(p_rem, c_split), cands)]
+
+
+class OraclePolicy:
+    """Decisions from a ground-truth instance per point: add what belongs to the seed's instance,
+    remove what does not.  With it the engine must reproduce the ground truth."""
+
+    def __init__(self, truth: np.ndarray):
+        self.truth = np.asarray(truth)
+
+    def __call__(self, ctx: GrowContext, regions: list[Region], rng: np.random.Generator) -> list[Decision]:
+        out = []
+        for r in regions:
+            target = self.truth[r.seed]
+            cand = ctx.removal_candidates(r)
+            out.append(Decision((self.truth[r.frontier] == target).astype(float),
+                                (self.truth[cand] != target).astype(float), cand))
+        return out
+
+
+def _decide(ctx: GrowContext, region: Region, d: Decision, rng, stochastic: bool) -> Region:
+    if stochastic:
+        take_add = rng.random(len(d.p_add)) < d.p_add
+        take_rem = rng.random(len(d.p_remove)) < d.p_remove
+    else:
+        take_add = d.p_add > 0.5
+        take_rem = d.p_remove > 0.5
+    loglik = _step_loglik(d.p_add, take_add) + _step_loglik(d.p_remove, take_rem)
+    return ctx.apply(region, region.frontier[take_add], d.candidates[take_rem], loglik)
+
+
+def _step_loglik(p: np.ndarray, taken: np.ndarray) -> float:
+    """Mean log-likelihood of the sampled decisions (0 for an empty set)."""
+    if len(p) == 0:
+        return 0.0
+    p = np.clip(p, _EPS, 1 - _EPS)
+    return float(np.mean(np.where(taken, np.log(p), np.log1p(-p))))
+
+
+def _advance(ctx, regions: list[Region], policy, rng, stochastic: bool) -> list[Region]:
+    """One step for every unfinished region, in one policy call."""
+    live = [i for i, r in enumerate(regions) if not r.done]
+    if not live:
+        return regions
+    decisions = policy(ctx, [regions[i] for i in live], rng)
+    out = list(regions)
+    for i, d in zip(live, decisions):
+        out[i] = _decide(ctx, regions[i], d, rng, stochastic)
+    return out
+
+
+def grow_greedy(ctx: GrowContext, seed: int, policy, rng) -> Region:
+    region = ctx.start(seed)
+    while not region.done:
+        region = _advance(ctx, [region], policy, rng, stochastic=False)[0]
+    return region
+
+
+def grow_restart(ctx: GrowContext, seed: int, policy, rng, *, restarts: int = 10, score: str = "np") -> Region:
+    runs = [ctx.start(seed) for _ in range(restarts)]
+    while not all(r.done for r in runs):
+        runs = _advance(ctx, runs, policy, rng, stochastic=True)
+    values = [len(r.members) if score == "np" else r.loglik for r in runs]
+    return runs[int(np.argmax(values))]
+
+
+def grow_beam(ctx: GrowContext, seed: int, policy, rng, *, width: int = 3, score: str = "np") -> Region:
+    beam = [ctx.start(seed)]
+    if beam[0].done:
+        return beam[0]
+
+    def value(r: Region) -> float:
+        return len(r.members) if score == "np" else r.loglik
+
+    while True:
+        parents = [r for r in beam if not r.done]
+        expanded = _advance(ctx, [p for p in parents for _ in range(width)], policy, rng, stochastic=True)
+        children = [c for c in expanded if c.stop != "noexpand"]  # a candidate must add something
+        if not children:
+            return beam[0]
+        children.sort(key=value, reverse=True)  # stable: ties keep generation order
+        beam = children[:width]
+        if beam[0].done:
+            return beam[0]
+
+
+def grow(strategy: str, ctx: GrowContext, seed: int, policy, rng, *, restarts: int = 10, beam_width: int = 3):
+    """Grow one region from ``seed`` with the named strategy."""
+    if strategy == "greedy":
+        return grow_greedy(ctx, seed, policy, rng)
+    kind, _, score = strategy.partition("-")
+    if kind == "restart":
+        return grow_restart(ctx, seed, policy, rng, restarts=restarts, score=score)
+    if kind == "beam":
+        return grow_beam(ctx, seed, policy, rng, width=beam_width, score=score)
+    raise ValueError(f"unknown search strategy {strategy!r}; choose from {', '.join(STRATEGIES)}")
+
+
+def segment_scan(ctx: GrowContext, policy, *, strategy: str = "greedy", seed: int = 0, min_size: int = 10,
+                 restarts: int = 10, beam_width: int = 3, progress=None) -> tuple[np.ndarray, list[Region]]:
+    """Grow regions from every seed in ascending curvature; label regions of more than ``min_size``
+    points 0..K-1 and leave the rest -1 (filled in afterwards).  Returns labels per kept point and the
+    accepted regions."""
+    rng = np.random.default_rng(seed)
+    labels = np.full(len(ctx.scan), -1, dtype=np.int32)
+    accepted: list[Region] = []
+    for s in ctx.seeds():
+        if ctx.visited[s]:
+            continue
+        region = grow(strategy, ctx, int(s), policy, rng, restarts=restarts, beam_width=beam_width)
+        ctx.finish(region)
+        if len(region.members) > min_size:
+            labels[region.members] = len(accepted)
+            accepted.append(region)
+        if progress is not None:
+            progress(int(ctx.visited.sum()))
+    return labels, accepted

@@ -1,0 +1,256 @@
+"""Training: simulate region growing on labelled scans, then fit LRGNet on the recorded steps.
+
+One JSON config reproduces a run (``lrgseg train --config run.json``); every run writes that
+config, a JSON-lines log (one line per epoch: loss, add/remove accuracy, validation figures,
+samples/s) and two checkpoints per epoch into its output folder: ``model.pt`` (the engine's
+format) and ``state.pt`` (optimizer and epoch, for ``--resume``).
+
+Sources are strings: a path, folder or glob of labelled scans (anything :func:`lrgseg.datasets.iter_scans`
+reads), or ``synth:KIND:FIRST-LAST`` for the project's generator; each may end in ``@VOXEL`` to set
+its voxel size (metres), e.g. ``synth:tabletop:0-199@0.005``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .cloud import PointCloud
+from .errors import LrgsegError
+from .simulate import Augmentation, Samples, SimulationSettings, simulate_cloud
+
+
+@dataclass
+class TrainConfig:
+    sources: list[str]
+    validation: list[str] = field(default_factory=list)
+    out: str = "runs/lrgnet"
+    epochs: int = 10
+    batch_size: int = 64
+    learning_rate: float = 1e-3
+    device: str = "auto"
+    seed: int = 0
+    field: str = "instance"
+    voxel_size: float = 0.1  #: for sources without ``@VOXEL``
+    augment: bool = True
+    workers: int = 2
+    encoder_widths: tuple[int, ...] = (64, 64, 64, 128, 512)
+    head_widths: tuple[int, ...] = (256, 128)
+    inlier_points: int = 256
+    neighbor_points: int = 256
+    max_samples_per_scene: int = 4000
+    max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
+
+    @classmethod
+    def load(cls, path: str | Path) -> "TrainConfig":
+        try:
+            data = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise LrgsegError(f"{path}: cannot read training config ({exc})") from None
+        unknown = set(data) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise LrgsegError(f"{path}: unknown training config keys {sorted(unknown)}")
+        return cls(**data)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(asdict(self), indent=2) + "\n")
+
+
+def parse_source(source: str, default_voxel: float) -> tuple[str, float]:
+    spec, _, voxel = source.rpartition("@") if "@" in source else (source, "", "")
+    try:
+        return spec, float(voxel) if voxel else default_voxel
+    except ValueError:
+        raise LrgsegError(f"source {source!r}: the part after @ must be a voxel size in metres") from None
+
+
+def iter_source(spec: str, field: str) -> Iterator[tuple[str, PointCloud]]:
+    """Scans of one source specification, lazily."""
+    if spec.startswith("synth:"):
+        from .synth import generate_scene
+
+        try:
+            _, kind, span = spec.split(":")
+            first, _, last = span.partition("-")
+            seeds = range(int(first), int(last or first) + 1)
+        except ValueError:
+            raise LrgsegError(f"source {spec!r}: expected synth:KIND:FIRST-LAST") from None
+        for s in seeds:
+            yield f"{kind}-{s}", generate_scene(kind, s)
+        return
+    from .datasets import iter_scans
+
+    yield from iter_scans(spec, field=field)
+
+
+def _scene(spec: str, k: int, field: str) -> PointCloud:
+    """The k-th scan of a source (a synthetic scene is generated directly, not by iterating)."""
+    if spec.startswith("synth:"):
+        from .synth import generate_scene
+
+        _, kind, span = spec.split(":")
+        return generate_scene(kind, int(span.partition("-")[0]) + k)
+    for i, (_, cloud) in enumerate(iter_source(spec, field)):
+        if i == k:
+            return cloud
+    raise LrgsegError(f"source {spec!r} has no scan number {k}")
+
+
+def _simulate_job(args) -> int:
+    spec, voxel, index, k, field_name, augment, settings, seed, shard = args
+    rng = np.random.default_rng([seed, index])
+    cloud = _scene(spec, k, field_name)
+    samples = simulate_cloud(cloud, voxel, rng, field=field_name, augmentation=Augmentation() if augment else None,
+                             settings=settings)
+    samples.save(shard)
+    return len(samples)
+
+
+def _scene_count(spec: str, field: str) -> int:
+    if spec.startswith("synth:"):
+        first, _, last = spec.split(":")[2].partition("-")
+        return int(last or first) - int(first) + 1
+    return sum(1 for _ in iter_source(spec, field))
+
+
+def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=print) -> list[Path]:
+    """Simulate every scan of ``sources`` into ``folder`` (one shard per scan; existing shards reused)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    settings = SimulationSettings(inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
+                                  max_samples_per_scene=config.max_samples_per_scene)
+    jobs, shards = [], []
+    for src_index, source in enumerate(sources):
+        spec, voxel = parse_source(source, config.voxel_size)
+        for k in range(_scene_count(spec, config.field)):
+            shard = folder / f"s{src_index:02d}_{k:05d}.npz"
+            shards.append(shard)
+            if not shard.exists():
+                index = src_index * 1_000_000 + k
+                jobs.append((spec, voxel, index, k, config.field, config.augment, settings, config.seed, shard))
+    if jobs:
+        start = time.time()
+        total = 0
+        with ProcessPoolExecutor(max_workers=max(1, config.workers)) as pool:
+            for n, count in enumerate(pool.map(_simulate_job, jobs, chunksize=1), 1):
+                total += count
+                if n % 10 == 0 or n == len(jobs):
+                    log(f"simulated {n}/{len(jobs)} scans, {total} samples, {time.time() - start:.0f} s")
+    return shards
+
+
+def load_samples(shards: list[Path]) -> Samples:
+    parts = [Samples.load(s) for s in shards if s.exists()]
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        raise LrgsegError("the sources produced no training samples")
+    return Samples.concatenate(parts)
+
+
+def _batches(n: int, batch: int, rng: np.random.Generator) -> Iterator[np.ndarray]:
+    order = rng.permutation(n)
+    for start in range(0, n - batch + 1, batch):
+        yield order[start:start + batch]
+
+
+def _evaluate(model, samples: Samples, device, batch: int = 256) -> dict:
+    """Loss and balanced accuracies of the add/remove heads on recorded samples."""
+    import torch
+
+    from .model import step_loss
+
+    model.eval()
+    loss_sum, n = 0.0, 0
+    hits = np.zeros((2, 2))  # [head, class] correct counts
+    tot = np.zeros((2, 2))
+    with torch.inference_mode():
+        for start in range(0, len(samples), batch):
+            sl = slice(start, start + batch)
+            inl = torch.from_numpy(samples.inliers[sl].astype(np.float32)).to(device)
+            nb = torch.from_numpy(samples.neighbors[sl].astype(np.float32)).to(device)
+            rt = torch.from_numpy(samples.remove[sl]).to(device)
+            at = torch.from_numpy(samples.add[sl]).to(device)
+            rl, al = model(inl, nb)
+            loss_sum += float(step_loss(rl, al, rt, at)) * len(inl)
+            n += len(inl)
+            for h, (logit, target) in enumerate(((al, at), (rl, rt))):
+                pred = (logit > 0).cpu().numpy()
+                t = target.cpu().numpy().astype(bool)
+                for c in (0, 1):
+                    hits[h, c] += (pred[t == c] == c).sum()
+                    tot[h, c] += (t == c).sum()
+    model.train()
+    acc = np.where(tot > 0, hits / np.maximum(tot, 1), np.nan).mean(axis=1)
+    return {"loss": loss_sum / max(n, 1), "add_acc": float(acc[0]), "remove_acc": float(acc[1])}
+
+
+def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
+    """Run the whole recipe; returns the path of the final ``model.pt``."""
+    import torch
+
+    from .api import resolve_device
+    from .model import LRGNet, ModelConfig, save_checkpoint, step_loss
+
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    config.save(out / "config.json")
+    device = resolve_device(config.device)
+    torch.manual_seed(config.seed)
+    train_samples = load_samples(build_samples(config.sources, config, out / "samples" / "train", log))
+    val_samples = (load_samples(build_samples(config.validation, config, out / "samples" / "val", log))
+                   if config.validation else None)
+    log(f"{len(train_samples)} training samples" + (f", {len(val_samples)} validation" if val_samples else ""))
+
+    model = LRGNet(ModelConfig(encoder_widths=tuple(config.encoder_widths), head_widths=tuple(config.head_widths),
+                               inlier_points=config.inlier_points, neighbor_points=config.neighbor_points)).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    first_epoch = 0
+    state_path = out / "state.pt"
+    if resume and state_path.exists():
+        state = torch.load(state_path, map_location=device, weights_only=False)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        first_epoch = state["epoch"] + 1
+        log(f"resumed after epoch {state['epoch'] + 1}")
+    started = time.time()
+    log_path = out / "log.jsonl"
+    for epoch in range(first_epoch, config.epochs):
+        t0 = time.time()
+        model.train()
+        losses = []
+        rng = np.random.default_rng([config.seed, epoch])  # per epoch, so a resumed run is the same run
+        for idx in _batches(len(train_samples), config.batch_size, rng):
+            idx = np.sort(idx)
+            inl = torch.from_numpy(train_samples.inliers[idx].astype(np.float32)).to(device)
+            nb = torch.from_numpy(train_samples.neighbors[idx].astype(np.float32)).to(device)
+            rt = torch.from_numpy(train_samples.remove[idx]).to(device)
+            at = torch.from_numpy(train_samples.add[idx]).to(device)
+            rl, al = model(inl, nb)
+            loss = step_loss(rl, al, rt, at)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            losses.append(float(loss))
+        seconds = time.time() - t0
+        record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)) if losses else float("nan"),
+                  "samples_per_s": len(losses) * config.batch_size / max(seconds, 1e-9), "epoch_s": seconds}
+        if val_samples is not None:
+            record.update({f"val_{k}": v for k, v in _evaluate(model, val_samples, device).items()})
+        meta = {"epoch": epoch + 1, "train_config": asdict(config), "log": record}
+        save_checkpoint(model, out / "model.pt", meta)
+        torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch},
+                   out / "state.tmp")
+        os.replace(out / "state.tmp", state_path)
+        with open(log_path, "a") as fh:
+            fh.write(json.dumps(record) + "\n")
+        log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()))
+        if config.max_hours and time.time() - started > config.max_hours * 3600:
+            log(f"stopping after {epoch + 1} epochs: max_hours={config.max_hours} reached")
+            break
+    return out / "model.pt"

@@ -1,0 +1,136 @@
+"""The growing engine, the search strategies and the checkpoint file, independent of a trained model."""
+
+import numpy as np
+import pytest
+import torch
+
+from lrgseg.api import compact_labels, segment
+from lrgseg.cloud import PointCloud
+from lrgseg.engine import GrowContext, csr_neighbours
+from lrgseg.errors import LrgsegError
+from lrgseg.evaluate import evaluate_scan
+from lrgseg.features import prepare_scan
+from lrgseg.model import LRGNet, ModelConfig, load_checkpoint, save_checkpoint
+from lrgseg.search import STRATEGIES, NetworkPolicy, OraclePolicy, segment_scan
+
+TINY = ModelConfig(encoder_widths=(16, 16, 32), head_widths=(16,), inlier_points=32, neighbor_points=32)
+
+
+def _rect(rng, n, origin, u, v):
+    a = rng.uniform(0, 1, (n, 2))
+    return origin + a[:, :1] * np.asarray(u) + a[:, 1:] * np.asarray(v)
+
+
+def boxes_on_floor(seed: int = 0) -> PointCloud:
+    """A floor with two closed boxes standing on it, touching the floor (instances 0, 1, 2)."""
+    rng = np.random.default_rng(seed)
+    parts = [_rect(rng, 12000, [0, 0, 0], [2, 0, 0], [0, 2, 0])]
+    labels = [np.zeros(12000, np.int32)]
+    for k, (x, y, s) in enumerate([(0.3, 0.3, 0.4), (1.2, 1.0, 0.5)]):
+        o = np.array([x, y, 0.0])
+        faces = [(o + [0, 0, s], [s, 0, 0], [0, s, 0]), (o, [s, 0, 0], [0, 0, s]), (o + [0, s, 0], [s, 0, 0], [0, 0, s]),
+                 (o, [0, s, 0], [0, 0, s]), (o + [s, 0, 0], [0, s, 0], [0, 0, s])]
+        for f in faces:
+            parts.append(_rect(rng, 1500, *f))
+            labels.append(np.full(1500, k + 1, np.int32))
+    return PointCloud.from_arrays(np.concatenate(parts), instance=np.concatenate(labels))
+
+
+def test_csr_neighbours_matches_rows():
+    scan = prepare_scan(boxes_on_floor(), 0.05)
+    rows = np.array([0, 5, 17])
+    expected = np.concatenate([scan.neighbors[r].indices for r in rows])
+    assert np.array_equal(csr_neighbours(scan.neighbors.indptr, scan.neighbors.indices, rows), expected)
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_oracle_reproduces_ground_truth(strategy):
+    cloud = boxes_on_floor()
+    labels = segment(cloud, voxel_size=0.05, method="oracle", truth_field="instance", search=strategy)
+    s = evaluate_scan(cloud.xyz, cloud.fields["instance"], labels, 0.05)  # on the voxel points grown
+    assert s["ari"] > 0.999 and s["miou"] > 0.999 and s["prc"] == 1.0 and s["rcl"] == 1.0
+
+
+def test_oracle_with_noise_on_synthetic_room():
+    from lrgseg.synth import generate_scene
+
+    cloud = generate_scene("room", 5)
+    labels = segment(cloud, voxel_size=0.1, method="oracle", truth_field="instance")
+    s = evaluate_scan(cloud.xyz, cloud.fields["instance"], labels, 0.1)
+    # Instances split by occlusion into disconnected pieces cannot be grown as one region, so some
+    # instances come out in pieces (ARI suffers), but every instance is found and regions stay pure.
+    assert s["rcl"] == 1.0 and s["miou"] > 0.9 and s["nmi"] > 0.9
+
+
+def _policy(scan, seed=0):
+    torch.manual_seed(seed)
+    return NetworkPolicy(LRGNet(TINY), torch.device("cpu"), scan.features)
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_strategies_run_and_are_reproducible(strategy):
+    scan = prepare_scan(boxes_on_floor(), 0.1)
+    runs = []
+    for _ in range(2):
+        labels, regions = segment_scan(GrowContext(scan), _policy(scan), strategy=strategy, seed=7,
+                                       restarts=3, beam_width=2)
+        runs.append(labels)
+        assert all(r.done for r in regions)
+        assert labels.dtype == np.int32 and labels.min() >= -1
+    assert np.array_equal(runs[0], runs[1])
+
+
+def test_stochastic_strategies_depend_on_seed():
+    scan = prepare_scan(boxes_on_floor(), 0.1)
+    a, _ = segment_scan(GrowContext(scan), _policy(scan), strategy="restart-np", seed=1, restarts=2)
+    b, _ = segment_scan(GrowContext(scan), _policy(scan), strategy="restart-np", seed=2, restarts=2)
+    assert not np.array_equal(a, b)
+
+
+def test_checkpoint_round_trip(tmp_path):
+    model = LRGNet(TINY)
+    path = tmp_path / "m.pt"
+    save_checkpoint(model, path, {"note": "tiny"})
+    loaded = load_checkpoint(path)
+    assert loaded.model.config == TINY and loaded.meta["note"] == "tiny" and len(loaded.digest) == 64
+    x, y = torch.randn(2, 32, TINY.num_features), torch.randn(2, 32, TINY.num_features)
+    with torch.no_grad():
+        for a, b in zip(model.eval()(x, y), loaded.model(x, y)):
+            assert torch.equal(a, b)
+
+
+def test_checkpoint_refuses_foreign_and_mismatched_files(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(LrgsegError, match="not an lrgseg model"):
+        load_checkpoint(bad)
+    path = tmp_path / "m.pt"
+    save_checkpoint(LRGNet(TINY), path)
+    payload = torch.load(path, weights_only=True)
+    payload["config"]["feature_columns"] = ["x", "y", "z"]
+    torch.save(payload, path)
+    with pytest.raises(LrgsegError, match="expects features"):
+        load_checkpoint(path)
+    payload["version"] = 99
+    torch.save(payload, path)
+    with pytest.raises(LrgsegError, match="version 99"):
+        load_checkpoint(path)
+
+
+def test_split_head_equals_concatenated_layer():
+    """The split first head layer is exactly a linear layer on [global, point feature]."""
+    model = LRGNet(TINY).eval()
+    x, y = torch.randn(3, 32, TINY.num_features), torch.randn(3, 32, TINY.num_features)
+    g, _, nb_early = model.global_feature(x, y)
+    head = model.add_head
+    weight = torch.cat([head.global_proj.weight, head.point_proj.weight], dim=1)
+    joined = torch.cat([g[:, None].expand(-1, 32, -1), nb_early], dim=-1) @ weight.T + head.global_proj.bias
+    expected = head.rest(joined).squeeze(-1)
+    assert torch.allclose(model(x, y)[1], expected, atol=1e-5)
+    owner = torch.arange(3).repeat_interleave(32)
+    scored = model.score_points(g, y.reshape(-1, TINY.num_features), owner, "add").reshape(3, 32)
+    assert torch.allclose(scored, expected, atol=1e-5)
+
+
+def test_compact_labels_keeps_minus_one():
+    assert compact_labels(np.array([5, -1, 5, 2, 9, 2])).tolist() == [0, -1, 0, 1, 2, 1]
