@@ -375,6 +375,67 @@ def segment(
 # OutputError) for the user's mistakes and use `for_each` for several files.
 
 
+@app.command()
+@guarded
+def train(
+    sources: list[str] = typer.Argument(None, help="Labelled scans: files, folders, globs, dataset roots or "
+                                        "synth:KIND:FIRST-LAST; each may end in @VOXEL (metres)."),
+    config: Optional[Path] = typer.Option(None, "--config", help="JSON config (see lrgseg.train.TrainConfig); "
+                                          "command-line options override it."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Run folder (config, log, checkpoints)."),
+    validation: Optional[list[str]] = typer.Option(None, "--val", help="Validation sources (repeatable)."),
+    epochs: Optional[int] = typer.Option(None, min=1),
+    batch_size: Optional[int] = typer.Option(None, "--batch", min=1),
+    learning_rate: Optional[float] = typer.Option(None, "--lr"),
+    device: Optional[str] = typer.Option(None, help="auto | cpu | cuda"),
+    voxel_size: Optional[float] = typer.Option(None, help="Voxel size for sources without @VOXEL."),
+    field: Optional[str] = typer.Option(None, help="Instance field of the labelled scans."),
+    workers: Optional[int] = typer.Option(None, min=1, help="Processes for the simulation."),
+    resume: bool = typer.Option(False, help="Continue the run in --out from its last epoch."),
+) -> None:
+    """Train the network on labelled scans (region-growing simulation, then fitting)."""
+    from lrgseg.train import TrainConfig, train as run_training
+
+    base = TrainConfig.load(config).__dict__ if config else {"sources": []}
+    overrides = {"sources": sources or None, "out": str(out) if out else None, "validation": validation or None,
+                 "epochs": epochs, "batch_size": batch_size, "learning_rate": learning_rate, "device": device,
+                 "voxel_size": voxel_size, "field": field, "workers": workers}
+    base.update({k: v for k, v in overrides.items() if v is not None})
+    if not base.get("sources"):
+        raise LrgsegError("no training sources: give SOURCES or --config")
+    cfg = TrainConfig(**base)
+    path = run_training(cfg, resume=resume, log=lambda line: print(line, file=sys.stderr, flush=True))
+    print(path)
+
+
+@app.command()
+@guarded
+def synth(
+    kind: str = typer.Argument(..., help="tabletop | room | outdoor"),
+    out_dir: Path = typer.Argument(..., help="Folder for the scenes."),
+    seeds: str = typer.Option("0", help="Seed or range FIRST-LAST."),
+    fmt: str = typer.Option("ply", "--format", help="ply | las | laz | npz | txt"),
+    force: bool = typer.Option(False, help="Replace existing files."),
+) -> None:
+    """Write labelled synthetic scenes (fields instance and semantic) from the project's generator."""
+    from lrgseg.synth import SCENE_KINDS, generate_scene
+
+    if kind not in SCENE_KINDS:
+        raise LrgsegError(f"unknown scene kind {kind!r}; choose from {', '.join(SCENE_KINDS)}")
+    first, _, last = seeds.partition("-")
+    try:
+        span = range(int(first), int(last or first) + 1)
+    except ValueError:
+        raise LrgsegError(f"--seeds {seeds!r}: expected N or FIRST-LAST") from None
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for s in span:
+        target = out_dir / f"{kind}_{s:04d}.{fmt}"
+        if target.exists() and not force:
+            raise OutputError(f"{target}: exists (use --force to replace it)")
+        lio.write(generate_scene(kind, s), target)
+        print(target)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Console-script entry point: run the app and turn usage errors into one ``lrgseg: error:`` line."""
     try:
