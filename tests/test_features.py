@@ -1,0 +1,119 @@
+"""Voxel thinning, normals and curvature against direct eigen decompositions and Open3D."""
+
+import numpy as np
+import pytest
+
+from lrgseg.cloud import PointCloud
+from lrgseg.features import (FEATURE_COLUMNS, knn_normals, prepare_scan, suggest_voxel_size,
+                             voxel_block_normals)
+from lrgseg.voxel import voxel_thin
+
+
+def _plane(rng, n=20000):
+    uv = rng.uniform(-1, 1, (n, 2))
+    normal = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])
+    u = np.cross(normal, [1, 0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(normal, u)
+    return uv[:, :1] * u + uv[:, 1:] * v, normal
+
+
+def _sphere(rng, n=30000, r=1.0):
+    p = rng.normal(size=(n, 3))
+    return r * p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+def _cylinder(rng, n=30000, r=0.5):
+    a = rng.uniform(0, 2 * np.pi, n)
+    return np.c_[r * np.cos(a), r * np.sin(a), rng.uniform(-1, 1, n)]
+
+
+def test_voxel_thin_keeps_first_point_and_maps_every_point():
+    xyz = np.array([[0.01, 0, 0], [0.02, 0, 0], [1.0, 0, 0], [0.03, 0.0, 0.0]])
+    grid = voxel_thin(xyz, 0.1)
+    assert len(grid) == 2
+    assert sorted(grid.kept.tolist()) == [0, 2]
+    assert grid.expand(np.array([7, 8]))[[0, 1, 3]].tolist() == [grid.expand(np.array([7, 8]))[0]] * 3
+
+
+def test_block_normals_equal_direct_eigen_decomposition():
+    rng = np.random.default_rng(0)
+    xyz = rng.normal(size=(3000, 3)) * [1.0, 0.6, 0.1]
+    grid = voxel_thin(xyz, 0.3)
+    normals, curvature = voxel_block_normals(xyz, grid)
+    for i in rng.choice(len(grid), 20, replace=False):
+        block = np.abs(grid.keys[grid.inverse] - grid.keys[i]).max(axis=1) <= 1
+        w, v = np.linalg.eigh(np.cov(xyz[block].T, bias=True))
+        assert abs(abs(v[:, 0] @ normals[i]) - 1) < 1e-5
+        assert curvature[i] == pytest.approx(w[0] / w.sum(), rel=1e-4, abs=1e-7)
+
+
+def test_block_normals_keep_precision_at_utm_coordinates():
+    rng = np.random.default_rng(1)
+    local, normal = _plane(rng)
+    far = local + [500_000.0, 5_000_000.0, 100.0]
+    grid_local = voxel_thin(local, 0.05)
+    n_local, c_local = voxel_block_normals(local, grid_local)
+    # The caller recentres (PointCloud.local_xyz); the statistics are per voxel, so the result agrees.
+    cloud = PointCloud.from_arrays(far)
+    scan = prepare_scan(cloud, 0.05)
+    assert np.abs(np.abs(scan.normals @ normal) - 1).max() < 1e-4
+    assert np.abs(np.abs(n_local @ normal) - 1).max() < 1e-4
+
+
+@pytest.mark.parametrize("shape", ["plane", "sphere", "cylinder"])
+def test_normals_match_analytic_surfaces(shape):
+    rng = np.random.default_rng(2)
+    if shape == "plane":
+        xyz, normal = _plane(rng)
+        truth = np.broadcast_to(normal, xyz.shape)
+    elif shape == "sphere":
+        xyz = _sphere(rng)
+        truth = xyz
+    else:
+        xyz = _cylinder(rng)
+        truth = np.c_[xyz[:, :2], np.zeros(len(xyz))] / 0.5
+    grid = voxel_thin(xyz, 0.05)
+    normals, curvature = voxel_block_normals(xyz, grid)
+    dots = np.abs(np.sum(normals * truth[grid.kept], axis=1))
+    assert np.median(dots) > 0.995
+    knn, _ = knn_normals(xyz, 30)
+    assert np.median(np.abs(np.sum(knn * truth, axis=1))) > 0.995
+    if shape == "plane":
+        assert curvature.max() < 1e-6
+
+
+def test_normals_agree_with_open3d():
+    o3d = pytest.importorskip("open3d")
+    rng = np.random.default_rng(3)
+    xyz = np.concatenate([_sphere(rng, 8000), _cylinder(rng, 8000) + [3, 0, 0]])
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(30))
+    theirs = np.asarray(pcd.normals)
+    ours, _ = knn_normals(xyz, 30)
+    assert np.median(np.abs(np.sum(ours * theirs, axis=1))) > 0.9999
+    grid = voxel_thin(xyz, 0.08)
+    block, _ = voxel_block_normals(xyz, grid)
+    assert np.median(np.abs(np.sum(block * theirs[grid.kept], axis=1))) > 0.99
+
+
+def test_features_are_scale_free():
+    """The same scene at 5 mm and at 30 cm gives the same features (coordinates in voxel units)."""
+    rng = np.random.default_rng(4)
+    xyz = _sphere(rng, 20000)
+    small = prepare_scan(PointCloud.from_arrays(xyz * 0.05), 0.05 * 0.05)
+    large = prepare_scan(PointCloud.from_arrays(xyz * 3.0), 3.0 * 0.05)
+    assert small.features.shape[1] == len(FEATURE_COLUMNS)
+
+    def canonical(scan):  # recentred and in a fixed row order (the voxel order depends on the origin)
+        f = scan.features.astype(np.float64)
+        f[:, :3] -= f[:, :3].mean(0)
+        return f[np.lexsort((scan.grid.keys - scan.grid.keys.min(0)).T)]
+
+    assert np.allclose(canonical(small), canonical(large), atol=1e-3)
+
+
+def test_suggest_voxel_size_follows_spacing():
+    rng = np.random.default_rng(5)
+    grid = np.stack(np.meshgrid(np.arange(100), np.arange(100), [0]), -1).reshape(-1, 3) * 0.01
+    assert suggest_voxel_size(grid + rng.normal(0, 1e-4, grid.shape)) == pytest.approx(0.02)
