@@ -364,7 +364,7 @@ def evaluate_scan(xyz: np.ndarray, gt: np.ndarray, pred: np.ndarray, voxel_size:
 def mean_row(rows: Sequence[Mapping[str, object]], name: str = "mean") -> dict[str, object]:
     """Mean of every numeric column over scans, each scan weighted equally (NaNs skipped)."""
     out: dict[str, object] = {"scan": name}
-    keys = [k for k in rows[0] if k != "scan"] if rows else []
+    keys = [k for k, v in rows[0].items() if isinstance(v, (int, float)) and not isinstance(v, bool)] if rows else []
     for key in keys:
         values = np.array([float(r[key]) for r in rows if isinstance(r.get(key), (int, float))])
         finite = values[np.isfinite(values)]
@@ -469,29 +469,57 @@ def evaluate_files(pairs: Sequence[tuple[Path, Path | None]], *, gt_field: str =
 # Output
 
 
+def _cell(value: object, column: str) -> str:
+    if not isinstance(value, float):
+        return str(value)
+    if math.isnan(value):
+        return "-"
+    if column.endswith("mib"):
+        return f"{value:.0f}"
+    if column == "seconds" or abs(value) > 1:
+        return f"{value:.2f}"
+    return f"{value:.3f}".replace("0.", ".", 1)  # scores in [0, 1]: .924
+
+
+def _header(column: str) -> str:
+    """Two-line headers keep the columns narrow: ``all_nmi`` -> ``all`` over ``NMI``."""
+    prefix, _, name = column.rpartition("_") if column.startswith("all_") else ("", "", column)
+    pretty = {"seconds": "s/scan", "peak_mib": "peak\nMiB", "miou": "mIoU"}.get(name, name.upper())
+    return f"{prefix}\n{pretty}" if prefix else (pretty if "\n" in pretty else f"\n{pretty}")
+
+
 def table(rows: Sequence[Mapping[str, object]], title: str | None = None, *, label: str = "scan",
           columns: Sequence[str] | None = None):
-    """A rich table: one row per scan (or method), the mean row set apart."""
+    """A compact rich table: one row per scan (or method), the mean row set apart and bold.
+
+    The default columns are the protocol's scores on voxel points, then the same on all points.
+    """
+    from rich import box
     from rich.table import Table
 
     if columns is None:
         columns = [*METRICS, *(f"all_{m}" for m in METRICS)]
-    tab = Table(title=title, header_style="bold")
-    tab.add_column(label, no_wrap=True)
+    tab = Table(title=title, header_style="bold", box=box.SIMPLE_HEAD, collapse_padding=True, pad_edge=False)
+    tab.add_column(f"\n{label}", no_wrap=True)
     for col in columns:
-        tab.add_column(col, justify="right")
+        tab.add_column(_header(col), justify="right", no_wrap=True)
     for row in rows:
-        cells = []
-        for col in columns:
-            value = row.get(col, "")
-            if isinstance(value, float):
-                cells.append("-" if math.isnan(value) else f"{value:.3f}" if abs(value) < 100 else f"{value:.0f}")
-            else:
-                cells.append(str(value))
-        if row.get(label) == "mean":
+        is_mean = row.get(label) == "mean"
+        if is_mean:
             tab.add_section()
-        tab.add_row(str(row.get(label, "")), *cells, style="bold" if row.get(label) == "mean" else None)
+        tab.add_row(str(row.get(label, "")), *(_cell(row.get(c, ""), c) for c in columns),
+                    style="bold" if is_mean else None)
     return tab
+
+
+def print_table(tab, console=None) -> None:
+    """Print a table whole: on a terminal at its width, elsewhere (pipes, logs) never squeezed."""
+    from rich.console import Console
+
+    console = console or Console()
+    if not console.is_terminal:
+        console = Console(file=console.file, width=max(console.width, 200))
+    console.print(tab)
 
 
 def write_json(rows: Sequence[Mapping[str, object]], path: Path) -> None:
@@ -512,5 +540,5 @@ def write_csv(rows: Sequence[Mapping[str, object]], path: Path) -> None:
 
 
 __all__ = ["Contingency", "contingency", "scores", "info_scores", "match_scores", "ap_scores", "evaluate_scan",
-           "evaluate_many", "evaluate_files", "pair_files", "mean_row", "table", "write_json", "write_csv",
+           "evaluate_many", "evaluate_files", "pair_files", "cloud_files", "mean_row", "table", "print_table", "write_json", "write_csv",
            "METRICS", "AP_THRESHOLDS"]

@@ -71,12 +71,59 @@ def _matched_slots(gt: np.ndarray, pred: np.ndarray) -> tuple[dict[int, int], di
     return gt_slot, pred_slot
 
 
+def _support_plane(xyz: np.ndarray, rng: np.random.Generator,
+                   tries: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Normal, a point and the signed distances of all points for the plane holding the most points
+    (a vectorised RANSAC on at most 20k of them)."""
+    sample = xyz[rng.choice(len(xyz), min(len(xyz), 20_000), replace=False)]
+    tol = 0.005 * float(np.linalg.norm(np.ptp(sample, axis=0)))
+    a, b, c = (sample[rng.integers(0, len(sample), tries)] for _ in range(3))
+    normals = np.cross(b - a, c - a)
+    length = np.linalg.norm(normals, axis=1)
+    normals = normals[length > 0] / length[length > 0, None]
+    a = a[length > 0]
+    offsets = np.einsum("ij,ij->i", a, normals)
+    counts = (np.abs(sample @ normals.T - offsets) < tol).sum(axis=0)
+    best = int(np.argmax(counts))
+    return normals[best], a[best], (xyz - a[best]) @ normals[best]
+
+
+def up_rotation(xyz: np.ndarray, seed: int = 0) -> np.ndarray:
+    """A rotation that turns the scene's "up" to +z, so that camera-frame scans are seen from above.
+
+    Up is the normal of the plane holding most points (floor, table, terrain) unless that plane is
+    within 30 degrees of horizontal already, in which case the data is taken to be z-up.  Data that
+    is not z-up is nearly always in a camera frame, sensor at the origin, and the sensor sees the
+    top of the support: so up points to the origin's side of the plane (to the side with more
+    off-plane points when the origin lies on the plane).
+    """
+    if len(xyz) < 3:
+        return np.eye(3)
+    up, point, dist = _support_plane(xyz, np.random.default_rng(seed))
+    if abs(up[2]) > np.cos(np.radians(30)):
+        return np.eye(3)
+    extent = float(np.linalg.norm(np.ptp(xyz, axis=0)))
+    origin_side = float(-point @ up)
+    if abs(origin_side) > 0.01 * extent:
+        up = up * np.sign(origin_side)
+    else:
+        off = dist[np.abs(dist) > 0.01 * extent]
+        up = up if (off > 0).sum() >= (off < 0).sum() else -up
+    z = np.array([0.0, 0.0, 1.0])
+    axis, cos = np.cross(up, z), float(up @ z)
+    sin = float(np.linalg.norm(axis))
+    if sin < 1e-9:
+        return np.eye(3) if cos > 0 else np.diag([1.0, -1.0, -1.0])
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + k + k @ k * ((1 - cos) / sin**2)
+
+
 def _view(ax, xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: float, size: float) -> None:
     """Orthographic view from ``azimuth``/``elevation`` degrees; far points drawn first."""
     az, el = np.radians(azimuth), np.radians(elevation)
     right = np.array([np.cos(az), np.sin(az), 0.0])
-    toward = np.array([-np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)])  # to the viewer
-    up = np.cross(toward, right)
+    toward = np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])  # to the viewer
+    up = np.cross(toward, right)  # right, up, toward: a right-handed screen frame
     p = xyz - xyz.mean(axis=0)
     order = np.argsort(p @ toward, kind="stable")
     ax.scatter(p[order] @ right, p[order] @ up, c=colours[order], s=size, marker=".", linewidths=0,
@@ -87,8 +134,10 @@ def _view(ax, xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: f
 
 def render_preview(xyz: np.ndarray, labels: np.ndarray, path: str | Path, *, gt: np.ndarray | None = None,
                    title: str | None = None, max_points: int = MAX_POINTS, seed: int = 0) -> Path:
-    """Write a PNG with a top view (looking down z) and an oblique view of ``labels``; with ``gt``,
-    the ground truth is drawn beside it in matching colours (ground-truth ``-1`` in grey).
+    """Write a PNG with a top view and an oblique view of ``labels``; with ``gt``, the ground truth
+    is drawn beside it in matching colours (``-1`` in grey).  "Top" looks down the scene's up
+    direction (:func:`up_rotation`), which is z for terrain and rooms and the table normal for a
+    camera-frame table-top scan.
 
     At most ``max_points`` points are drawn (a fixed random subset), which keeps a 10M-point tile
     to a second or two.
@@ -110,7 +159,7 @@ def render_preview(xyz: np.ndarray, labels: np.ndarray, path: str | Path, *, gt:
         panels = [("prediction", _colours(labels[keep], pred_slot)), ("ground truth", _colours(gt[keep], gt_slot))]
     else:
         panels = [("instances", _colours(labels[keep]))]
-    pts = xyz[keep]
+    pts = (xyz[keep] - xyz[keep].mean(axis=0)) @ up_rotation(xyz[keep], seed).T
     size = float(np.clip(6e4 / max(len(pts), 1), 0.3, 8.0))
     fig, axes = plt.subplots(2, len(panels), figsize=(6.0 * len(panels), 9.0), squeeze=False)
     n_pred = len(np.unique(labels[labels >= 0]))
@@ -133,4 +182,4 @@ def render_preview(xyz: np.ndarray, labels: np.ndarray, path: str | Path, *, gt:
     return path
 
 
-__all__ = ["render_preview", "palette"]
+__all__ = ["render_preview", "palette", "up_rotation"]
