@@ -375,6 +375,121 @@ def segment(
 # OutputError) for the user's mistakes and use `for_each` for several files.
 
 
+def _check_report_outputs(*paths: Path | None) -> None:
+    for path in paths:
+        if path is not None and not path.parent.is_dir():
+            raise OutputError(f"{path}: output folder {path.parent} does not exist")
+        if path is not None and path.is_dir():
+            raise OutputError(f"{path}: is a folder")
+
+
+def _write_reports(rows: list, json_out: Path | None, csv_out: Path | None) -> None:
+    from lrgseg.evaluate import write_csv, write_json
+
+    if json_out is not None:
+        write_json(rows, json_out)
+    if csv_out is not None:
+        write_csv(rows, csv_out)
+
+
+@app.command()
+@guarded
+def evaluate(
+    gt_or_file: Annotated[Path, typer.Argument(
+        help="A labelled file holding both fields, a ground-truth file, or a folder of them.")],
+    pred: Annotated[Path | None, typer.Argument(
+        help="Predictions: a file with the same points in the same order, or a folder whose files match the "
+             "ground truth by name (NAME.EXT or segment's NAME.lrgseg.EXT).")] = None,
+    gt_field: Annotated[str, typer.Option("--gt-field", help="Ground-truth instance field (-1 = ignored).")] = "instance",
+    pred_field: Annotated[str, typer.Option("--pred-field",
+                                            help="Predicted instance field (-1 = no instance).")] = "instance",
+    voxel_size: Annotated[float | None, typer.Option(
+        "--voxel-size", help="Voxel size of the protocol's one-point-per-voxel scores (default: the one segment "
+                             "picks for the cloud).")] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="Also write the rows (per scan, mean) as JSON.")] = None,
+    csv_out: Annotated[Path | None, typer.Option("--csv", help="Also write the rows as CSV.")] = None,
+    preview: Annotated[Path | None, typer.Option(
+        "--preview", help="PNG of the prediction beside the ground truth; a folder (NAME.png each) for several "
+                          "scans.")] = None,
+) -> None:
+    """Score instance labels against ground truth with the paper's protocol.
+
+    NMI (geometric), AMI (max), ARI, PRC, RCL and mIoU (greedy IoU > 0.5 matching, ground truth by
+    descending size) and class-agnostic AP/AP50/AP25, on one point per voxel and (all_*) on every point;
+    the mean row weights every scan equally.
+    """
+    from lrgseg import evaluate as ev
+
+    if voxel_size is not None and not (math.isfinite(voxel_size) and voxel_size > 0):
+        raise LrgsegError(f"--voxel-size {voxel_size}: must be a positive number (file units)")
+    if pred is None and gt_field == pred_field:
+        raise LrgsegError(f"ground truth and prediction would both be field {gt_field!r}: give PRED, or name the "
+                          "fields with --gt-field / --pred-field")
+    _check_report_outputs(json_out, csv_out)
+    pairs = ev.pair_files(gt_or_file, pred)
+    previews = None
+    if preview is not None:  # NAME.png for one scan, else a folder (created if new)
+        if len(pairs) == 1 and preview.suffix.lower() == ".png":
+            _check_report_outputs(preview)
+            previews = [preview]
+        else:
+            if not preview.is_dir():
+                if preview.exists() or preview.suffix or not preview.parent.is_dir():
+                    raise OutputError(f"{preview}: --preview must be a .png file for one scan or a folder")
+                preview.mkdir()
+            previews = [preview / f"{ev.scan_name(g)}.png" for g, _ in pairs]
+    rows = ev.evaluate_files(pairs, gt_field=gt_field, pred_field=pred_field, voxel_size=voxel_size,
+                             previews=previews)
+    ev.print_table(ev.table(rows, f"{len(pairs)} scan(s): {gt_field} vs {pred_field}"))
+    _write_reports(rows, json_out, csv_out)
+
+
+@app.command()
+@guarded
+def bench(
+    inputs: Annotated[list[Path], typer.Argument(help="Labelled scans: files and/or folders.")],
+    methods: Annotated[str, typer.Option(
+        "--methods", help="Comma-separated: lrgnet and/or baselines (normal, curvature, color, smoothness, "
+                          "dbscan, fpfh, feature).")] = "lrgnet,smoothness",
+    search: Annotated[str, typer.Option(
+        "--search", help="Comma-separated search strategies for lrgnet (greedy, restart-np, restart-ml, beam-np, "
+                         "beam-ml).")] = "greedy",
+    gt_field: Annotated[str, typer.Option("--gt-field", help="Ground-truth instance field.")] = "instance",
+    voxel_size: Annotated[float | None, typer.Option(
+        "--voxel-size", help="Voxel size (default: chosen per cloud, as segment does).")] = None,
+    device: Annotated[Device, typer.Option("--device", help="Where the network runs.")] = Device.auto,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed of the stochastic searches.")] = 0,
+    model: Annotated[Path | None, typer.Option("--model", help="Network weights (.pt); default: bundled.")] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="Also write every row (per scan, per method) "
+                                                                 "as JSON.")] = None,
+    csv_out: Annotated[Path | None, typer.Option("--csv", help="Also write every row as CSV.")] = None,
+    quiet: QuietOption = False,
+) -> None:
+    """Run several methods on the same labelled scans and print one table: every score, seconds per scan
+    and peak memory (each method in its own worker process)."""
+    from lrgseg.benchmark import benchmark, print_table
+
+    names = [m.strip() for m in methods.split(",") if m.strip()]
+    searches = [s.strip() for s in search.split(",") if s.strip()]
+    known = _known_methods()
+    for name in names:
+        if name not in known:
+            raise LrgsegError(f"--methods: unknown method {name!r}; choose from {', '.join(known)}")
+    for strategy in searches:
+        if strategy not in {s.value for s in Search}:
+            raise LrgsegError(f"--search: unknown strategy {strategy!r}; choose from "
+                              f"{', '.join(s.value for s in Search)}")
+    if not names or not searches:
+        raise LrgsegError("give at least one method and one search strategy")
+    _check_segment_options(voxel_size, "instance", None, model, device, seed, names[0])
+    _check_report_outputs(json_out, csv_out)
+    log = None if quiet else (lambda line: stderr.print(f"lrgseg: {line}"))
+    rows = benchmark(inputs, names, voxel_size, gt_field=gt_field, searches=searches, device=device.value,
+                     seed=seed, model=model, log=log)
+    print_table(rows, f"{len({r['scan'] for r in rows if r['scan'] != 'mean'})} scan(s), {gt_field}")
+    _write_reports(rows, json_out, csv_out)
+
+
 @app.command()
 @guarded
 def train(

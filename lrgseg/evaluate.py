@@ -393,7 +393,7 @@ def cloud_files(folder: Path) -> list[Path]:
     return files
 
 
-def _scan_name(path: Path) -> str:
+def scan_name(path: Path) -> str:
     """File name without the format suffix and without segment's ``.lrgseg`` tag."""
     stem = path.stem
     return stem[: -len(".lrgseg")] if stem.endswith(".lrgseg") else stem
@@ -419,12 +419,12 @@ def pair_files(gt_or_file: Path, pred: Path | None = None) -> list[tuple[Path, P
         return [(gts[0], pred)]
     by_name: dict[str, Path] = {}
     for p in cloud_files(pred):
-        by_name.setdefault(_scan_name(p), p)
+        by_name.setdefault(scan_name(p), p)
     pairs = []
     for g in gts:
-        if _scan_name(g) not in by_name:
+        if scan_name(g) not in by_name:
             raise InputError(f"{pred}: no prediction for {g.name}")
-        pairs.append((g, by_name[_scan_name(g)]))
+        pairs.append((g, by_name[scan_name(g)]))
     return pairs
 
 
@@ -441,11 +441,13 @@ def _read(path: Path):
 
 
 def evaluate_files(pairs: Sequence[tuple[Path, Path | None]], *, gt_field: str = "instance",
-                   pred_field: str = "instance", voxel_size: float | None = None) -> list[dict[str, object]]:
+                   pred_field: str = "instance", voxel_size: float | None = None,
+                   previews: Sequence[Path] | None = None) -> list[dict[str, object]]:
     """Per-scan rows and the mean row for (ground truth, prediction or None) file pairs.
 
     ``voxel_size=None`` picks one per scan with the segmenter's own heuristic
     (:func:`lrgseg.features.suggest_voxel_size`), so a file scores on the voxels it was grown on.
+    ``previews`` (one PNG path per pair) draws each prediction beside its ground truth.
     """
     from .features import suggest_voxel_size
 
@@ -461,7 +463,12 @@ def evaluate_files(pairs: Sequence[tuple[Path, Path | None]], *, gt_field: str =
                 raise InputError(f"{pred_path}: {len(pred)} points, but {gt_path} has {len(gt)}")
         xyz = cloud.local_xyz()
         size = voxel_size if voxel_size is not None else suggest_voxel_size(xyz[cloud.finite_mask()])
-        rows.append({"scan": _scan_name(gt_path), **evaluate_scan(xyz, gt, pred, size)})
+        rows.append({"scan": scan_name(gt_path), **evaluate_scan(xyz, gt, pred, size)})
+        if previews is not None:
+            from .preview import render_preview
+
+            render_preview(cloud.xyz, pred, previews[len(rows) - 1], gt=gt, title=f"{gt_path.name}: NMI "
+                           f"{rows[-1]['nmi']:.3f}  mIoU {rows[-1]['miou']:.3f}  (prediction | ground truth)")
     return rows + [mean_row(rows)] if rows else rows
 
 
@@ -540,5 +547,5 @@ def write_csv(rows: Sequence[Mapping[str, object]], path: Path) -> None:
 
 
 __all__ = ["Contingency", "contingency", "scores", "info_scores", "match_scores", "ap_scores", "evaluate_scan",
-           "evaluate_many", "evaluate_files", "pair_files", "cloud_files", "mean_row", "table", "print_table", "write_json", "write_csv",
+           "evaluate_many", "evaluate_files", "pair_files", "cloud_files", "scan_name", "mean_row", "table", "print_table", "write_json", "write_csv",
            "METRICS", "AP_THRESHOLDS"]

@@ -11,6 +11,9 @@ import pytest
 from sklearn.metrics import adjusted_mutual_info_score, adjusted_rand_score, normalized_mutual_info_score
 from sklearn.metrics.cluster._expected_mutual_info_fast import expected_mutual_information
 
+from conftest import one_error_line, run
+
+from lrgseg import benchmark
 from lrgseg import evaluate as ev
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError
@@ -212,3 +215,68 @@ def test_one_million_points_timing(capsys):
         print(f"\nevaluate_scan on {n:,} points ({s['points']:,} voxels, {s['gt_instances']} GT, "
               f"{s['pred_instances']} predicted instances): {seconds:.3f} s")
     assert 0 < s["all_nmi"] < 1
+
+
+def _labelled_files(folder: Path, n: int = 2) -> list[Path]:
+    """Two separated planes per scan, ground truth in ``instance``, a half-right prediction in ``pred``."""
+    folder.mkdir()
+    rng = np.random.default_rng(1)
+    paths = []
+    for k in range(n):
+        grid = np.stack(np.meshgrid(np.arange(20), np.arange(20), indexing="ij"), -1).reshape(-1, 2) * 0.02
+        xyz = np.concatenate([np.c_[grid, np.zeros(400)], np.c_[grid + [1.0, 0], np.zeros(400)]])
+        xyz += rng.normal(0, 1e-4, xyz.shape)
+        gt = np.repeat([0, 1], 400).astype(np.int32)
+        pred = gt if k == 0 else np.zeros_like(gt)
+        paths.append(_write_ply(folder / f"scan{k}.ply", xyz, instance=gt, pred=pred))
+    return paths
+
+
+def test_cli_evaluate_folder_with_reports_and_previews(tmp_path, capsys):
+    _labelled_files(tmp_path / "scans")
+    code, out, err = run(capsys, "evaluate", tmp_path / "scans", "--pred-field", "pred", "--voxel-size", "0.02",
+                         "--json", tmp_path / "r.json", "--csv", tmp_path / "r.csv", "--preview", tmp_path / "png")
+    assert code == 0, err
+    assert "scan0" in out and "mean" in out and "NMI" in out
+    rows = json.loads((tmp_path / "r.json").read_text())
+    assert [r["scan"] for r in rows] == ["scan0", "scan1", "mean"]
+    assert rows[0]["nmi"] == 1.0 and rows[1]["nmi"] == 0.0 and rows[2]["ari"] == pytest.approx(0.5)
+    assert len((tmp_path / "r.csv").read_text().splitlines()) == 4
+    assert sorted(p.name for p in (tmp_path / "png").iterdir()) == ["scan0.png", "scan1.png"]
+
+
+def test_cli_evaluate_two_files_and_errors(tmp_path, capsys):
+    a, b = _labelled_files(tmp_path / "scans")
+    code, out, _ = run(capsys, "evaluate", a, b, "--pred-field", "pred", "--voxel-size", "0.02",
+                       "--preview", tmp_path / "one.png")
+    assert code == 0 and (tmp_path / "one.png").read_bytes()[:4] == b"\x89PNG"
+    code, _, err = run(capsys, "evaluate", a)
+    assert code == 2 and "both be field 'instance'" in one_error_line(err)
+    code, _, err = run(capsys, "evaluate", a, "--pred-field", "nope")
+    assert code == 2 and "scan0.ply: no field 'nope'" in one_error_line(err)
+    code, _, err = run(capsys, "evaluate", a, "--pred-field", "pred", "--json", tmp_path / "no" / "r.json")
+    assert code == 2 and "does not exist" in one_error_line(err)
+
+
+def test_benchmark_harness_and_cli(tmp_path, capsys):
+    paths = _labelled_files(tmp_path / "scans")
+    rows = benchmark.benchmark(tmp_path / "scans", ["dbscan", "smoothness"], 0.02)
+    summary = benchmark.summary_rows(rows)
+    assert [r["method"] for r in summary] == ["dbscan", "smoothness"]
+    assert [r["scan"] for r in rows if r["method"] == "dbscan"] == ["scan0", "scan1", "mean"]
+    assert summary[0]["nmi"] == 1.0  # two separated planes: dbscan finds both in both scans
+    assert summary[0]["seconds"] > 0 and summary[0]["peak_mib"] > 10 and summary[0]["extra_mib"] >= 0
+    custom = benchmark.benchmark(paths[:1], ["whole"], 0.02, segment=_one_instance, isolate=False)
+    assert custom[-1]["nmi"] == 0.0 and np.isnan(custom[-1]["peak_mib"])
+    code, out, err = run(capsys, "bench", tmp_path / "scans", "--methods", "dbscan", "--voxel-size", "0.02",
+                         "--json", tmp_path / "b.json", "-q")
+    assert code == 0, err
+    assert "dbscan" in out and "s/scan" in out
+    assert len(json.loads((tmp_path / "b.json").read_text())) == 3
+    code, _, err = run(capsys, "bench", tmp_path / "scans", "--methods", "watershed")
+    assert code == 2 and "unknown method 'watershed'" in one_error_line(err)
+
+
+def _one_instance(cloud, *, voxel_size, method, search):
+    """A stand-in segmenter for the harness: everything is one instance."""
+    return np.zeros(len(cloud), np.int32)
