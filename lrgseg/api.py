@@ -87,6 +87,27 @@ def prepare(cloud: PointCloud, voxel_size: float | None = None) -> tuple[Scan, n
     return scan, finite, float(voxel_size)
 
 
+def make_policy(scan: Scan, *, method: str = "lrgnet", device: str = "auto", model: str | Path | None = None,
+                truth: np.ndarray | None = None):
+    """The add/remove decision maker for ``method`` ("lrgnet" or "oracle") on a prepared scan."""
+    from .search import NetworkPolicy, OraclePolicy
+
+    if method == "oracle":
+        if truth is None:
+            raise LrgsegError("method 'oracle' needs a ground-truth field")
+        return OraclePolicy(truth)
+    if method != "lrgnet":
+        from .baselines import METHODS
+
+        raise LrgsegError(f"unknown method {method!r}; choose from lrgnet, oracle, {', '.join(METHODS)}")
+    import torch
+
+    checkpoint, dev = load_model(model, device)
+    if dev.type == "cpu":
+        torch.set_num_threads(1)  # per-step tensors are small: one thread is fastest (measured)
+    return NetworkPolicy(checkpoint.model, dev, scan.features)
+
+
 def segment_scan_labels(scan: Scan, *, method: str = "lrgnet", search: str = "greedy", device: str = "auto",
                         seed: int = 0, model: str | Path | None = None, truth: np.ndarray | None = None,
                         progress=None) -> np.ndarray:
@@ -96,23 +117,11 @@ def segment_scan_labels(scan: Scan, *, method: str = "lrgnet", search: str = "gr
     if method in METHODS:
         return run_baseline(method, scan)
     from .engine import GrowContext
-    from .search import STRATEGIES, NetworkPolicy, OraclePolicy, segment_scan
+    from .search import STRATEGIES, segment_scan
 
     if search not in STRATEGIES:
         raise LrgsegError(f"unknown search strategy {search!r}; choose from {', '.join(STRATEGIES)}")
-    if method == "oracle":
-        if truth is None:
-            raise LrgsegError("method 'oracle' needs a ground-truth field")
-        policy = OraclePolicy(truth)
-    elif method == "lrgnet":
-        import torch
-
-        checkpoint, dev = load_model(model, device)
-        if dev.type == "cpu":
-            torch.set_num_threads(1)  # per-step tensors are small: one thread is fastest (measured)
-        policy = NetworkPolicy(checkpoint.model, dev, scan.features)
-    else:
-        raise LrgsegError(f"unknown method {method!r}; choose from lrgnet, oracle, {', '.join(METHODS)}")
+    policy = make_policy(scan, method=method, device=device, model=model, truth=truth)
     labels, _ = segment_scan(GrowContext(scan), policy, strategy=search, seed=seed, min_size=MIN_SEGMENT,
                              progress=progress)
     return fill_unlabelled(scan, labels, min_size=MIN_SEGMENT)

@@ -551,6 +551,47 @@ def synth(
         print(target)
 
 
+@app.command("bench-features")
+@guarded
+def bench_features(
+    points: int = typer.Option(1_000_000, min=1000, help="Points to featurize."),
+) -> None:
+    """Time lrgseg's features beside Open3D's normal estimation on the same points."""
+    from lrgseg.scaling import bench_features as run, machine
+
+    r = run(points)
+    print(f"machine: {machine()}")
+    print(f"{r['points']:,} points -> {r['voxels']:,} voxels of 5 cm")
+    print(f"  lrgseg prepare_scan (thinning, 27-voxel PCA normals, adjacency, features): {r['lrgseg_prepare_s']:.2f} s")
+    print(f"  lrgseg knn_normals k=30 on all points:                                  {r['lrgseg_knn30_s']:.2f} s")
+    print(f"  Open3D estimate_normals KNN(30) on all points:                           {r['open3d_knn30_s']:.2f} s")
+
+
+@app.command("bench-scaling")
+@guarded
+def bench_scaling(
+    tiles: str = typer.Option("1,10,100", help="Comma-separated tile counts (one tile ~ 10k voxel points)."),
+    model: Optional[Path] = typer.Option(None, help="Network weights (.pt); default: bundled."),
+    search: str = typer.Option("greedy", help="Search strategy."),
+    device: str = typer.Option("cpu", help="cpu | cuda"),
+    voxel_size: float = typer.Option(0.13, help="Voxel size of the tiled synthetic room."),
+) -> None:
+    """Segment tiled synthetic rooms of growing size; print steps per region, seconds and peak memory."""
+    from lrgseg.scaling import bench_scaling as run, machine
+
+    try:
+        counts = [int(t) for t in tiles.split(",")]
+    except ValueError:
+        raise LrgsegError(f"--tiles {tiles!r}: expected comma-separated integers") from None
+    print(f"machine: {machine()}; search {search}; device {device}")
+    print(f"{'tiles':>6} {'points':>11} {'voxel pts':>10} {'regions':>8} {'steps/reg':>9} {'prepare s':>9} "
+          f"{'grow s':>8} {'us/pt':>7} {'peak MB':>8}")
+    for r in run(counts, model=str(model) if model else None, search=search, device=device, voxel=voxel_size):
+        print(f"{r['tiles']:>6} {r['points']:>11,} {r['voxel_points']:>10,} {r['regions']:>8} "
+              f"{r['steps_per_region']:>9.1f} {r['prepare_s']:>9.2f} {r['grow_s']:>8.2f} {r['us_per_point']:>7.0f} "
+              f"{r['peak_mb']:>8.0f}", flush=True)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Console-script entry point: run the app and turn usage errors into one ``lrgseg: error:`` line."""
     try:

@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Set up a virtual environment and segment the bundled example scan.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+python3 -m venv .venv
+. .venv/bin/activate
+python -m pip install -q --upgrade pip
+python -m pip install -q torch==2.13.0
+python -m pip install -q -e .
+lrgseg segment examples/sample_tabletop.ply -o examples/sample_tabletop.lrgseg.ply --force
+lrgseg info examples/sample_tabletop.lrgseg.ply

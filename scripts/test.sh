@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# Set up a virtual environment with the CPU build of PyTorch and run the test suite.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+python3 -m venv .venv
+. .venv/bin/activate
+python -m pip install -q --upgrade pip
+python -m pip install -q torch==2.13.0          # the CPU build first, so pip never pulls a CUDA build
+python -m pip install -q -e ".[test]"
+python -m pytest "$@"
