@@ -19,10 +19,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from rich.console import Console
-
-from lrgseg import evaluate, io
+from lrgseg import io
 from lrgseg.api import segment
+from lrgseg.evaluate import (COUNTS, METRICS, evaluate_scan, mean_row, pair_files, print_table, table, write_csv,
+                             write_json)
 from lrgseg.errors import LrgsegError
 from lrgseg.features import suggest_voxel_size
 
@@ -45,8 +45,8 @@ def score_scans(
         xyz = cloud.local_xyz()
         size = voxel_size if voxel_size is not None else suggest_voxel_size(xyz[cloud.finite_mask()])
         pred = segment(cloud, voxel_size=size, search=search, method=method, seed=seed)
-        rows.append({"scan": path.stem, **evaluate.evaluate_scan(xyz, cloud.fields[gt_field], pred, size)})
-    return rows + [evaluate.mean_row(rows)]
+        rows.append({"scan": path.stem, **evaluate_scan(xyz, cloud.fields[gt_field], pred, size)})
+    return rows + [mean_row(rows)]
 
 
 def main() -> int:
@@ -61,20 +61,18 @@ def main() -> int:
     parser.add_argument("--json", type=Path, help="also write the rows as JSON")
     args = parser.parse_args()
     try:
-        paths = [gt for item in args.inputs for gt, _ in evaluate.pair_files(item)]
+        paths = [gt for item in args.inputs for gt, _ in pair_files(item)]
         rows = score_scans(paths, gt_field=args.gt_field, voxel_size=args.voxel_size, search=args.search,
                            method=args.method, seed=args.seed)
     except LrgsegError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    console = Console()
-    console.width = max(console.width, 140)  # pipes default to 80 columns, too narrow for the scores
-    console.print(evaluate.table(rows, title=f"lrgseg {args.method} ({args.search}) vs {args.gt_field}",
-                                   columns=[*evaluate.METRICS, *evaluate.COUNTS]))
+    print_table(table(rows, title=f"lrgseg {args.method} ({args.search}) vs {args.gt_field}",
+                      columns=[*METRICS, *COUNTS]))
     if args.csv:
-        evaluate.write_csv(rows, args.csv)
+        write_csv(rows, args.csv)
     if args.json:
-        evaluate.write_json(rows, args.json)
+        write_json(rows, args.json)
     return 0
 
 

@@ -1,7 +1,7 @@
 """Regenerate ``examples/sample_tabletop.ply``, the small labelled scan of the README quickstart.
 
 The scan is synthetic (lrgseg's own procedural generator, so it carries no third-party licence): a
-Kinect-like RGB-D view of a table with eight objects, thinned to 8 mm, in the camera frame like the
+Kinect-like RGB-D view of a table with eight objects, thinned to 7 mm, in the camera frame like the
 mOSD scans. It has colour and the ground-truth instance of every point in the field ``gt_instance``
 (named so that ``lrgseg segment`` can add its own ``instance`` field beside it).
 
@@ -21,7 +21,7 @@ from lrgseg.cloud import PointCloud
 from lrgseg.synth import generate_scene
 
 HERE = Path(__file__).resolve().parent
-SEED, N_OBJECTS, VOXEL = 21, 8, 0.008
+SEED, N_OBJECTS, VOXEL = 14, 8, 0.007
 
 
 def make_sample(seed: int = SEED, n_objects: int = N_OBJECTS, voxel: float = VOXEL) -> PointCloud:

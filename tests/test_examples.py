@@ -98,7 +98,7 @@ def test_evaluate_against_ground_truth(small_sample, tmp_path):
     for key in ("nmi", "ami", "ari", "prc", "rcl", "miou"):
         assert 0.0 <= float(rows[0][key]) <= 1.0
     assert int(rows[0]["gt_instances"]) == len(np.unique(lio.read(small_sample).fields["gt_instance"]))
-    assert "nmi" in proc.stdout and "mean" in proc.stdout
+    assert "NMI" in proc.stdout.upper() and "mean" in proc.stdout
 
     missing = run("evaluate_against_ground_truth.py", small_sample, "--gt-field", "nope")
     assert missing.returncode == 2 and "no field 'nope'" in missing.stderr
