@@ -21,7 +21,7 @@ from pathlib import Path
 
 from lrgseg import io
 from lrgseg.api import segment
-from lrgseg.evaluate import (COUNTS, METRICS, evaluate_scan, mean_row, pair_files, print_table, table, write_csv,
+from lrgseg.evaluate import (METRICS, evaluate_scan, mean_row, pair_files, print_table, table, write_csv,
                              write_json)
 from lrgseg.errors import LrgsegError
 from lrgseg.features import suggest_voxel_size
@@ -68,7 +68,7 @@ def main() -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print_table(table(rows, title=f"lrgseg {args.method} ({args.search}) vs {args.gt_field}",
-                      columns=[*METRICS, *COUNTS]))
+                      columns=[*METRICS, "points", "gt_instances", "pred_instances"]))
     if args.csv:
         write_csv(rows, args.csv)
     if args.json:
