@@ -1,7 +1,8 @@
 """Classical segmentation baselines (the paper's Table 1), on a prepared :class:`~lrgseg.features.Scan`.
 
-Every method works on the kept voxel points and their 26-voxel adjacency (``scan.neighbors``), as
-the reference does, and returns a raw segmentation; :func:`run_baseline` then applies the same
+Every method works on the kept voxel points; the edge-based ones on their 26-voxel adjacency
+(``scan.neighbors``), as the reference does.  Each returns a raw segmentation; :func:`run_baseline`
+then applies the same
 clean-up as LRGNet (:func:`fill_unlabelled`: segments of at most 10 points dropped, unassigned
 points take the label of the nearest labelled point in feature space).  The reference evaluated
 its baselines *without* that fill-in (their unlabelled points formed one extra cluster);
@@ -88,8 +89,8 @@ def fill_unlabelled(scan: Scan, labels: np.ndarray, min_size: int = MIN_SEGMENT)
 
 
 def _edges(scan: Scan) -> tuple[np.ndarray, np.ndarray]:
-    """Both directions of every 26-adjacency edge."""
-    adj = scan.neighbors.tocoo()
+    """Every 26-adjacency edge once (the adjacency is symmetric)."""
+    adj = sparse.triu(scan.neighbors, k=1).tocoo()
     return adj.row.astype(np.int64), adj.col.astype(np.int64)
 
 
@@ -213,8 +214,7 @@ def smoothness_segments(scan: Scan, *, angle: float = 10.0, curvature: float = 0
     else:
         normals, curv = _pca_normals(scan.points, idx[:, :normals_k])
     if neighbours_k is None:
-        adj = sparse.triu(scan.neighbors, k=1).tocoo()
-        rows, cols = adj.row.astype(np.int64), adj.col.astype(np.int64)
+        rows, cols = _edges(scan)
     else:
         # Pairs of the k-NN graph, each once or twice; PCL's graph is directed, which would make
         # the result depend on the visiting order, so the pairs are taken both ways.
@@ -287,7 +287,8 @@ def fpfh_features(points: np.ndarray, normals: np.ndarray, radius: float, bins: 
     normals are first signed canonically (``n1 . d >= 0``, ``n1 . n2 >= 0``): the histogram then
     does not depend on normal signs, at the price of not telling convex from concave edges.
     ``SPFH`` counts are divided by the neighbour count; ``FPFH(p) = SPFH(p) + mean_q SPFH(q) / d_pq``
-    with ``d`` clamped to half the radius's unit so that near-duplicate points do not dominate.
+    with ``d`` (in the points' units, voxels here) clamped at 0.5 so that near-duplicate points do
+    not dominate.
     No Open3D or PCL needed.
     """
     points = np.asarray(points, np.float64)

@@ -2,9 +2,9 @@
 
 Why one contingency matrix: every score here (NMI, AMI, ARI, the IoU matching behind PRC/RCL/mIoU and
 AP) depends on the labels only through the counts ``n_ij`` of points with ground-truth instance ``i``
-and predicted instance ``j``.  Counting those once (one ``bincount`` over label pairs) makes a
-million-point scan cost tens of milliseconds, where the reference rescans every point for every
-pair of instances.
+and predicted instance ``j``.  Counting those once (one ``bincount`` over label pairs) takes tens of
+milliseconds for a million points, where the reference rescans every point for every pair of
+instances; the rest of the work is per instance pair, not per point.
 
 Label conventions:
 
@@ -46,10 +46,9 @@ from .voxel import voxel_thin
 
 #: Score keys in display order (the ``all_`` variants follow the same order).
 METRICS = ("nmi", "ami", "ari", "prc", "rcl", "miou", "ap", "ap50", "ap25")
-COUNTS = ("points", "gt_instances", "pred_instances")
 AP_THRESHOLDS = tuple(np.round(np.arange(0.5, 0.951, 0.05), 2))
 _EPS = np.finfo(np.float64).eps
-# Hypergeometric terms further than this from the mean are below 1e-30 of the peak: see _expected_mi.
+# Each pair's hypergeometric sum in _expected_mi spans mean +- (_WINDOW_SIGMAS sigma + _WINDOW_PAD).
 _WINDOW_SIGMAS, _WINDOW_PAD = 8.0, 12.0
 _BLOCK_PAIRS = 4096  # pairs per block of _expected_mi (about 150k terms)
 
@@ -58,8 +57,7 @@ _BLOCK_PAIRS = 4096  # pairs per block of _expected_mi (about 150k terms)
 class Contingency:
     """Counts of points per (ground-truth instance, predicted label) pair, sparse.
 
-    Rows follow ``gt_ids`` (sorted), columns ``pred_ids`` (sorted, so a ``-1`` "no instance"
-    column, when present, is column 0).
+    Rows follow ``gt_ids``, columns ``pred_ids`` (both sorted; ``-1`` "no instance" is a column).
     """
 
     matrix: sparse.csr_matrix  #: (R, C) int64
@@ -163,7 +161,7 @@ def _expected_mi(a: np.ndarray, b: np.ndarray, n: int) -> float:
     The exact sum (scikit-learn's ``expected_mutual_information``) runs over every possible
     ``n_ij`` of every pair, ``sum_ij min(a_i, b_j)`` terms: seconds for a million points.  Here each
     pair's hypergeometric distribution is summed only within ``mean +- (8 sigma + 12)``, outside
-    which the terms are negligible (the tests check agreement with the full sum to 1e-16), and
+    which the terms are negligible (the tests compare with the full sum: equal to 1e-15), and
     ``log k!`` comes from one table, so a term costs a few look-ups.  Blocks of ground-truth rows
     keep the temporaries small.
     """
@@ -297,8 +295,6 @@ def ap_scores(c: Contingency, confidence: Mapping[int, float] | np.ndarray | Non
         except (KeyError, IndexError) as exc:
             raise InputError(f"no confidence given for predicted instance {exc.args[0]}") from None
     order = real[np.argsort(-conf, kind="stable")]  # columns, most confident first
-    position = np.full(len(c.pred_ids), -1)
-    position[order] = np.arange(order.size)
     best_iou = np.zeros(len(c.pred_ids))
     np.maximum.at(best_iou, cols, iou)
     by_pred = sparse.csc_matrix((iou, (rows, cols)), shape=(n_gt, len(c.pred_ids)))

@@ -55,15 +55,19 @@ def test_info_scores_limit_cases_equal_sklearn(gt, pred):
         assert np.isclose(got[key], want, rtol=0, atol=1e-12), (key, got[key], want)
 
 
-def test_windowed_expected_mi_equals_full_sum():
+def test_windowed_expected_mi_equals_full_sum(monkeypatch):
     rng = np.random.default_rng(7)
     for _ in range(10):
         n = int(rng.integers(1000, 30000))
         gt = rng.choice(30, n, p=rng.dirichlet(np.full(30, 0.3)))
         pred = rng.choice(50, n, p=rng.dirichlet(np.full(50, 2.0)))
         c = ev.contingency(gt, pred)
-        want = expected_mutual_information(c.matrix, c.n)
-        assert np.isclose(ev._expected_mi(c.gt_sizes, c.pred_sizes, c.n), want, rtol=1e-10, atol=1e-15)
+        windowed = ev._expected_mi(c.gt_sizes, c.pred_sizes, c.n)
+        with monkeypatch.context() as m:
+            m.setattr(ev, "_WINDOW_PAD", float(n))  # every possible n_ij
+            full = ev._expected_mi(c.gt_sizes, c.pred_sizes, c.n)
+        assert abs(windowed - full) < 1e-15
+        assert np.isclose(windowed, expected_mutual_information(c.matrix, c.n), rtol=1e-10, atol=1e-15)
 
 
 def test_matching_hand_worked():
