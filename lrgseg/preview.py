@@ -1,8 +1,9 @@
 """Headless PNG previews of a labelling: a top view and an oblique view, optionally beside the ground truth.
 
-Why a hand-made projection instead of mplot3d: a 3-D scatter of 200k points in matplotlib takes
-many seconds and draws far points over near ones.  Here points are rotated once, sorted by depth
-and drawn as a 2-D scatter (painter's order), which takes about a second with the Agg backend.
+Why a hand-made projection instead of mplot3d or a scatter plot: matplotlib draws every marker as
+a path, which takes many seconds for 200k points, and mplot3d draws far points over near ones.
+Here each view is rasterised with numpy (orthographic projection and a z-buffer) and shown
+with ``imshow``: well under a second per view.
 When the ground truth is given, every predicted instance matched to a ground-truth instance
 (IoU > 0.5, the evaluation's matching) takes that instance's colour, so agreement shows as equal
 colours and errors stand out.
@@ -118,17 +119,38 @@ def up_rotation(xyz: np.ndarray, seed: int = 0) -> np.ndarray:
     return np.eye(3) + k + k @ k * ((1 - cos) / sin**2)
 
 
-def _view(ax, xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: float, size: float) -> None:
-    """Orthographic view from ``azimuth``/``elevation`` degrees; far points drawn first."""
+def _raster(xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: float,
+            width: int = 720) -> np.ndarray:
+    """An RGB image of an orthographic view from ``azimuth``/``elevation`` degrees: each pixel shows
+    its nearest point (a z-buffer), every point drawn as a small square and shaded by depth."""
     az, el = np.radians(azimuth), np.radians(elevation)
     right = np.array([np.cos(az), np.sin(az), 0.0])
     toward = np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])  # to the viewer
     up = np.cross(toward, right)  # right, up, toward: a right-handed screen frame
-    p = xyz - xyz.mean(axis=0)
-    order = np.argsort(p @ toward, kind="stable")
-    ax.scatter(p[order] @ right, p[order] @ up, c=colours[order], s=size, marker=".", linewidths=0,
-               rasterized=True)
-    ax.set_aspect("equal")
+    x, y, depth = xyz @ right, xyz @ up, xyz @ toward
+    span = max(float(np.ptp(x)), float(np.ptp(y)), 1e-12)
+    scale = (width - 8) / span
+    radius = int(np.clip(round(0.6 * width / np.sqrt(max(len(xyz), 1))), 1, 3))
+    w = int(np.ptp(x) * scale) + 2 * radius + 1
+    h = int(np.ptp(y) * scale) + 2 * radius + 1
+    px = ((x - x.min()) * scale).astype(np.int64) + radius
+    py = ((y.max() - y) * scale).astype(np.int64) + radius
+    offsets = np.arange(-radius, radius + 1)
+    dx, dy = (o.ravel() for o in np.meshgrid(offsets, offsets))
+    pixel = ((py[:, None] + dy) * w + px[:, None] + dx).ravel()
+    point = np.repeat(np.arange(len(xyz)), len(dx))
+    nearest = np.full(h * w, -np.inf)
+    np.maximum.at(nearest, pixel, depth[point])  # a z-buffer without sorting
+    shown = depth[point] == nearest[pixel]
+    # Depth shading: nearer (or, from the top, higher) points brighter, a cue for the 3-D shape.
+    shade = 0.6 + 0.4 * (depth - depth.min()) / max(float(np.ptp(depth)), 1e-12)
+    image = np.ones((h * w, 3))
+    image[pixel[shown]] = colours[point[shown]] * shade[point[shown], None]
+    return image.reshape(h, w, 3)
+
+
+def _view(ax, xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: float) -> None:
+    ax.imshow(_raster(xyz, colours, azimuth, elevation), interpolation="antialiased")
     ax.set_axis_off()
 
 
@@ -139,16 +161,15 @@ def render_preview(xyz: np.ndarray, labels: np.ndarray, path: str | Path, *, gt:
     direction (:func:`up_rotation`), which is z for terrain and rooms and the table normal for a
     camera-frame table-top scan.
 
-    At most ``max_points`` points are drawn (a fixed random subset), which keeps a 10M-point tile
-    to a second or two.
+    At most ``max_points`` points are drawn (a fixed random subset), so that any cloud takes a few
+    seconds.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global state, no display needed
 
     xyz = np.asarray(xyz, dtype=np.float64)
     labels = np.asarray(labels).astype(np.int64).ravel()
+    if len(labels) != len(xyz) or (gt is not None and len(gt) != len(xyz)):
+        raise ValueError(f"{len(xyz)} points but {len(labels)} labels" + ("" if gt is None else f", {len(gt)} truths"))
     finite = np.isfinite(xyz).all(axis=1)
     keep = np.flatnonzero(finite)
     if len(keep) > max_points:
@@ -160,14 +181,14 @@ def render_preview(xyz: np.ndarray, labels: np.ndarray, path: str | Path, *, gt:
     else:
         panels = [("instances", _colours(labels[keep]))]
     pts = (xyz[keep] - xyz[keep].mean(axis=0)) @ up_rotation(xyz[keep], seed).T
-    size = float(np.clip(6e4 / max(len(pts), 1), 0.3, 8.0))
-    fig, axes = plt.subplots(2, len(panels), figsize=(6.0 * len(panels), 9.0), squeeze=False)
+    fig = Figure(figsize=(6.0 * len(panels), 9.0))
+    axes = fig.subplots(2, len(panels), squeeze=False)
     n_pred = len(np.unique(labels[labels >= 0]))
     for col, (name, colours) in enumerate(panels):
         count = n_pred if col == 0 else len(np.unique(gt[gt >= 0]))
-        _view(axes[0, col], pts, colours, 0.0, 90.0, size)
+        _view(axes[0, col], pts, colours, 0.0, 90.0)
         axes[0, col].set_title(f"{name}: {count} instances, top", fontsize=10)
-        _view(axes[1, col], pts, colours, -35.0, 35.0, size)
+        _view(axes[1, col], pts, colours, -35.0, 35.0)
         axes[1, col].set_title(f"{name}, oblique", fontsize=10)
     if title:
         fig.suptitle(title, fontsize=12)
@@ -177,8 +198,6 @@ def render_preview(xyz: np.ndarray, labels: np.ndarray, path: str | Path, *, gt:
         fig.savefig(path, dpi=110)
     except OSError as exc:
         raise OutputError(f"{path}: cannot write the preview ({exc.strerror or exc})") from None
-    finally:
-        plt.close(fig)
     return path
 
 
