@@ -21,9 +21,17 @@ from pathlib import Path
 
 from lrgseg import io
 from lrgseg.api import segment
-from lrgseg.evaluate import (METRICS, evaluate_scan, mean_row, pair_files, print_table, table, write_csv,
-                             write_json)
 from lrgseg.errors import LrgsegError
+from lrgseg.evaluate import (
+    METRICS,
+    evaluate_scan,
+    mean_row,
+    pair_files,
+    print_table,
+    table,
+    write_csv,
+    write_json,
+)
 from lrgseg.features import suggest_voxel_size
 
 
@@ -52,7 +60,9 @@ def score_scans(
 def main() -> int:
     parser = argparse.ArgumentParser(description="Score lrgseg against ground-truth instance labels.")
     parser.add_argument("inputs", type=Path, nargs="+", help="labelled scans, or folders of them")
-    parser.add_argument("--gt-field", default="instance", help="ground-truth instance field (default: instance)")
+    parser.add_argument(
+        "--gt-field", default="instance", help="ground-truth instance field (default: instance)"
+    )
     parser.add_argument("--voxel-size", type=float, default=None, help="default: lrgseg's choice per scan")
     parser.add_argument("--search", default="greedy")
     parser.add_argument("--method", default="lrgnet")
@@ -62,13 +72,24 @@ def main() -> int:
     args = parser.parse_args()
     try:
         paths = [gt for item in args.inputs for gt, _ in pair_files(item)]
-        rows = score_scans(paths, gt_field=args.gt_field, voxel_size=args.voxel_size, search=args.search,
-                           method=args.method, seed=args.seed)
+        rows = score_scans(
+            paths,
+            gt_field=args.gt_field,
+            voxel_size=args.voxel_size,
+            search=args.search,
+            method=args.method,
+            seed=args.seed,
+        )
     except LrgsegError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print_table(table(rows, title=f"lrgseg {args.method} ({args.search}) vs {args.gt_field}",
-                      columns=[*METRICS, "points", "gt_instances", "pred_instances"]))
+    print_table(
+        table(
+            rows,
+            title=f"lrgseg {args.method} ({args.search}) vs {args.gt_field}",
+            columns=[*METRICS, "points", "gt_instances", "pred_instances"],
+        )
+    )
     if args.csv:
         write_csv(rows, args.csv)
     if args.json:

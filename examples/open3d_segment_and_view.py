@@ -45,15 +45,25 @@ def main() -> int:
     parser = argparse.ArgumentParser(description="Segment with lrgseg through Open3D and render instances.")
     parser.add_argument("input", type=Path, help="point cloud file Open3D can read")
     parser.add_argument("-o", "--output", type=Path, required=True, help="PNG to write")
-    parser.add_argument("--labels-out", type=Path, help="also write the cloud with an 'instance' attribute (PLY)")
+    parser.add_argument(
+        "--labels-out", type=Path, help="also write the cloud with an 'instance' attribute (PLY)"
+    )
     parser.add_argument("--voxel-size", type=float, default=None)
     parser.add_argument("--search", default="greedy")
     parser.add_argument("--method", default="lrgnet")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--gt-field", help="attribute with ground-truth instances to draw beside (matplotlib)")
+    parser.add_argument(
+        "--gt-field", help="attribute with ground-truth instances to draw beside (matplotlib)"
+    )
     parser.add_argument("--renderer", choices=("auto", "open3d", "matplotlib"), default="auto")
-    parser.add_argument("--size", type=int, nargs=2, default=(1024, 768), metavar=("W", "H"),
-                        help="image size of the Open3D renderer")
+    parser.add_argument(
+        "--size",
+        type=int,
+        nargs=2,
+        default=(1024, 768),
+        metavar=("W", "H"),
+        help="image size of the Open3D renderer",
+    )
     args = parser.parse_args()
 
     pcd = o3d.t.io.read_point_cloud(str(args.input))
@@ -61,17 +71,23 @@ def main() -> int:
         print(f"error: {args.input}: Open3D read no points", file=sys.stderr)
         return 2
     if args.gt_field and args.gt_field not in pcd.point:
-        print(f"error: {args.input}: no attribute {args.gt_field!r} (has: {', '.join(pcd.point)})", file=sys.stderr)
+        print(
+            f"error: {args.input}: no attribute {args.gt_field!r} (has: {', '.join(pcd.point)})",
+            file=sys.stderr,
+        )
         return 2
     try:
-        labels = segment_point_cloud(pcd, voxel_size=args.voxel_size, search=args.search, method=args.method,
-                                     seed=args.seed)
+        labels = segment_point_cloud(
+            pcd, voxel_size=args.voxel_size, search=args.search, method=args.method, seed=args.seed
+        )
     except LrgsegError as exc:
         print(f"error: {args.input}: {exc}", file=sys.stderr)
         return 2
     values = labels.numpy()
-    print(f"{args.input}: {len(values)} points, {len(np.unique(values[values >= 0]))} instances, "
-          f"{int((values < 0).sum())} unassigned")
+    print(
+        f"{args.input}: {len(values)} points, {len(np.unique(values[values >= 0]))} instances, "
+        f"{int((values < 0).sum())} unassigned"
+    )
 
     if args.labels_out:
         labelled = add_instance_attribute(pcd.clone(), labels)

@@ -56,15 +56,25 @@ def main() -> int:
     parser.add_argument("folder", type=Path, help="folder with .las/.laz tiles")
     parser.add_argument("-o", "--output", type=Path, required=True, help="folder for the labelled tiles")
     parser.add_argument("--field", default="ClusterID", help="label field name (default: ClusterID)")
-    parser.add_argument("--voxel-size", type=float, default=None, help="voxel size in file units (default: auto)")
+    parser.add_argument(
+        "--voxel-size", type=float, default=None, help="voxel size in file units (default: auto)"
+    )
     parser.add_argument("--search", default="greedy")
     parser.add_argument("--method", default="lrgnet", help="lrgnet (default) or a classical baseline")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--force", action="store_true", help="replace existing outputs")
     args = parser.parse_args()
     try:
-        results = segment_folder(args.folder, args.output, field=args.field, voxel_size=args.voxel_size,
-                                 search=args.search, method=args.method, seed=args.seed, force=args.force)
+        results = segment_folder(
+            args.folder,
+            args.output,
+            field=args.field,
+            voxel_size=args.voxel_size,
+            search=args.search,
+            method=args.method,
+            seed=args.seed,
+            force=args.force,
+        )
     except LrgsegError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -36,20 +36,36 @@ def main() -> int:
     parser.add_argument("--epochs", type=int, default=10)
     parser.add_argument("--device", default="auto")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--max-samples-per-scene", type=int, default=4000,
-                        help="growth steps recorded per scan (fewer: faster, rougher)")
-    parser.add_argument("--try-on", type=Path, help="segment this scan with the new model and write NAME.lrgseg.EXT")
+    parser.add_argument(
+        "--max-samples-per-scene",
+        type=int,
+        default=4000,
+        help="growth steps recorded per scan (fewer: faster, rougher)",
+    )
+    parser.add_argument(
+        "--try-on", type=Path, help="segment this scan with the new model and write NAME.lrgseg.EXT"
+    )
     args = parser.parse_args()
 
-    config = TrainConfig(sources=list(args.sources), validation=list(args.validation), out=str(args.out),
-                         epochs=args.epochs, device=args.device, seed=args.seed, field=args.field,
-                         voxel_size=args.voxel_size, max_samples_per_scene=args.max_samples_per_scene)
+    config = TrainConfig(
+        sources=list(args.sources),
+        validation=list(args.validation),
+        out=str(args.out),
+        epochs=args.epochs,
+        device=args.device,
+        seed=args.seed,
+        field=args.field,
+        voxel_size=args.voxel_size,
+        max_samples_per_scene=args.max_samples_per_scene,
+    )
     try:
         model = train(config)
         print(f"model: {model}")
         if args.try_on:
             cloud = io.read(args.try_on)
-            labels = segment(cloud, voxel_size=args.voxel_size, model=model, device=args.device, seed=args.seed)
+            labels = segment(
+                cloud, voxel_size=args.voxel_size, model=model, device=args.device, seed=args.seed
+            )
             target = args.try_on.with_name(f"{args.try_on.stem}.lrgseg{args.try_on.suffix}")
             io.write(cloud, target, labels=labels)
             print(f"{target}: {len(np.unique(labels[labels >= 0]))} instances")

@@ -84,7 +84,8 @@ def to_open3d(cloud: PointCloud, labels: np.ndarray | None = None, tensor: bool 
     if not tensor:
         if labels is not None:
             raise LrgsegError(
-                "a legacy open3d.geometry.PointCloud cannot carry labels: use tensor=True or colorize_instances()"
+                "a legacy open3d.geometry.PointCloud cannot carry labels: "
+                "use tensor=True or colorize_instances()"
             )
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.xyz))
         if cloud.colors is not None:
@@ -107,7 +108,7 @@ def segment_point_cloud(
     search: str = "greedy",
     device: str = "auto",
     seed: int = 0,
-    model: "str | Path | None" = None,
+    model: str | Path | None = None,
     method: str = "lrgnet",
     print_progress: bool = False,
 ) -> Any:
@@ -140,7 +141,9 @@ def segment_point_cloud(
 
 
 def _labels_numpy(labels: Any, n: int) -> np.ndarray:
-    labels = _tensor_numpy(labels) if hasattr(labels, "cpu") and hasattr(labels, "numpy") else np.asarray(labels)
+    labels = (
+        _tensor_numpy(labels) if hasattr(labels, "cpu") and hasattr(labels, "numpy") else np.asarray(labels)
+    )
     labels = labels.reshape(-1)
     if len(labels) != n:
         raise LrgsegError(f"got {len(labels)} labels for a cloud of {n} points")

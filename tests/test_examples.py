@@ -23,9 +23,13 @@ FAST = ["--voxel-size", "0.03", "--method", "smoothness"]
 
 
 def run(script: str, *args: object, timeout: float = 300) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, str(EXAMPLES / script), *map(str, args)], capture_output=True,
-                          text=True, timeout=timeout)
-    return proc
+    return subprocess.run(
+        [sys.executable, str(EXAMPLES / script), *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +58,9 @@ def test_segment_las_folder(tmp_path):
     tiles.mkdir()
     for k, name in enumerate(("a.las", "b.laz")):
         scene = generate_scene("room", 20 + k, color=True, points_scale=0.02)
-        lio.write(PointCloud.from_arrays(scene.xyz + [431000.0, 4582000.0, 10.0], colors=scene.colors),
-                  tiles / name)
+        lio.write(
+            PointCloud.from_arrays(scene.xyz + [431000.0, 4582000.0, 10.0], colors=scene.colors), tiles / name
+        )
     out = tmp_path / "labelled"
     proc = run("segment_las_folder.py", tiles, "-o", out, "--voxel-size", "0.3", "--method", "smoothness")
     assert proc.returncode == 0, proc.stderr
@@ -73,8 +78,20 @@ def test_segment_las_folder(tmp_path):
 def test_open3d_segment_and_view(small_sample, tmp_path):
     o3d = pytest.importorskip("open3d")
     png, labelled = tmp_path / "view.png", tmp_path / "labelled.ply"
-    proc = run("open3d_segment_and_view.py", small_sample, "-o", png, "--labels-out", labelled, *FAST,
-               "--gt-field", "gt_instance", "--size", 320, 240)
+    proc = run(
+        "open3d_segment_and_view.py",
+        small_sample,
+        "-o",
+        png,
+        "--labels-out",
+        labelled,
+        *FAST,
+        "--gt-field",
+        "gt_instance",
+        "--size",
+        320,
+        240,
+    )
     assert proc.returncode == 0, proc.stderr
     import matplotlib.image
 
@@ -84,14 +101,16 @@ def test_open3d_segment_and_view(small_sample, tmp_path):
     tpcd = o3d.t.io.read_point_cloud(str(labelled))
     labels = tpcd.point["instance"].numpy().ravel()
     assert labels.dtype == np.int32 and len(labels) == len(lio.read(small_sample))
-    np.testing.assert_array_equal(tpcd.point["gt_instance"].numpy().ravel(),
-                                  lio.read(small_sample).fields["gt_instance"])
+    np.testing.assert_array_equal(
+        tpcd.point["gt_instance"].numpy().ravel(), lio.read(small_sample).fields["gt_instance"]
+    )
 
 
 def test_evaluate_against_ground_truth(small_sample, tmp_path):
     table = tmp_path / "scores.csv"
-    proc = run("evaluate_against_ground_truth.py", small_sample, "--gt-field", "gt_instance", *FAST,
-               "--csv", table)
+    proc = run(
+        "evaluate_against_ground_truth.py", small_sample, "--gt-field", "gt_instance", *FAST, "--csv", table
+    )
     assert proc.returncode == 0, proc.stderr
     rows = list(csv.DictReader(table.open()))
     assert [r["scan"] for r in rows] == ["small", "mean"]
@@ -108,12 +127,32 @@ def test_train_on_your_scans(tmp_path):
     scans = tmp_path / "scans"
     scans.mkdir()
     for seed in (1, 2, 3):
-        assert run("make_sample.py", "-o", scans / f"s{seed}.ply", "--voxel", "0.02", "--seed", seed).returncode == 0
+        assert (
+            run("make_sample.py", "-o", scans / f"s{seed}.ply", "--voxel", "0.02", "--seed", seed).returncode
+            == 0
+        )
     new_scan = tmp_path / "new.ply"
     (scans / "s3.ply").rename(new_scan)
     out = tmp_path / "run"
-    proc = run("train_on_your_scans.py", scans, "--field", "gt_instance", "--voxel-size", "0.03", "--epochs", 1,
-               "--max-samples-per-scene", 100, "--device", "cpu", "-o", out, "--try-on", new_scan, timeout=600)
+    proc = run(
+        "train_on_your_scans.py",
+        scans,
+        "--field",
+        "gt_instance",
+        "--voxel-size",
+        "0.03",
+        "--epochs",
+        1,
+        "--max-samples-per-scene",
+        100,
+        "--device",
+        "cpu",
+        "-o",
+        out,
+        "--try-on",
+        new_scan,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr
     assert (out / "model.pt").is_file() and (out / "config.json").is_file()
     assert len((out / "log.jsonl").read_text().splitlines()) == 1

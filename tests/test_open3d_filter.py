@@ -10,19 +10,19 @@ import pytest
 
 o3d = pytest.importorskip("open3d")
 
-from lrgseg import io as lio  # noqa: E402
-from lrgseg.api import default_model_path  # noqa: E402
-from lrgseg.cloud import PointCloud  # noqa: E402
-from lrgseg.errors import LrgsegError  # noqa: E402
-from lrgseg.open3d_filter import (  # noqa: E402
+from lrgseg import io as lio
+from lrgseg.api import default_model_path
+from lrgseg.cloud import PointCloud
+from lrgseg.errors import LrgsegError
+from lrgseg.open3d_filter import (
     add_instance_attribute,
     colorize_instances,
     from_open3d,
     segment_point_cloud,
     to_open3d,
 )
-from lrgseg.preview import GREY  # noqa: E402
-from lrgseg.synth import generate_scene  # noqa: E402
+from lrgseg.preview import GREY
+from lrgseg.synth import generate_scene
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +36,9 @@ def scan_ply(tmp_path_factory):
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     code = "import sys; from lrgseg.cli import main; sys.exit(main())"
-    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=600, check=False
+    )
 
 
 def test_conversion_matches_lrgseg_reader(scan_ply):
@@ -54,13 +56,26 @@ def test_labels_equal_cli(scan_ply, tmp_path, method):
     if method == "lrgnet" and not default_model_path().is_file():
         pytest.skip("the bundled network is not installed")
     out = tmp_path / "cli.ply"
-    proc = run_cli("segment", str(scan_ply), "-o", str(out), "--voxel-size", "0.02", "--seed", "3",
-                   "--method", method, "--quiet")
+    proc = run_cli(
+        "segment",
+        str(scan_ply),
+        "-o",
+        str(out),
+        "--voxel-size",
+        "0.02",
+        "--seed",
+        "3",
+        "--method",
+        method,
+        "--quiet",
+    )
     assert proc.returncode == 0, proc.stderr
     cli = lio.read(out).fields["instance"]
     assert cli.dtype == np.int32 and len(np.unique(cli[cli >= 0])) > 1
 
-    legacy = segment_point_cloud(o3d.io.read_point_cloud(str(scan_ply)), voxel_size=0.02, seed=3, method=method)
+    legacy = segment_point_cloud(
+        o3d.io.read_point_cloud(str(scan_ply)), voxel_size=0.02, seed=3, method=method
+    )
     assert isinstance(legacy, np.ndarray) and legacy.dtype == np.int32
     np.testing.assert_array_equal(legacy, cli)
 
@@ -115,8 +130,9 @@ def test_colorize_instances_legacy_and_tensor():
 
 def test_to_open3d_keeps_float64_positions_and_labels():
     xyz = np.array([[431000.123, 4582000.456, 12.789], [431001.5, 4582001.25, 13.0]])
-    cloud = PointCloud.from_arrays(xyz, colors=np.array([[255, 0, 0], [0, 0, 255]], dtype=np.uint8),
-                                   intensity=np.array([0.25, 1.0]))
+    cloud = PointCloud.from_arrays(
+        xyz, colors=np.array([[255, 0, 0], [0, 0, 255]], dtype=np.uint8), intensity=np.array([0.25, 1.0])
+    )
     tpcd = to_open3d(cloud, labels=np.array([3, -1]))
     assert tpcd.point["positions"].dtype == o3d.core.float64
     np.testing.assert_array_equal(tpcd.point["positions"].numpy(), xyz)

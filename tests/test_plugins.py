@@ -25,15 +25,26 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 # PDAL's names and types (Dimension.json) for the laspy dimensions of point formats 0-8.
 PDAL_DIMS = {
-    "intensity": ("Intensity", np.uint16), "return_number": ("ReturnNumber", np.uint8),
-    "number_of_returns": ("NumberOfReturns", np.uint8), "scan_direction_flag": ("ScanDirectionFlag", np.uint8),
-    "edge_of_flight_line": ("EdgeOfFlightLine", np.uint8), "classification": ("Classification", np.uint8),
-    "synthetic": ("Synthetic", np.uint8), "key_point": ("KeyPoint", np.uint8), "withheld": ("Withheld", np.uint8),
-    "overlap": ("Overlap", np.uint8), "scanner_channel": ("ScanChannel", np.uint8),
-    "scan_angle_rank": ("ScanAngleRank", np.float32), "scan_angle": ("ScanAngleRank", np.float32),
-    "user_data": ("UserData", np.uint8), "point_source_id": ("PointSourceId", np.uint16),
-    "gps_time": ("GpsTime", np.float64), "red": ("Red", np.uint16), "green": ("Green", np.uint16),
-    "blue": ("Blue", np.uint16), "nir": ("Infrared", np.uint16),
+    "intensity": ("Intensity", np.uint16),
+    "return_number": ("ReturnNumber", np.uint8),
+    "number_of_returns": ("NumberOfReturns", np.uint8),
+    "scan_direction_flag": ("ScanDirectionFlag", np.uint8),
+    "edge_of_flight_line": ("EdgeOfFlightLine", np.uint8),
+    "classification": ("Classification", np.uint8),
+    "synthetic": ("Synthetic", np.uint8),
+    "key_point": ("KeyPoint", np.uint8),
+    "withheld": ("Withheld", np.uint8),
+    "overlap": ("Overlap", np.uint8),
+    "scanner_channel": ("ScanChannel", np.uint8),
+    "scan_angle_rank": ("ScanAngleRank", np.float32),
+    "scan_angle": ("ScanAngleRank", np.float32),
+    "user_data": ("UserData", np.uint8),
+    "point_source_id": ("PointSourceId", np.uint16),
+    "gps_time": ("GpsTime", np.float64),
+    "red": ("Red", np.uint16),
+    "green": ("Green", np.uint16),
+    "blue": ("Blue", np.uint16),
+    "nir": ("Infrared", np.uint16),
 }
 
 
@@ -48,8 +59,11 @@ def load_stage():
 def pdal_ins(path: Path, added: dict[str, type] | None = None) -> dict[str, np.ndarray]:
     """The ``ins`` dict PDAL's readers.las + filters.python hand the function: one array per dimension."""
     las = laspy.read(path)
-    ins = {"X": np.asarray(las.x, dtype=np.float64), "Y": np.asarray(las.y, dtype=np.float64),
-           "Z": np.asarray(las.z, dtype=np.float64)}
+    ins = {
+        "X": np.asarray(las.x, dtype=np.float64),
+        "Y": np.asarray(las.y, dtype=np.float64),
+        "Z": np.asarray(las.z, dtype=np.float64),
+    }
     for name in las.point_format.standard_dimension_names:
         if name in PDAL_DIMS:
             pdal_name, dtype = PDAL_DIMS[name]
@@ -62,7 +76,9 @@ def pdal_ins(path: Path, added: dict[str, type] | None = None) -> dict[str, np.n
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     code = "import sys; from lrgseg.cli import main; sys.exit(main())"
-    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=600, check=False
+    )
 
 
 @pytest.fixture(scope="module")
@@ -89,14 +105,27 @@ def test_stage_follows_pdal_contract_and_matches_cli(tile_las, tmp_path, method)
     assert labels.dtype == np.int32 and labels.shape == (len(ins["X"]),)
 
     out = tmp_path / "cli.las"
-    proc = run_cli("segment", str(tile_las), "-o", str(out), "--voxel-size", "0.5", "--seed", "2",
-                   "--field", "ClusterID", "--method", method, "--quiet")
+    proc = run_cli(
+        "segment",
+        str(tile_las),
+        "-o",
+        str(out),
+        "--voxel-size",
+        "0.5",
+        "--seed",
+        "2",
+        "--field",
+        "ClusterID",
+        "--method",
+        method,
+        "--quiet",
+    )
     assert proc.returncode == 0, proc.stderr
     np.testing.assert_array_equal(labels, laspy.read(out)["ClusterID"])
 
 
 def test_stage_options_from_pipeline_strings(monkeypatch):
-    """pdalargs given on the command line (--filters.python.pdalargs=...) arrive as strings; a renamed field."""
+    """pdalargs from the command line (--filters.python.pdalargs=...) arrive as strings; a renamed field."""
     stage = load_stage()
     seen = {}
 
@@ -107,8 +136,12 @@ def test_stage_options_from_pipeline_strings(monkeypatch):
     monkeypatch.setattr("lrgseg.api.segment", fake_segment)
     stage.pdalargs = {"voxel_size": "0.25", "seed": "7", "search": "beam-np", "field": "Instance"}
     n = 6
-    ins = {"X": np.arange(n, dtype=np.float64), "Y": np.zeros(n), "Z": np.ones(n),
-           "Intensity": np.full(n, 300, dtype=np.uint16)}
+    ins = {
+        "X": np.arange(n, dtype=np.float64),
+        "Y": np.zeros(n),
+        "Z": np.ones(n),
+        "Intensity": np.full(n, 300, dtype=np.uint16),
+    }
     outs: dict[str, np.ndarray] = {}
     assert stage.lrgseg_filter(ins, outs)
     assert outs["Instance"].dtype == np.int32 and outs["Instance"].tolist() == [-1, 0, 1, 2, 3, 4]
@@ -125,10 +158,19 @@ def test_stage_treats_zero_colour_as_no_colour(monkeypatch):
     """Point formats with colour slots are often written with zero colour; the LAS reader ignores it too."""
     stage = load_stage()
     seen = {}
-    monkeypatch.setattr("lrgseg.api.segment", lambda cloud, **kw: seen.update(c=cloud.colors) or np.zeros(3, int))
+    monkeypatch.setattr(
+        "lrgseg.api.segment", lambda cloud, **kw: seen.update(c=cloud.colors) or np.zeros(3, int)
+    )
     stage.pdalargs = {}
     zeros = np.zeros(3, dtype=np.uint16)
-    ins = {"X": np.arange(3.0), "Y": np.zeros(3), "Z": np.zeros(3), "Red": zeros, "Green": zeros, "Blue": zeros}
+    ins = {
+        "X": np.arange(3.0),
+        "Y": np.zeros(3),
+        "Z": np.zeros(3),
+        "Red": zeros,
+        "Green": zeros,
+        "Blue": zeros,
+    }
     stage.lrgseg_filter(ins, outs := {})
     assert seen["c"] is None and outs["ClusterID"].dtype == np.int32
 
@@ -149,6 +191,7 @@ def test_pipeline_json_declares_the_dimension_everywhere():
 
 
 # ----------------------------------------------------------------------------- CloudCompare
+
 
 def load_cc_check():
     spec = importlib.util.spec_from_file_location("cc_check", CC_DIR / "cc_check.py")
@@ -185,7 +228,7 @@ def test_cloudcompare_loads_the_label_as_scalar_field(cc, labelled_scan, tmp_pat
 
 
 def test_cloudcompare_writes_the_field_back(cc, labelled_scan, tmp_path):
-    """A cloud saved by CloudCompare (PLY) gives lrgseg back the same labels (as CloudCompare's float field)."""
+    """A cloud saved by CloudCompare (PLY) gives lrgseg back the same labels (as a float field)."""
     cloud, labels = labelled_scan
     src = tmp_path / "scan.lrgseg.ply"
     lio.write(cloud, src, labels=labels, field="scalar_instance")
@@ -200,8 +243,12 @@ def test_cc_check_command_line(cc, labelled_scan, tmp_path):
     lio.write(cloud, good, labels=labels, field="scalar_instance")
     lio.write(cloud, plain, labels=labels)
     script = str(CC_DIR / "cc_check.py")
-    ok = subprocess.run([sys.executable, script, str(good)], capture_output=True, text=True, timeout=300)
+    ok = subprocess.run(
+        [sys.executable, script, str(good)], capture_output=True, text=True, timeout=300, check=False
+    )
     assert ok.returncode == 0 and f"instance: {len(labels)} points" in ok.stdout
     # The default name 'instance' is not picked up by CloudCompare's command line: the tool says what to do.
-    hint = subprocess.run([sys.executable, script, str(plain)], capture_output=True, text=True, timeout=300)
+    hint = subprocess.run(
+        [sys.executable, script, str(plain)], capture_output=True, text=True, timeout=300, check=False
+    )
     assert hint.returncode == 1 and "--field scalar_instance" in hint.stdout

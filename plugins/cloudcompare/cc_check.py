@@ -24,7 +24,7 @@ NOT_SCALAR = {"X", "Y", "Z", "R", "G", "B", "A", "Nx", "Ny", "Nz"}
 
 
 def find_cloudcompare() -> str | None:
-    """The CloudCompare executable on PATH (Debian/Ubuntu: ``CloudCompare``; some builds: ``cloudcompare``)."""
+    """The CloudCompare executable on PATH (Debian: ``CloudCompare``; some builds: ``cloudcompare``)."""
     return shutil.which("CloudCompare") or shutil.which("cloudcompare")
 
 
@@ -36,7 +36,9 @@ def run_cloudcompare(args: list[str], timeout: float = 300) -> subprocess.Comple
     env = dict(os.environ)
     if not env.get("DISPLAY"):
         env.setdefault("QT_QPA_PLATFORM", "offscreen")
-    proc = subprocess.run([exe, "-SILENT", *args], capture_output=True, text=True, timeout=timeout, env=env)
+    proc = subprocess.run(
+        [exe, "-SILENT", *args], capture_output=True, text=True, timeout=timeout, env=env, check=False
+    )
     if proc.returncode != 0:
         log = (proc.stdout + proc.stderr).strip().splitlines()
         reasons = [line for line in log if line.startswith("[Load]") or "command" in line.lower()] or log[-5:]
@@ -45,7 +47,7 @@ def run_cloudcompare(args: list[str], timeout: float = 300) -> subprocess.Comple
 
 
 def export(src: str | os.PathLike, dst: str | os.PathLike, fmt: str = "ASC") -> Path:
-    """Open ``src`` in CloudCompare and save it as ``dst`` in CloudCompare's format ``fmt`` (ASC, PLY, ...)."""
+    """Open ``src`` in CloudCompare and save it as ``dst`` in its format ``fmt`` (ASC, PLY, ...)."""
     dst = Path(dst)
     args = ["-AUTO_SAVE", "OFF", "-O", "-GLOBAL_SHIFT", "AUTO", str(src), "-C_EXPORT_FMT", fmt.upper()]
     if fmt.upper() == "ASC":
@@ -72,7 +74,9 @@ def scalar_fields(src: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description="List the scalar fields CloudCompare loads from a point cloud file.")
+    parser = argparse.ArgumentParser(
+        description="List the scalar fields CloudCompare loads from a point cloud file."
+    )
     parser.add_argument("file", type=Path)
     args = parser.parse_args(argv)
     try:
@@ -81,13 +85,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.file}: {exc}", file=sys.stderr)
         return 2
     if not fields:
-        print(f"{args.file}: CloudCompare loaded no scalar field. For PLY, name the label property so that it "
-              "contains 'scal' (lrgseg segment --field scalar_instance) or add it in the GUI's PLY dialog.")
+        print(
+            f"{args.file}: CloudCompare loaded no scalar field. For PLY, name the label property so that it "
+            "contains 'scal' (lrgseg segment --field scalar_instance) or add it in the GUI's PLY dialog."
+        )
         return 1
     for name, values in fields.items():
         ids = np.unique(values[values >= 0])
-        print(f"{name}: {len(values)} points, {len(ids)} distinct non-negative values, "
-              f"{int((values < 0).sum())} negative")
+        print(
+            f"{name}: {len(values)} points, {len(ids)} distinct non-negative values, "
+            f"{int((values < 0).sum())} negative"
+        )
     return 0
 
 

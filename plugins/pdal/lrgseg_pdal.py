@@ -27,7 +27,7 @@ OPTIONS = ("voxel_size", "search", "seed", "model", "method", "device", "field")
 
 
 def cloud_from_dimensions(ins: dict[str, np.ndarray]) -> PointCloud:
-    """An lrgseg cloud from PDAL's per-dimension arrays (colours and intensity as the LAS reader scales them)."""
+    """An lrgseg cloud from PDAL's per-dimension arrays (colour, intensity scaled as the LAS reader does)."""
     missing = [d for d in ("X", "Y", "Z") if d not in ins]
     if missing:
         raise LrgsegError(f"lrgseg PDAL stage: the point view has no {'/'.join(missing)} dimension")
