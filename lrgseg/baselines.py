@@ -58,8 +58,9 @@ def drop_small_segments(labels: np.ndarray, min_size: int = MIN_SEGMENT) -> np.n
     valid = labels >= 0
     if not valid.any():
         return out
-    ids, first, inverse, counts = np.unique(labels[valid], return_index=True, return_inverse=True,
-                                            return_counts=True)
+    ids, first, inverse, counts = np.unique(
+        labels[valid], return_index=True, return_inverse=True, return_counts=True
+    )
     big = counts > min_size
     order = np.argsort(np.where(big, first, np.iinfo(np.int64).max), kind="stable")
     new_id = np.full(len(ids), -1, dtype=np.int64)
@@ -129,7 +130,9 @@ def color_segments(scan: Scan, *, threshold: float = 0.005) -> np.ndarray:
     return _edge_segments(scan, lambda r, c: np.sum((rgb[r] - rgb[c]) ** 2, axis=1) < threshold)
 
 
-def feature_segments(scan: Scan, *, normal: float = 0.98, curvature: float = 0.1, color: float = 0.1) -> np.ndarray:
+def feature_segments(
+    scan: Scan, *, normal: float = 0.98, curvature: float = 0.1, color: float = 0.1
+) -> np.ndarray:
     """Components of edges that pass the normal, curvature and (when there is colour) colour tests."""
     n = scan.normals.astype(np.float64)
     curv = scan.curvature.astype(np.float64)
@@ -161,28 +164,37 @@ def _pca_normals(points: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.nd
     curv = np.empty(len(points))
     block = 200_000
     for start in range(0, len(points), block):
-        nb = points[idx[start:start + block]]
+        nb = points[idx[start : start + block]]
         d = nb - nb.mean(axis=1, keepdims=True)
         evals, evecs = np.linalg.eigh(np.matmul(d.transpose(0, 2, 1), d))
-        normals[start:start + block] = evecs[:, :, 0]
+        normals[start : start + block] = evecs[:, :, 0]
         total = evals.sum(axis=1)
-        curv[start:start + block] = np.where(total > 0, np.abs(evals[:, 0]) / np.maximum(total, 1e-300), 0.0)
+        curv[start : start + block] = np.where(
+            total > 0, np.abs(evals[:, 0]) / np.maximum(total, 1e-300), 0.0
+        )
     return normals, curv
 
 
-def _smooth_pairs(normals: np.ndarray, rows: np.ndarray, cols: np.ndarray,
-                  cos_angle: float) -> tuple[np.ndarray, np.ndarray]:
+def _smooth_pairs(
+    normals: np.ndarray, rows: np.ndarray, cols: np.ndarray, cos_angle: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The neighbour pairs whose (unoriented) normals are within the angle, tested in blocks."""
     keep = np.empty(len(rows), bool)
     block = 4_000_000
     for start in range(0, len(rows), block):
-        r, c = rows[start:start + block], cols[start:start + block]
-        keep[start:start + block] = np.abs(np.einsum("ij,ij->i", normals[r], normals[c])) >= cos_angle
+        r, c = rows[start : start + block], cols[start : start + block]
+        keep[start : start + block] = np.abs(np.einsum("ij,ij->i", normals[r], normals[c])) >= cos_angle
     return rows[keep], cols[keep]
 
 
-def smoothness_segments(scan: Scan, *, angle: float = 10.0, curvature: float = 0.05, normals_k: int | None = 30,
-                        neighbours_k: int | None = 30) -> np.ndarray:
+def smoothness_segments(
+    scan: Scan,
+    *,
+    angle: float = 10.0,
+    curvature: float = 0.05,
+    normals_k: int | None = 30,
+    neighbours_k: int | None = 30,
+) -> np.ndarray:
     """Region growing with a smoothness constraint, with the semantics of ``pcl::RegionGrowing``
     (smooth mode, curvature test on, residual test off).
 
@@ -276,7 +288,9 @@ def dbscan_segments(scan: Scan, *, eps: float = 2.0, min_samples: int = 5) -> np
     """scikit-learn DBSCAN on the kept points, ``eps`` in voxel units; noise is ``-1``."""
     from sklearn.cluster import DBSCAN
 
-    return DBSCAN(eps=eps, min_samples=min_samples).fit_predict(scan.points / scan.voxel_size).astype(np.int64)
+    return (
+        DBSCAN(eps=eps, min_samples=min_samples).fit_predict(scan.points / scan.voxel_size).astype(np.int64)
+    )
 
 
 def fpfh_features(points: np.ndarray, normals: np.ndarray, radius: float, bins: int = 11) -> np.ndarray:
@@ -314,13 +328,16 @@ def fpfh_features(points: np.ndarray, normals: np.ndarray, radius: float, bins: 
     f_alpha = np.einsum("ij,ij->i", v, dst)  # in [-1, 1]
     f_phi = np.einsum("ij,ij->i", src, line)  # in [0, 1] after the signing
     f_theta = np.arctan2(np.einsum("ij,ij->i", w, dst), np.einsum("ij,ij->i", src, dst))  # in [-pi/2, pi/2]
-    binned = [np.clip((bins * x).astype(np.int64), 0, bins - 1) for x in
-              ((f_theta + np.pi / 2) / np.pi, (f_alpha + 1) / 2, f_phi)]
+    binned = [
+        np.clip((bins * x).astype(np.int64), 0, bins - 1)
+        for x in ((f_theta + np.pi / 2) / np.pi, (f_alpha + 1) / 2, f_phi)
+    ]
     ends = np.concatenate([i, j])
     spfh = np.zeros((m, 3 * bins))
     for k, b in enumerate(binned):
-        spfh[:, k * bins:(k + 1) * bins] = np.bincount(ends * bins + np.tile(b, 2),
-                                                       minlength=m * bins).reshape(m, bins)
+        spfh[:, k * bins : (k + 1) * bins] = np.bincount(
+            ends * bins + np.tile(b, 2), minlength=m * bins
+        ).reshape(m, bins)
     count = np.bincount(ends, minlength=m).astype(np.float64)
     spfh /= np.maximum(count, 1)[:, None]
     weight = 1.0 / np.maximum(np.tile(dist, 2), 0.5)
@@ -358,8 +375,9 @@ def default_params(name: str) -> dict[str, object]:
     return {k: p.default for k, p in sig.parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY}
 
 
-def run_baseline(name: str, scan: Scan, *, fill: bool = True, min_size: int = MIN_SEGMENT,
-                 **params: object) -> np.ndarray:
+def run_baseline(
+    name: str, scan: Scan, *, fill: bool = True, min_size: int = MIN_SEGMENT, **params: object
+) -> np.ndarray:
     """Labels (int32 per kept point) of baseline ``name`` after the LRGNet clean-up.
 
     ``fill=False`` only drops segments of at most ``min_size`` points and leaves them ``-1``, as the
@@ -369,13 +387,29 @@ def run_baseline(name: str, scan: Scan, *, fill: bool = True, min_size: int = MI
         raise LrgsegError(f"unknown baseline {name!r}; choose from {', '.join(METHODS)}")
     unknown = sorted(set(params) - set(default_params(name)))
     if unknown:
-        raise LrgsegError(f"baseline {name!r} has no parameter {', '.join(unknown)}; "
-                          f"its parameters: {', '.join(f'{k}={v}' for k, v in default_params(name).items())}")
+        raise LrgsegError(
+            f"baseline {name!r} has no parameter {', '.join(unknown)}; "
+            f"its parameters: {', '.join(f'{k}={v}' for k, v in default_params(name).items())}"
+        )
     raw = METHODS[name](scan, **params)
     if fill:
         return fill_unlabelled(scan, raw, min_size)
     return drop_small_segments(raw, min_size).astype(np.int32)
 
 
-__all__ = ["METHODS", "MIN_SEGMENT", "run_baseline", "default_params", "fill_unlabelled", "drop_small_segments",
-           "fpfh_features", *(f"{k}_segments" for k in METHODS)]
+__all__ = [
+    "METHODS",
+    "MIN_SEGMENT",
+    "color_segments",
+    "curvature_segments",
+    "dbscan_segments",
+    "default_params",
+    "drop_small_segments",
+    "feature_segments",
+    "fill_unlabelled",
+    "fpfh_features",
+    "fpfh_segments",
+    "normal_segments",
+    "run_baseline",
+    "smoothness_segments",
+]

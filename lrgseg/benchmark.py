@@ -44,8 +44,14 @@ def _maxrss_mib() -> float:
     return rss / 2**20 if sys.platform == "darwin" else rss / 2**10  # bytes on macOS, KiB on Linux
 
 
-def _segment_files(files: Sequence[Path], voxel_sizes: Sequence[float], method: str, search: str,
-                   options: dict, segment: Callable | None) -> dict:
+def _segment_files(
+    files: Sequence[Path],
+    voxel_sizes: Sequence[float],
+    method: str,
+    search: str,
+    options: dict,
+    segment: Callable | None,
+) -> dict:
     """Worker: segment every file with one method; labels, seconds per scan and memory."""
     from . import io
 
@@ -89,10 +95,20 @@ def _files(paths: str | Path | Sequence[str | Path]) -> list[Path]:
     return files
 
 
-def benchmark(paths: str | Path | Sequence[str | Path], methods: Sequence[str], voxel_size: float | None = None, *,
-              gt_field: str = "instance", searches: Sequence[str] = ("greedy",), device: str = "auto", seed: int = 0,
-              model: str | Path | None = None, segment: Callable | None = None, isolate: bool = True,
-              log: Callable[[str], None] | None = None) -> list[dict[str, object]]:
+def benchmark(
+    paths: str | Path | Sequence[str | Path],
+    methods: Sequence[str],
+    voxel_size: float | None = None,
+    *,
+    gt_field: str = "instance",
+    searches: Sequence[str] = ("greedy",),
+    device: str = "auto",
+    seed: int = 0,
+    model: str | Path | None = None,
+    segment: Callable | None = None,
+    isolate: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> list[dict[str, object]]:
     """Run every method on every scan and score it against ``gt_field``.
 
     ``paths``: files and/or folders of labelled scans.  ``methods``: ``lrgnet`` (run once per entry
@@ -129,11 +145,23 @@ def benchmark(paths: str | Path | Sequence[str | Path], methods: Sequence[str], 
             result = _segment_files(files, sizes, method, search, options, segment)
             result["peak_mib"] = result["base_mib"] = float("nan")
         scan_rows = []
-        for path, (xyz, gt), size, labels, seconds in zip(files, truths, sizes, result["labels"], result["seconds"]):
-            scan_rows.append({"method": name, "scan": path.stem, **evaluate_scan(xyz, gt, labels, size),
-                              "seconds": seconds})
-        summary = {"method": name, **mean_row(scan_rows), "peak_mib": result["peak_mib"],
-                   "extra_mib": result["peak_mib"] - result["base_mib"]}
+        for path, (xyz, gt), size, labels, seconds in zip(
+            files, truths, sizes, result["labels"], result["seconds"]
+        ):
+            scan_rows.append(
+                {
+                    "method": name,
+                    "scan": path.stem,
+                    **evaluate_scan(xyz, gt, labels, size),
+                    "seconds": seconds,
+                }
+            )
+        summary = {
+            "method": name,
+            **mean_row(scan_rows),
+            "peak_mib": result["peak_mib"],
+            "extra_mib": result["peak_mib"] - result["base_mib"],
+        }
         rows += scan_rows + [summary]
     return rows
 
@@ -150,4 +178,4 @@ def print_table(rows: Sequence[dict[str, object]], title: str | None = None, con
     evaluate.print_table(evaluate.table(summary_rows(rows), title, label="method", columns=COLUMNS), console)
 
 
-__all__ = ["benchmark", "summary_rows", "print_table", "SEARCHED", "COLUMNS"]
+__all__ = ["COLUMNS", "SEARCHED", "benchmark", "print_table", "summary_rows"]

@@ -175,7 +175,7 @@ def _expected_mi(a: np.ndarray, b: np.ndarray, n: int) -> float:
     emi = 0.0
     step = max(1, _BLOCK_PAIRS // b.size)
     for start in range(0, a.size, step):
-        ai = np.repeat(a[start:start + step], b.size)
+        ai = np.repeat(a[start : start + step], b.size)
         bj = np.tile(b, len(ai) // b.size)
         af, bf = ai.astype(np.float64), bj.astype(np.float64)
         mean = af * bf / n
@@ -183,12 +183,17 @@ def _expected_mi(a: np.ndarray, b: np.ndarray, n: int) -> float:
         lo = np.maximum(np.maximum(1, ai + bj - n), np.floor(mean - _WINDOW_SIGMAS * sigma - _WINDOW_PAD))
         hi = np.minimum(np.minimum(ai, bj), np.ceil(mean + _WINDOW_SIGMAS * sigma + _WINDOW_PAD))
         width = np.maximum(hi - lo + 1, 0).astype(np.int64)
-        const = (row_const[start:start + step, None] + col_const[None, :]).ravel()
+        const = (row_const[start : start + step, None] + col_const[None, :]).ravel()
         # One entry per term: n_ij runs from lo to hi within each pair.
         nij = np.repeat(lo.astype(np.int64) - np.cumsum(width) + width, width) + np.arange(width.sum())
         a_t, b_t = np.repeat(ai, width), np.repeat(bj, width)
-        log_pmf = np.repeat(const, width) - log_fact[nij] - log_fact[a_t - nij] - log_fact[b_t - nij] \
+        log_pmf = (
+            np.repeat(const, width)
+            - log_fact[nij]
+            - log_fact[a_t - nij]
+            - log_fact[b_t - nij]
             - log_fact[n - a_t - b_t + nij]
+        )
         log_ratio = np.log(nij) - np.repeat(np.log(af) + np.log(bf) - log_n, width)  # log(N n_ij / (a_i b_j))
         emi += float(np.sum(nij / n * log_ratio * np.exp(log_pmf)))
     return emi
@@ -223,7 +228,11 @@ def info_scores(c: Contingency) -> dict[str, float]:
     fp = sum_a - sum_sq  # same ground truth, different prediction
     fn = sum_b - sum_sq
     tn = n * n - fp - fn - sum_sq
-    ari = 1.0 if fn == 0 and fp == 0 else 2.0 * (tp * tn - fn * fp) / ((tp + fn) * (fn + tn) + (tp + fp) * (fp + tn))
+    ari = (
+        1.0
+        if fn == 0 and fp == 0
+        else 2.0 * (tp * tn - fn * fp) / ((tp + fn) * (fn + tn) + (tp + fp) * (fp + tn))
+    )
     return {"nmi": float(nmi), "ami": float(ami), "ari": float(ari)}
 
 
@@ -319,8 +328,9 @@ def ap_scores(c: Contingency, confidence: Mapping[int, float] | np.ndarray | Non
     return {"ap": float(np.mean([ap_at(t) for t in AP_THRESHOLDS])), "ap50": ap_at(0.5), "ap25": ap_at(0.25)}
 
 
-def scores(gt: np.ndarray, pred: np.ndarray, *,
-           confidence: Mapping[int, float] | np.ndarray | None = None) -> dict[str, float]:
+def scores(
+    gt: np.ndarray, pred: np.ndarray, *, confidence: Mapping[int, float] | np.ndarray | None = None
+) -> dict[str, float]:
     """Every score of one labelling against the ground truth (see the module docstring)."""
     c = contingency(gt, pred)
     out: dict[str, float] = {}
@@ -333,8 +343,14 @@ def scores(gt: np.ndarray, pred: np.ndarray, *,
     return out
 
 
-def evaluate_scan(xyz: np.ndarray, gt: np.ndarray, pred: np.ndarray, voxel_size: float, *,
-                  confidence: Mapping[int, float] | np.ndarray | None = None) -> dict[str, float]:
+def evaluate_scan(
+    xyz: np.ndarray,
+    gt: np.ndarray,
+    pred: np.ndarray,
+    voxel_size: float,
+    *,
+    confidence: Mapping[int, float] | np.ndarray | None = None,
+) -> dict[str, float]:
     """Scores on one point per voxel (the protocol's) and, prefixed ``all_``, on every point.
 
     The voxel partition is that of ``round(xyz / voxel_size)``; coordinates are shifted by a whole
@@ -360,7 +376,11 @@ def evaluate_scan(xyz: np.ndarray, gt: np.ndarray, pred: np.ndarray, voxel_size:
 def mean_row(rows: Sequence[Mapping[str, object]], name: str = "mean") -> dict[str, object]:
     """Mean of every numeric column over scans, each scan weighted equally (NaNs skipped)."""
     out: dict[str, object] = {"scan": name}
-    keys = [k for k, v in rows[0].items() if isinstance(v, (int, float)) and not isinstance(v, bool)] if rows else []
+    keys = (
+        [k for k, v in rows[0].items() if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        if rows
+        else []
+    )
     for key in keys:
         values = np.array([float(r[key]) for r in rows if isinstance(r.get(key), (int, float))])
         finite = values[np.isfinite(values)]
@@ -368,8 +388,9 @@ def mean_row(rows: Sequence[Mapping[str, object]], name: str = "mean") -> dict[s
     return out
 
 
-def evaluate_many(scans: Iterable[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
-                  voxel_size: float) -> list[dict[str, object]]:
+def evaluate_many(
+    scans: Iterable[tuple[str, np.ndarray, np.ndarray, np.ndarray]], voxel_size: float
+) -> list[dict[str, object]]:
     """Per-scan rows for ``(name, xyz, gt, pred)`` tuples, then the mean row (named ``mean``)."""
     rows = [{"scan": name, **evaluate_scan(xyz, gt, pred, voxel_size)} for name, xyz, gt, pred in scans]
     return rows + [mean_row(rows)] if rows else rows
@@ -391,8 +412,7 @@ def cloud_files(folder: Path) -> list[Path]:
 
 def scan_name(path: Path) -> str:
     """File name without the format suffix and without segment's ``.lrgseg`` tag."""
-    stem = path.stem
-    return stem[: -len(".lrgseg")] if stem.endswith(".lrgseg") else stem
+    return path.stem.removesuffix(".lrgseg")
 
 
 def pair_files(gt_or_file: Path, pred: Path | None = None) -> list[tuple[Path, Path | None]]:
@@ -436,9 +456,14 @@ def _read(path: Path):
     return io.read(path)
 
 
-def evaluate_files(pairs: Sequence[tuple[Path, Path | None]], *, gt_field: str = "instance",
-                   pred_field: str = "instance", voxel_size: float | None = None,
-                   previews: Sequence[Path] | None = None) -> list[dict[str, object]]:
+def evaluate_files(
+    pairs: Sequence[tuple[Path, Path | None]],
+    *,
+    gt_field: str = "instance",
+    pred_field: str = "instance",
+    voxel_size: float | None = None,
+    previews: Sequence[Path] | None = None,
+) -> list[dict[str, object]]:
     """Per-scan rows and the mean row for (ground truth, prediction or None) file pairs.
 
     ``voxel_size=None`` picks one per scan with the segmenter's own heuristic
@@ -463,8 +488,14 @@ def evaluate_files(pairs: Sequence[tuple[Path, Path | None]], *, gt_field: str =
         if previews is not None:
             from .preview import render_preview
 
-            render_preview(cloud.xyz, pred, previews[len(rows) - 1], gt=gt, title=f"{gt_path.name}: NMI "
-                           f"{rows[-1]['nmi']:.3f}  mIoU {rows[-1]['miou']:.3f}  (prediction | ground truth)")
+            render_preview(
+                cloud.xyz,
+                pred,
+                previews[len(rows) - 1],
+                gt=gt,
+                title=f"{gt_path.name}: NMI "
+                f"{rows[-1]['nmi']:.3f}  mIoU {rows[-1]['miou']:.3f}  (prediction | ground truth)",
+            )
     return rows + [mean_row(rows)] if rows else rows
 
 
@@ -491,8 +522,13 @@ def _header(column: str) -> str:
     return f"{prefix}\n{pretty}" if prefix else (pretty if "\n" in pretty else f"\n{pretty}")
 
 
-def table(rows: Sequence[Mapping[str, object]], title: str | None = None, *, label: str = "scan",
-          columns: Sequence[str] | None = None):
+def table(
+    rows: Sequence[Mapping[str, object]],
+    title: str | None = None,
+    *,
+    label: str = "scan",
+    columns: Sequence[str] | None = None,
+):
     """A compact rich table: one row per scan (or method), the mean row set apart and bold.
 
     The default columns are the protocol's scores on voxel points, then the same on all points.
@@ -510,8 +546,11 @@ def table(rows: Sequence[Mapping[str, object]], title: str | None = None, *, lab
         is_mean = row.get(label) == "mean"
         if is_mean:
             tab.add_section()
-        tab.add_row(str(row.get(label, "")), *(_cell(row.get(c, ""), c) for c in columns),
-                    style="bold" if is_mean else None)
+        tab.add_row(
+            str(row.get(label, "")),
+            *(_cell(row.get(c, ""), c) for c in columns),
+            style="bold" if is_mean else None,
+        )
     return tab
 
 
@@ -542,6 +581,24 @@ def write_csv(rows: Sequence[Mapping[str, object]], path: Path) -> None:
         writer.writerows(rows)
 
 
-__all__ = ["Contingency", "contingency", "scores", "info_scores", "match_scores", "ap_scores", "evaluate_scan",
-           "evaluate_many", "evaluate_files", "pair_files", "cloud_files", "scan_name", "mean_row", "table", "print_table", "write_json", "write_csv",
-           "METRICS", "AP_THRESHOLDS"]
+__all__ = [
+    "AP_THRESHOLDS",
+    "METRICS",
+    "Contingency",
+    "ap_scores",
+    "cloud_files",
+    "contingency",
+    "evaluate_files",
+    "evaluate_many",
+    "evaluate_scan",
+    "info_scores",
+    "match_scores",
+    "mean_row",
+    "pair_files",
+    "print_table",
+    "scan_name",
+    "scores",
+    "table",
+    "write_csv",
+    "write_json",
+]

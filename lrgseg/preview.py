@@ -72,8 +72,9 @@ def _matched_slots(gt: np.ndarray, pred: np.ndarray) -> tuple[dict[int, int], di
     return gt_slot, pred_slot
 
 
-def _support_plane(xyz: np.ndarray, rng: np.random.Generator,
-                   tries: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _support_plane(
+    xyz: np.ndarray, rng: np.random.Generator, tries: int = 256
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Normal, a point and the signed distances of all points for the plane holding the most points
     (a vectorised RANSAC on at most 20k of them)."""
     sample = xyz[rng.choice(len(xyz), min(len(xyz), 20_000), replace=False)]
@@ -119,8 +120,9 @@ def up_rotation(xyz: np.ndarray, seed: int = 0) -> np.ndarray:
     return np.eye(3) + k + k @ k * ((1 - cos) / sin**2)
 
 
-def _raster(xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: float,
-            width: int = 720) -> np.ndarray:
+def _raster(
+    xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: float, width: int = 720
+) -> np.ndarray:
     """An RGB image of an orthographic view from ``azimuth``/``elevation`` degrees: each pixel shows
     its nearest point (a z-buffer), every point drawn as a small square and shaded by depth."""
     az, el = np.radians(azimuth), np.radians(elevation)
@@ -154,8 +156,16 @@ def _view(ax, xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: f
     ax.set_axis_off()
 
 
-def render_preview(xyz: np.ndarray, labels: np.ndarray, path: str | Path, *, gt: np.ndarray | None = None,
-                   title: str | None = None, max_points: int = MAX_POINTS, seed: int = 0) -> Path:
+def render_preview(
+    xyz: np.ndarray,
+    labels: np.ndarray,
+    path: str | Path,
+    *,
+    gt: np.ndarray | None = None,
+    title: str | None = None,
+    max_points: int = MAX_POINTS,
+    seed: int = 0,
+) -> Path:
     """Write a PNG with a top view and an oblique view of ``labels``; with ``gt``, the ground truth
     is drawn beside it in matching colours (``-1`` in grey).  "Top" looks down the scene's up
     direction (:func:`up_rotation`), which is z for terrain and rooms and the table normal for a
@@ -169,7 +179,9 @@ def render_preview(xyz: np.ndarray, labels: np.ndarray, path: str | Path, *, gt:
     xyz = np.asarray(xyz, dtype=np.float64)
     labels = np.asarray(labels).astype(np.int64).ravel()
     if len(labels) != len(xyz) or (gt is not None and len(gt) != len(xyz)):
-        raise ValueError(f"{len(xyz)} points but {len(labels)} labels" + ("" if gt is None else f", {len(gt)} truths"))
+        raise ValueError(
+            f"{len(xyz)} points but {len(labels)} labels" + ("" if gt is None else f", {len(gt)} truths")
+        )
     finite = np.isfinite(xyz).all(axis=1)
     keep = np.flatnonzero(finite)
     if len(keep) > max_points:
@@ -177,7 +189,10 @@ def render_preview(xyz: np.ndarray, labels: np.ndarray, path: str | Path, *, gt:
     if gt is not None:
         gt = np.asarray(gt).astype(np.int64).ravel()
         gt_slot, pred_slot = _matched_slots(gt, labels)
-        panels = [("prediction", _colours(labels[keep], pred_slot)), ("ground truth", _colours(gt[keep], gt_slot))]
+        panels = [
+            ("prediction", _colours(labels[keep], pred_slot)),
+            ("ground truth", _colours(gt[keep], gt_slot)),
+        ]
     else:
         panels = [("instances", _colours(labels[keep]))]
     pts = (xyz[keep] - xyz[keep].mean(axis=0)) @ up_rotation(xyz[keep], seed).T
@@ -201,4 +216,4 @@ def render_preview(xyz: np.ndarray, labels: np.ndarray, path: str | Path, *, gt:
     return path
 
 
-__all__ = ["render_preview", "palette", "up_rotation"]
+__all__ = ["palette", "render_preview", "up_rotation"]

@@ -50,9 +50,11 @@ def make_scan(parts, colours=None):
 @pytest.fixture(scope="module")
 def planes_and_box():
     rng = np.random.default_rng(0)
-    parts = [plane([0, 0, 0], [1, 0, 0], [0, 1, 0], 0.6, 0.6, rng),
-             plane([1.0, 0, 0], [1, 0, 0], [0, 1, 0], 0.6, 0.6, rng),
-             box([0.5, 1.2, 0.3], 0.3, rng)]
+    parts = [
+        plane([0, 0, 0], [1, 0, 0], [0, 1, 0], 0.6, 0.6, rng),
+        plane([1.0, 0, 0], [1, 0, 0], [0, 1, 0], 0.6, 0.6, rng),
+        box([0.5, 1.2, 0.3], 0.3, rng),
+    ]
     return make_scan(parts, colours=[[200, 30, 30], [30, 200, 30], [30, 30, 200]])
 
 
@@ -60,8 +62,12 @@ def planes_and_box():
 def corner():
     """A floor and a wall meeting at a right angle along x = 0.6 (they touch)."""
     rng = np.random.default_rng(1)
-    return make_scan([plane([0, 0, 0], [1, 0, 0], [0, 1, 0], 0.6, 0.6, rng),
-                      plane([0.6, 0, 0.01], [0, 0, 1], [0, 1, 0], 0.6, 0.6, rng)])
+    return make_scan(
+        [
+            plane([0, 0, 0], [1, 0, 0], [0, 1, 0], 0.6, 0.6, rng),
+            plane([0.6, 0, 0.01], [0, 0, 1], [0, 1, 0], 0.6, 0.6, rng),
+        ]
+    )
 
 
 def majority(labels, mask):
@@ -97,7 +103,7 @@ def test_touching_perpendicular_planes_are_split(corner, method):
 
 
 def test_dbscan_merges_touching_planes(corner):
-    scan, gt = corner
+    scan, _gt = corner
     assert len(np.unique(bl.run_baseline("dbscan", scan))) == 1
 
 
@@ -201,8 +207,12 @@ def test_fpfh_ignores_normal_signs_and_is_flat_on_a_plane():
 def test_registry_parameters_and_errors(planes_and_box):
     scan, _ = planes_and_box
     assert set(bl.METHODS) == {"normal", "curvature", "color", "smoothness", "dbscan", "fpfh", "feature"}
-    assert bl.default_params("smoothness") == {"angle": 10.0, "curvature": 0.05, "normals_k": 30,
-                                               "neighbours_k": 30}
+    assert bl.default_params("smoothness") == {
+        "angle": 10.0,
+        "curvature": 0.05,
+        "normals_k": 30,
+        "neighbours_k": 30,
+    }
     with pytest.raises(LrgsegError, match="unknown baseline 'watershed'"):
         bl.run_baseline("watershed", scan)
     with pytest.raises(LrgsegError, match="no parameter radius"):
@@ -216,7 +226,11 @@ def test_registry_parameters_and_errors(planes_and_box):
 def test_api_segment_runs_a_baseline():
     api = pytest.importorskip("lrgseg.api")
     rng = np.random.default_rng(4)
-    xyz = np.concatenate([plane([0, 0, 0], [1, 0, 0], [0, 1, 0], 0.4, 0.4, rng),
-                          plane([1.0, 0, 0], [1, 0, 0], [0, 1, 0], 0.4, 0.4, rng)])
+    xyz = np.concatenate(
+        [
+            plane([0, 0, 0], [1, 0, 0], [0, 1, 0], 0.4, 0.4, rng),
+            plane([1.0, 0, 0], [1, 0, 0], [0, 1, 0], 0.4, 0.4, rng),
+        ]
+    )
     labels = api.segment(PointCloud.from_arrays(xyz), voxel_size=STEP, method="dbscan")
     assert labels.dtype == np.int32 and sorted(np.unique(labels)) == [0, 1]

@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_error_line, run
 from sklearn.metrics import adjusted_mutual_info_score, adjusted_rand_score, normalized_mutual_info_score
 from sklearn.metrics.cluster._expected_mutual_info_fast import expected_mutual_information
-
-from conftest import one_error_line, run
 
 from lrgseg import benchmark
 from lrgseg import evaluate as ev
@@ -22,8 +21,11 @@ from lrgseg.errors import InputError
 def _sklearn(gt, pred):
     keep = gt != -1
     g, p = gt[keep], pred[keep]
-    return (normalized_mutual_info_score(g, p, average_method="geometric"),
-            adjusted_mutual_info_score(g, p, average_method="max"), adjusted_rand_score(g, p))
+    return (
+        normalized_mutual_info_score(g, p, average_method="geometric"),
+        adjusted_mutual_info_score(g, p, average_method="max"),
+        adjusted_rand_score(g, p),
+    )
 
 
 @pytest.mark.parametrize("seed", range(40))
@@ -42,12 +44,15 @@ def test_info_scores_equal_sklearn(seed):
         assert np.isclose(got[key], want, rtol=0, atol=1e-12), (key, got[key], want)
 
 
-@pytest.mark.parametrize("gt, pred", [
-    ([0, 0, 0], [5, 5, 5]),  # one cluster each: a perfect match by sklearn's convention
-    ([0, 0, 1, 1], [3, 3, 3, 3]),  # one predicted cluster
-    ([0, 1, 2, 3], [0, 1, 2, 3]),
-    ([0, 0, 1, 1], [-1, -1, -1, 2]),  # -1 is just one more cluster for these scores
-])
+@pytest.mark.parametrize(
+    "gt, pred",
+    [
+        ([0, 0, 0], [5, 5, 5]),  # one cluster each: a perfect match by sklearn's convention
+        ([0, 0, 1, 1], [3, 3, 3, 3]),  # one predicted cluster
+        ([0, 1, 2, 3], [0, 1, 2, 3]),
+        ([0, 0, 1, 1], [-1, -1, -1, 2]),  # -1 is just one more cluster for these scores
+    ],
+)
 def test_info_scores_limit_cases_equal_sklearn(gt, pred):
     gt, pred = np.array(gt), np.array(pred)
     got = ev.scores(gt, pred)
@@ -184,8 +189,10 @@ def test_evaluate_files_folders_and_outputs(tmp_path):
         pred = gt if k == 0 else np.zeros_like(gt)
         _write_ply(pred_dir / f"scan{k}.lrgseg.ply", xyz, instance=pred.astype(np.int32))
     pairs = ev.pair_files(gt_dir, pred_dir)
-    assert [(g.name, p.name) for g, p in pairs] == [("scan0.ply", "scan0.lrgseg.ply"),
-                                                     ("scan1.ply", "scan1.lrgseg.ply")]
+    assert [(g.name, p.name) for g, p in pairs] == [
+        ("scan0.ply", "scan0.lrgseg.ply"),
+        ("scan1.ply", "scan1.lrgseg.ply"),
+    ]
     rows = ev.evaluate_files(pairs, voxel_size=0.05)
     assert [r["scan"] for r in rows] == ["scan0", "scan1", "mean"]
     assert rows[0]["nmi"] == 1.0 and rows[1]["nmi"] == 0.0 and rows[2]["nmi"] == 0.5
@@ -216,8 +223,10 @@ def test_one_million_points_timing(capsys):
     s = ev.evaluate_scan(xyz, gt, pred, 0.05)
     seconds = time.perf_counter() - start
     with capsys.disabled():
-        print(f"\nevaluate_scan on {n:,} points ({s['points']:,} voxels, {s['gt_instances']} GT, "
-              f"{s['pred_instances']} predicted instances): {seconds:.3f} s")
+        print(
+            f"\nevaluate_scan on {n:,} points ({s['points']:,} voxels, {s['gt_instances']} GT, "
+            f"{s['pred_instances']} predicted instances): {seconds:.3f} s"
+        )
     assert 0 < s["all_nmi"] < 1
 
 
@@ -238,8 +247,21 @@ def _labelled_files(folder: Path, n: int = 2) -> list[Path]:
 
 def test_cli_evaluate_folder_with_reports_and_previews(tmp_path, capsys):
     _labelled_files(tmp_path / "scans")
-    code, out, err = run(capsys, "evaluate", tmp_path / "scans", "--pred-field", "pred", "--voxel-size", "0.02",
-                         "--json", tmp_path / "r.json", "--csv", tmp_path / "r.csv", "--preview", tmp_path / "png")
+    code, out, err = run(
+        capsys,
+        "evaluate",
+        tmp_path / "scans",
+        "--pred-field",
+        "pred",
+        "--voxel-size",
+        "0.02",
+        "--json",
+        tmp_path / "r.json",
+        "--csv",
+        tmp_path / "r.csv",
+        "--preview",
+        tmp_path / "png",
+    )
     assert code == 0, err
     assert "scan0" in out and "mean" in out and "NMI" in out
     rows = json.loads((tmp_path / "r.json").read_text())
@@ -251,8 +273,18 @@ def test_cli_evaluate_folder_with_reports_and_previews(tmp_path, capsys):
 
 def test_cli_evaluate_two_files_and_errors(tmp_path, capsys):
     a, b = _labelled_files(tmp_path / "scans")
-    code, out, _ = run(capsys, "evaluate", a, b, "--pred-field", "pred", "--voxel-size", "0.02",
-                       "--preview", tmp_path / "one.png")
+    code, _out, _ = run(
+        capsys,
+        "evaluate",
+        a,
+        b,
+        "--pred-field",
+        "pred",
+        "--voxel-size",
+        "0.02",
+        "--preview",
+        tmp_path / "one.png",
+    )
     assert code == 0 and (tmp_path / "one.png").read_bytes()[:4] == b"\x89PNG"
     code, _, err = run(capsys, "evaluate", a)
     assert code == 2 and "both be field 'instance'" in one_error_line(err)
@@ -272,8 +304,18 @@ def test_benchmark_harness_and_cli(tmp_path, capsys):
     assert summary[0]["seconds"] > 0 and summary[0]["peak_mib"] > 10 and summary[0]["extra_mib"] >= 0
     custom = benchmark.benchmark(paths[:1], ["whole"], 0.02, segment=_one_instance, isolate=False)
     assert custom[-1]["nmi"] == 0.0 and np.isnan(custom[-1]["peak_mib"])
-    code, out, err = run(capsys, "bench", tmp_path / "scans", "--methods", "dbscan", "--voxel-size", "0.02",
-                         "--json", tmp_path / "b.json", "-q")
+    code, out, err = run(
+        capsys,
+        "bench",
+        tmp_path / "scans",
+        "--methods",
+        "dbscan",
+        "--voxel-size",
+        "0.02",
+        "--json",
+        tmp_path / "b.json",
+        "-q",
+    )
     assert code == 0, err
     assert "dbscan" in out and "s/scan" in out
     assert len(json.loads((tmp_path / "b.json").read_text())) == 3
