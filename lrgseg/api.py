@@ -194,3 +194,17 @@ def _stderr_console():
     from rich.console import Console
 
     return Console(stderr=True)
+
+
+def evaluate(gt: np.ndarray, pred: np.ndarray, *, xyz: np.ndarray | None = None,
+             voxel_size: float | None = None) -> dict[str, float]:
+    """The paper's scores (NMI, AMI, ARI, PRC, RCL, mIoU) and class-agnostic AP/AP50/AP25.
+
+    With ``xyz`` and ``voxel_size`` the protocol's figures are computed on one point per voxel and
+    the all-point figures are added with an ``all_`` prefix; otherwise on the labels as given.
+    """
+    from . import metrics
+
+    if xyz is not None and voxel_size is not None:
+        return metrics.evaluate_scan(xyz, gt, pred, voxel_size)
+    return metrics.scores(gt, pred)

@@ -236,7 +236,7 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-            losses.append(float(loss))
+            losses.append(float(loss.detach()))
         seconds = time.time() - t0
         record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)) if losses else float("nan"),
                   "samples_per_s": len(losses) * config.batch_size / max(seconds, 1e-9), "epoch_s": seconds}
