@@ -22,7 +22,7 @@ from pathlib import Path
 from lrgseg import io
 from lrgseg.api import segment
 from lrgseg.errors import LrgsegError
-from lrgseg.evaluate import (
+from lrgseg.metrics import (
     METRICS,
     evaluate_scan,
     mean_row,

@@ -12,7 +12,7 @@ Reported per method:
   footprint after imports (and model loading), i.e. what segmenting (and reading) the largest scan
   added.
 
-Scores are :func:`lrgseg.evaluate.evaluate_scan` per scan, averaged with every scan weighted
+Scores are :func:`lrgseg.metrics.evaluate_scan` per scan, averaged with every scan weighted
 equally; the voxel size is the given one or, per scan, the one ``segment`` would pick, and it is
 passed explicitly so that growing and scoring use the same voxels.
 """
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .evaluate import METRICS, cloud_files, evaluate_scan, mean_row
+from .metrics import METRICS, cloud_files, evaluate_scan, mean_row
 
 #: Methods that take a search strategy; the others run once.
 SEARCHED = ("lrgnet",)
@@ -173,9 +173,9 @@ def summary_rows(rows: Sequence[dict[str, object]]) -> list[dict[str, object]]:
 
 def print_table(rows: Sequence[dict[str, object]], title: str | None = None, console=None) -> None:
     """One table: a row per method with every score, seconds per scan and peak memory."""
-    from . import evaluate
+    from . import metrics
 
-    evaluate.print_table(evaluate.table(summary_rows(rows), title, label="method", columns=COLUMNS), console)
+    metrics.print_table(metrics.table(summary_rows(rows), title, label="method", columns=COLUMNS), console)
 
 
 __all__ = ["COLUMNS", "SEARCHED", "benchmark", "print_table", "summary_rows"]

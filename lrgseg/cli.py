@@ -384,7 +384,7 @@ def _check_report_outputs(*paths: Path | None) -> None:
 
 
 def _write_reports(rows: list, json_out: Path | None, csv_out: Path | None) -> None:
-    from lrgseg.evaluate import write_csv, write_json
+    from lrgseg.metrics import write_csv, write_json
 
     if json_out is not None:
         write_json(rows, json_out)
@@ -418,7 +418,7 @@ def evaluate(
     descending size) and class-agnostic AP/AP50/AP25, on one point per voxel and (all_*) on every point;
     the mean row weights every scan equally.
     """
-    from lrgseg import evaluate as ev
+    from lrgseg import metrics as ev
 
     if voxel_size is not None and not (math.isfinite(voxel_size) and voxel_size > 0):
         raise LrgsegError(f"--voxel-size {voxel_size}: must be a positive number (file units)")

@@ -59,7 +59,7 @@ def _colours(labels: np.ndarray, slot_of: dict[int, int] | None = None) -> np.nd
 
 def _matched_slots(gt: np.ndarray, pred: np.ndarray) -> tuple[dict[int, int], dict[int, int]]:
     """Palette slots: ground truth by descending size; a matched prediction shares its instance's slot."""
-    from .evaluate import contingency
+    from .metrics import contingency
 
     c = contingency(gt, pred)
     sizes = c.gt_sizes

@@ -150,7 +150,8 @@ def grow_beam(ctx: GrowContext, seed: int, policy, rng, *, width: int = 3, score
         parents = [r for r in beam if not r.done]
         expanded = _advance(ctx, [p for p in parents for _ in range(width)], policy, rng, stochastic=True)
         children = [c for c in expanded if c.stop != "noexpand"]  # a candidate must add something
-        if not children:
+        if not children:  # no candidate of any beam entry could grow: the best entry is final
+            beam[0].stop = beam[0].stop or "noexpand"
             return beam[0]
         children.sort(key=value, reverse=True)  # stable: ties keep generation order
         beam = children[:width]

@@ -11,7 +11,7 @@ import pytest
 from lrgseg import baselines as bl
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
-from lrgseg.evaluate import scores
+from lrgseg.metrics import scores
 from lrgseg.features import prepare_scan
 
 STEP = 0.02  # point spacing and voxel size

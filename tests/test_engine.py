@@ -8,7 +8,7 @@ from lrgseg.api import compact_labels, segment
 from lrgseg.cloud import PointCloud
 from lrgseg.engine import GrowContext, csr_neighbours
 from lrgseg.errors import LrgsegError
-from lrgseg.evaluate import evaluate_scan
+from lrgseg.metrics import evaluate_scan
 from lrgseg.features import prepare_scan
 from lrgseg.model import LRGNet, ModelConfig, load_checkpoint, save_checkpoint
 from lrgseg.search import STRATEGIES, NetworkPolicy, OraclePolicy, segment_scan

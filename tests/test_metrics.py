@@ -13,7 +13,7 @@ from sklearn.metrics import adjusted_mutual_info_score, adjusted_rand_score, nor
 from sklearn.metrics.cluster._expected_mutual_info_fast import expected_mutual_information
 
 from lrgseg import benchmark
-from lrgseg import evaluate as ev
+from lrgseg import metrics as ev
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError
 
