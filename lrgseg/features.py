@@ -112,7 +112,7 @@ def knn_normals(xyz: np.ndarray, k: int = 30, *, query: np.ndarray | None = None
         _, idx = tree.query(q, k=k, workers=-1)
         nb = xyz[idx.reshape(len(q), k)]
         d = nb - nb.mean(axis=1, keepdims=True)
-        cov = np.einsum("nki,nkj->nij", d, d) / k
+        cov = np.matmul(d.transpose(0, 2, 1), d) / k  # batched BLAS: ~10x faster than einsum here
         normals[start:start + chunk], curvature[start:start + chunk] = _eigen_normals(cov, np.full(len(q), k))
     return normals, curvature
 
