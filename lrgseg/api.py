@@ -129,7 +129,8 @@ def segment_scan_labels(scan: Scan, *, method: str = "lrgnet", search: str = "gr
 
 def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str = "greedy", device: str = "auto",
             seed: int = 0, model: str | Path | None = None, method: str = "lrgnet", progress: bool = False,
-            truth_field: str | None = None) -> np.ndarray:
+            truth_field: str | None = None, tile_size: float | None = None,
+            tile_buffer: float | None = None) -> np.ndarray:
     """Instance labels for every point of ``cloud``.
 
     Parameters
@@ -143,11 +144,19 @@ def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str =
     method : ``lrgnet``, ``oracle`` (decisions from ``truth_field``) or a classical baseline
         (see :data:`lrgseg.baselines.METHODS`).
     progress : show a progress bar on stderr.
+    tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer`` overlap
+        (file units; default 10 % of the tile) to bound memory, see :mod:`lrgseg.tiling`; None or 0: no tiling.
 
     Returns
     -------
     (N,) int32: -1 for points with non-finite coordinates, instances 0..K-1 otherwise.
     """
+    if tile_size or tile_buffer is not None:
+        from .tiling import segment_tiled
+
+        return segment_tiled(cloud, tile_size, tile_buffer=tile_buffer, voxel_size=voxel_size, search=search,
+                             device=device, seed=seed, model=model, method=method, progress=progress,
+                             truth_field=truth_field)
     scan, finite, _ = prepare(cloud, voxel_size)
     truth = None
     if truth_field is not None:

@@ -329,6 +329,13 @@ def segment(
         "--field", help="Name of the label field (e.g. ClusterID for PDAL).")] = "instance",
     force: Annotated[bool, typer.Option(
         "--force", "-f", help="Replace existing outputs, and replace an input field named like --field.")] = False,
+    tile_size: Annotated[float | None, typer.Option(
+        "--tile-size", help="Segment in square XY tiles of this edge (file units, e.g. 50 for outdoor LiDAR at "
+                            "0.3 m voxels) so that memory stays bounded on huge clouds; instances crossing tile "
+                            "borders are stitched. Default (or 0): the whole cloud at once.")] = None,
+    tile_buffer: Annotated[float | None, typer.Option(
+        "--tile-buffer", help="Overlap around each tile (file units, below half the tile; default 10 % of "
+                              "--tile-size); make it larger than the objects to be kept whole.")] = None,
     quiet: QuietOption = False,
     columns: ColumnsOption = None,
 ) -> None:
@@ -339,6 +346,10 @@ def segment(
     still run. Exit status: 0 done, 2 bad usage or input, 1 unexpected error.
     """
     _check_segment_options(voxel_size, field, columns, model, device, seed, method)
+    from lrgseg.tiling import SUGGEST_TILING_POINTS, check_tiling
+
+    tiling = check_tiling(tile_size, tile_buffer, names=("--tile-size", "--tile-buffer"))
+    tile_options = {"tile_size": tiling[0], "tile_buffer": tiling[1]} if tiling else {}
     _check_inputs(inputs)
     outputs, folder = plan_outputs(inputs, output)
     if folder is not None and not folder.exists():  # a new -o folder: check what can be checked, then create it
@@ -359,8 +370,10 @@ def segment(
         lio.check_label_field(cloud, field, replace_field=force)
         if not quiet:
             stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {src}: {len(cloud):,} points")
+            if not tiling and len(cloud) > SUGGEST_TILING_POINTS:
+                stderr.print("lrgseg: hint: for clouds this large, --tile-size (e.g. 50 m) bounds the memory")
         labels = api.segment(cloud, voxel_size=voxel_size, search=search.value, device=device.value, seed=seed,
-                             model=model, method=method, progress=not quiet)
+                             model=model, method=method, progress=not quiet, **tile_options)
         lio.write(cloud, dst, labels=labels, field=field, replace_field=force)
         if not quiet:
             count = len(set(labels[labels >= 0].tolist())) if len(labels) else 0

@@ -1,0 +1,371 @@
+"""Tiled segmentation with bounded memory, for outdoor merges of hundreds of millions of points.
+
+Why: the untiled path holds the whole thinned cloud, its features and its adjacency at once (and
+reads every raw point into per-voxel statistics), so its memory grows with the cloud; a 700 M point
+AHN tile does not fit.  Here the cloud is cut into square XY tiles that are segmented one at a
+time, and the instances are stitched back together.
+
+Design
+------
+* **Tiles.** Square XY tiles of edge ``tile_size`` (file units) on a grid anchored at the finite
+  points' minimum x and y; a point's *core* tile is the one containing it.  Each tile is segmented
+  on its core plus a ``tile_buffer`` band around it (default 10 % of ``tile_size``; it must be
+  below half the tile so that only the 8 neighbouring tiles overlap).  The buffer should exceed
+  the largest object you want kept whole, measured from a border: an object that reaches less
+  than ``tile_buffer`` past a core border is seen whole by both tiles.  Larger objects (terrain,
+  long walls) are still stitched when both tiles cut them the same way in the shared band, which
+  is the common case for connected surfaces.
+* **Same machinery, same grid.** Each tile's points (with colour and intensity) become a
+  sub-cloud that is thinned, featurised (:func:`~lrgseg.features.prepare_scan`) and labelled by
+  :func:`~lrgseg.api.segment_scan_labels`, exactly as :func:`~lrgseg.api.segment` does for the
+  whole cloud.  The sub-cloud keeps the whole cloud's origin, so every tile is voxelised on the
+  untiled grid (its own floored minimum would shift the voxels); the voxel size is fixed once for
+  all tiles (``None``: suggested from the most populated tile).
+* **Merge.** Every point takes its label from its core tile.  For each pair of neighbouring
+  tiles, the contingency of (label in A, label in B) over the points both tiles segmented (the
+  shared band, ``2 * tile_buffer`` wide) gives each pair's IoU; pairs with IoU > ``min_iou``
+  (0.5) are the same instance.  IoU > 0.5 is a matching (an instance has at most one such
+  partner per neighbour), so one tile's over-merged segment cannot glue several of the other's
+  together.  The instance graph's connected components
+  (``scipy.sparse.csgraph.connected_components``) are the global instances, compacted to 0..K-1;
+  non-finite points stay -1.
+* **Memory.** The whole-cloud arrays are the input, a tile id and a sort order per point
+  (12 bytes), the instance node per point and the final labels (4 + 4 bytes).  One tile's points
+  are copied at a time (``workers`` at a time with a process pool, at most twice as many queued);
+  a tile keeps the labels of its border band only until all its neighbours are done.
+* **Differences from the untiled result** come only from near tile borders: a region grown or a
+  DBSCAN cluster cut off at the outer edge of a buffer, unlabelled points filled from a tile's own
+  segments, and a tile whose points fall into fewer than two voxels (labelled -1).
+
+Reading a file larger than memory in chunks is not done here: the cloud is in memory as read.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
+
+from . import api
+from .cloud import PointCloud
+from .errors import InputError, LrgsegError
+from .features import prepare_scan, suggest_voxel_size
+from .voxel import pack_keys, voxel_keys
+
+DEFAULT_BUFFER_FRACTION = 0.1  #: default ``tile_buffer`` as a fraction of ``tile_size``
+MIN_TILE_VOXELS = 10  #: a tile must be at least this many voxels wide
+MIN_IOU = 0.5  #: instances of neighbouring tiles are one when their IoU in the shared band exceeds this
+#: the CLI suggests ``--tile-size`` for clouds with more points than this (tiling stays opt-in:
+#: a good tile size depends on the scene's units and object sizes, which lrgseg cannot guess)
+SUGGEST_TILING_POINTS = 10_000_000
+
+
+def check_tiling(
+    tile_size: float | None, tile_buffer: float | None, names: tuple[str, str] = ("tile_size", "tile_buffer")
+) -> tuple[float, float] | None:
+    """Validate the tiling options; ``None`` when tiling is off (``tile_size`` None or 0), else
+    ``(tile_size, tile_buffer)`` with the default buffer filled in.  ``names`` label the messages."""
+    size_name, buffer_name = names
+    if tile_size is not None and not (math.isfinite(tile_size) and tile_size >= 0):
+        raise LrgsegError(f"{size_name} {tile_size}: must be a positive number of file units (0: no tiling)")
+    if not tile_size:
+        if tile_buffer is not None:
+            raise LrgsegError(f"{buffer_name} needs {size_name}")
+        return None
+    if tile_buffer is None:
+        tile_buffer = DEFAULT_BUFFER_FRACTION * tile_size
+    if not (math.isfinite(tile_buffer) and 0 <= tile_buffer < tile_size / 2):
+        raise LrgsegError(
+            f"{buffer_name} {tile_buffer}: must be at least 0 and below half of "
+            f"{size_name} ({tile_size / 2:g})"
+        )
+    return float(tile_size), float(tile_buffer)
+
+
+class _TileCloud(PointCloud):
+    """A tile's points in the whole cloud's local frame: the origin is fixed at zero so that each
+    tile is voxelised on the untiled cloud's grid."""
+
+    @property
+    def origin(self) -> np.ndarray:
+        return np.zeros(3)
+
+
+def _label_tile(
+    xyz: np.ndarray,
+    colors: np.ndarray | None,
+    intensity: np.ndarray | None,
+    truth: np.ndarray | None,
+    voxel_size: float,
+    options: dict,
+) -> np.ndarray:
+    """Labels (tile-local ids, -1 none) of one tile's points; runs in a worker process too."""
+    scan = prepare_scan(_TileCloud(xyz=xyz, colors=colors, intensity=intensity), voxel_size)
+    if len(scan) < 2:
+        return np.full(len(xyz), -1, np.int32)
+    kept_truth = None if truth is None else truth[scan.grid.kept]
+    voxel_labels = api.segment_scan_labels(scan, truth=kept_truth, **options)
+    return scan.grid.expand(voxel_labels).astype(np.int32)
+
+
+def overlap_pairs(a: np.ndarray, b: np.ndarray, min_iou: float = MIN_IOU) -> np.ndarray:
+    """(k, 2) pairs of labels (``a`` from one tile, ``b`` from the other, on the same points) whose
+    IoU over these points exceeds ``min_iou``; -1 is never paired."""
+    ua, ia = np.unique(a, return_inverse=True)
+    ub, ib = np.unique(b, return_inverse=True)
+    both = (a >= 0) & (b >= 0)
+    codes, inter = np.unique(ia[both].astype(np.int64) * len(ub) + ib[both], return_counts=True)
+    pa, pb = np.divmod(codes, len(ub))
+    iou = inter / (np.bincount(ia)[pa] + np.bincount(ib)[pb] - inter)
+    keep = iou > min_iou
+    return np.stack([ua[pa[keep]], ub[pb[keep]]], axis=1)
+
+
+class _Grid:
+    """The tile grid over a cloud: each point's core tile, and the points sorted by tile.
+
+    Coordinates are read from the cloud's own array (minus its origin) a tile at a time; no
+    whole-cloud coordinate copy is kept.
+    """
+
+    def __init__(
+        self,
+        xyz: np.ndarray,
+        origin: np.ndarray,
+        finite: np.ndarray,
+        tile_size: float,
+        buffer: float,
+        margin: float,
+    ):
+        self.xyz, self.origin = xyz, origin
+        self.size, self.buffer, self.margin = tile_size, buffer, margin
+        self.lo = np.array([xyz[finite, 0].min(), xyz[finite, 1].min()]) - origin[:2]
+        with np.errstate(invalid="ignore"):
+            ix = np.where(finite, np.floor((xyz[:, 0] - origin[0] - self.lo[0]) / tile_size), 0).astype(
+                np.int64
+            )
+            iy = np.where(finite, np.floor((xyz[:, 1] - origin[1] - self.lo[1]) / tile_size), 0).astype(
+                np.int64
+            )
+        self.ny = int(iy.max()) + 1
+        ids = ix * self.ny + iy
+        del ix, iy
+        ids[~finite] = -1
+        self.tile_of = ids.astype(np.int32 if ids.max() < 2**31 - 1 else np.int64)
+        del ids
+        self.order = np.argsort(self.tile_of, kind="stable")  # within a tile: file order
+        sorted_ids = self.tile_of[self.order]
+        starts = np.flatnonzero(np.r_[True, sorted_ids[1:] != sorted_ids[:-1]])
+        ends = np.r_[starts[1:], len(sorted_ids)]
+        self.spans = {int(t): (int(s), int(e)) for t, s, e in zip(sorted_ids[starts], starts, ends) if t >= 0}
+
+    def local(self, idx: np.ndarray) -> np.ndarray:
+        """Coordinates of points ``idx`` relative to the cloud's origin (a copy)."""
+        return self.xyz[idx] - self.origin
+
+    def neighbours(self, tile: int) -> list[int]:
+        """The non-empty tiles among the 8 around ``tile``."""
+        ix, iy = divmod(tile, self.ny)
+        out = []
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                jx, jy = ix + dx, iy + dy
+                if (dx or dy) and jx >= 0 and 0 <= jy < self.ny and jx * self.ny + jy in self.spans:
+                    out.append(jx * self.ny + jy)
+        return out
+
+    def core(self, tile: int) -> np.ndarray:
+        start, end = self.spans[tile]
+        return self.order[start:end]
+
+    def _inside(self, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray, strict: bool) -> np.ndarray:
+        x = self.xyz[idx, 0] - self.origin[0]
+        y = self.xyz[idx, 1] - self.origin[1]
+        if strict:
+            return (x > lo[0]) & (x < hi[0]) & (y > lo[1]) & (y < hi[1])
+        return (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
+
+    def extended(self, tile: int) -> tuple[np.ndarray, np.ndarray]:
+        """The tile's core and buffer points (sorted indices) and which of them lie near its
+        border, where a neighbour's extended tile may reach (a superset, by ``margin``)."""
+        ix, iy = divmod(tile, self.ny)
+        lo = self.lo + np.array([ix, iy]) * self.size
+        hi = lo + self.size
+        parts = [self.core(tile)]
+        for nb in self.neighbours(tile):
+            idx = self.core(nb)
+            parts.append(idx[self._inside(idx, lo - self.buffer, hi + self.buffer, strict=False)])
+        ext = np.sort(np.concatenate(parts))
+        inner = self.buffer + self.margin
+        return ext, ~self._inside(ext, lo + inner, hi - inner, strict=True)
+
+
+def _run_tiles(tiles: list[int], job, workers: int) -> Iterator[tuple[int, tuple, np.ndarray]]:
+    """Yield (tile, what ``job`` kept of it, labels) for every tile, in process or in a pool with
+    at most ``2 * workers`` tiles queued."""
+    if workers <= 1:
+        for tile in tiles:
+            keep, args = job(tile)
+            yield tile, keep, _label_tile(*args)
+        return
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        queue = iter(tiles)
+        pending: dict = {}
+
+        def submit() -> None:
+            tile = next(queue, None)
+            if tile is not None:
+                keep, args = job(tile)
+                pending[pool.submit(_label_tile, *args)] = (tile, keep)
+
+        for _ in range(2 * workers):
+            submit()
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                tile, keep = pending.pop(future)
+                yield tile, keep, future.result()
+                submit()
+
+
+def segment_tiled(
+    cloud: PointCloud,
+    tile_size: float,
+    *,
+    tile_buffer: float | None = None,
+    voxel_size: float | None = None,
+    search: str = "greedy",
+    device: str = "auto",
+    seed: int = 0,
+    model: str | Path | None = None,
+    method: str = "lrgnet",
+    progress: bool = False,
+    truth_field: str | None = None,
+    workers: int = 1,
+    min_iou: float = MIN_IOU,
+) -> np.ndarray:
+    """Instance labels for every point of ``cloud``, segmented tile by tile (see the module docstring).
+
+    Parameters are those of :func:`lrgseg.api.segment`, plus ``tile_size`` and ``tile_buffer`` (file
+    units; buffer default 10 % of the tile), ``workers`` (processes; 1 runs in this process) and
+    ``min_iou`` (the stitching threshold).  Returns (N,) int32: -1 for non-finite points (and
+    points no segment took), instances 0..K-1 otherwise.
+    """
+    name = cloud.path.name if cloud.path is not None else "input"
+    checked = check_tiling(tile_size, tile_buffer)
+    if checked is None:
+        raise LrgsegError(f"tile_size {tile_size}: must be a positive number of file units")
+    tile_size, buffer = checked
+    if workers < 1:
+        raise LrgsegError(f"workers {workers}: must be at least 1")
+    if len(cloud) == 0:
+        raise InputError(f"{name}: the cloud has no points")
+    finite = cloud.finite_mask()
+    dropped = int((~finite).sum())
+    if dropped == len(cloud):
+        raise InputError(f"{name}: no point has finite coordinates")
+    if dropped:
+        warnings.warn(
+            f"{name}: {dropped} point(s) with NaN/Inf coordinates are ignored and labelled -1", stacklevel=2
+        )
+    truth = None
+    if truth_field is not None:
+        if truth_field not in cloud.fields:
+            raise InputError(f"no field {truth_field!r} in the cloud")
+        truth = np.asarray(cloud.fields[truth_field])
+    origin = cloud.origin
+    # The margin makes the border band a safe superset whatever the floating-point rounding.
+    grid = _Grid(cloud.xyz, origin, finite, tile_size, buffer, margin=1e-6 * tile_size)
+    if voxel_size is None:
+        densest = max(grid.spans, key=lambda t: grid.spans[t][1] - grid.spans[t][0])
+        try:
+            voxel_size = suggest_voxel_size(grid.local(grid.core(densest)))
+        except ValueError:
+            raise InputError(f"{name}: all points are identical; there is nothing to segment") from None
+    if not (math.isfinite(voxel_size) and voxel_size > 0):
+        raise InputError(f"{name}: the voxel size must be a positive number, got {voxel_size}")
+    if tile_size < MIN_TILE_VOXELS * voxel_size:
+        raise LrgsegError(
+            f"tile size {tile_size:g} is under {MIN_TILE_VOXELS} voxels of {voxel_size:g}; "
+            "use a larger tile size"
+        )
+    bounds = np.array([[cloud.xyz[finite, c].min(), cloud.xyz[finite, c].max()] for c in range(3)]).T
+    try:  # the whole cloud's key range, checked once instead of failing on some tile
+        pack_keys(voxel_keys(bounds - origin, voxel_size))
+    except ValueError as exc:
+        raise InputError(f"{name}: {exc}") from None
+
+    options = {"method": method, "search": search, "device": device, "seed": seed, "model": model}
+
+    def job(tile: int) -> tuple[tuple, tuple]:
+        ext, border = grid.extended(tile)
+        args = (
+            grid.local(ext),
+            None if cloud.colors is None else cloud.colors[ext],
+            None if cloud.intensity is None else cloud.intensity[ext],
+            None if truth is None else truth[ext],
+            voxel_size,
+            options,
+        )
+        return (ext, border), args
+
+    nodes = np.full(len(cloud), -1, np.int32)  # global instance node of every point, from its core tile
+    borders: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # tile -> (border point indices, their nodes)
+    done: set[int] = set()
+    edges = [np.zeros((0, 2), np.int64)]
+    n_nodes = 0
+    tiles = sorted(grid.spans)
+    bar = None
+    if progress:
+        from rich.progress import Progress
+
+        bar = Progress(transient=True, console=api._stderr_console())
+        task = bar.add_task(f"{len(tiles)} tiles", total=len(tiles))
+        bar.start()
+    try:
+        for tile, (ext, border), labels in _run_tiles(tiles, job, workers):
+            node = np.where(labels >= 0, labels + n_nodes, -1).astype(np.int32)
+            n_nodes += int(labels.max()) + 1 if len(labels) else 0
+            core = grid.tile_of[ext] == tile
+            nodes[ext[core]] = node[core]
+            for nb in grid.neighbours(tile):
+                if nb in borders:
+                    nb_idx, nb_node = borders[nb]
+                    _, ia, ib = np.intersect1d(nb_idx, ext, assume_unique=True, return_indices=True)
+                    edges.append(overlap_pairs(nb_node[ia], node[ib], min_iou))
+            borders[tile] = (ext[border], node[border])
+            done.add(tile)
+            for t in [tile, *grid.neighbours(tile)]:
+                if t in borders and done.issuperset(grid.neighbours(t)):
+                    del borders[t]
+            if bar is not None:
+                bar.update(task, advance=1)
+    finally:
+        if bar is not None:
+            bar.stop()
+    pairs = np.concatenate(edges)
+    graph = sparse.coo_matrix(
+        (np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])), shape=(n_nodes, n_nodes)
+    )
+    component = connected_components(graph, directed=False)[1]
+    labels = np.full(len(cloud), -1, np.int32)
+    valid = nodes >= 0
+    labels[valid] = component[nodes[valid]]
+    return api.compact_labels(labels)
+
+
+__all__ = [
+    "DEFAULT_BUFFER_FRACTION",
+    "MIN_IOU",
+    "SUGGEST_TILING_POINTS",
+    "check_tiling",
+    "overlap_pairs",
+    "segment_tiled",
+]
