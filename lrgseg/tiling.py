@@ -29,15 +29,32 @@ Design
   together.  The instance graph's connected components
   (``scipy.sparse.csgraph.connected_components``) are the global instances, compacted to 0..K-1;
   non-finite points stay -1.
-* **Memory.** The whole-cloud arrays are the input, a tile id and a sort order per point
-  (12 bytes), the instance node per point and the final labels (4 + 4 bytes).  One tile's points
-  are copied at a time (``workers`` at a time with a process pool, at most twice as many queued);
-  a tile keeps the labels of its border band only until all its neighbours are done.
-* **Differences from the untiled result** come only from near tile borders: a region grown or a
-  DBSCAN cluster cut off at the outer edge of a buffer, unlabelled points filled from a tile's own
-  segments, and a tile whose points fall into fewer than two voxels (labelled -1).
+* **Memory.** Besides the cloud as read, the whole-cloud arrays are a tile id and a sort order
+  (int32 each), the instance node and the final label of every point (int32 each): 16 bytes a
+  point, and bounds and tile ids are computed a few million points at a time.  One tile's points
+  are copied at a time (``workers`` tiles with a process pool, at most twice as many queued); a
+  tile keeps the labels of its border band only until all its neighbours are done.
+* **Differences from the untiled result** come only from near tile borders: a region or a
+  DBSCAN cluster whose connection runs outside the buffer, unlabelled points filled from a tile's
+  own segments, a tile whose points fall into fewer than two voxels (labelled -1), and methods
+  whose segments depend on the seed order (region growing from each tile's own seeds can cut a
+  surface into different fragments in two tiles, which IoU then cannot match).
 
-Reading a file larger than memory in chunks is not done here: the cloud is in memory as read.
+Measured (990,060-point synthetic outdoor scene, 4 copies of ``generate_scene("outdoor", 0)`` over
+123 m, voxel 0.3 m, 2 shared cores, peak RSS above the loaded cloud): DBSCAN untiled 210 MB
+3.4 s, 50 m tiles 83 MB 5.5 s, 25 m tiles 59 MB 5.6 s; smoothness 410 MB 4.4 s, 126 MB 6.0 s,
+70 MB 7.8 s.  From half the points to all of them, untiled memory doubles (DBSCAN 107 -> 210 MB,
+about 210 bytes a point) while tiled memory grows by about 17 MB (66 -> 83, 42 -> 59 MB: the
+per-point arrays and transients).  ARI against the untiled labels: DBSCAN 0.9998 (50 m), 0.9985
+(25 m); smoothness 0.996 (50 m), but 0.57 with 25 m tiles and their default 2.5 m buffer, where
+the untiled run's one segment spanning 77 % of the scene is connected through paths that leave
+the buffer (0.996 again with a 5 m buffer).  The time overhead is the buffer's extra points
+(1.44 times at 10 %) and per-tile set-up.
+
+Tiling is opt-in (``tile_size`` None: the whole cloud at once): a good tile size depends on the
+units and the objects, which lrgseg cannot guess; the CLI hints at ``--tile-size`` above
+:data:`SUGGEST_TILING_POINTS` points.  Reading a file larger than memory in chunks is not done
+here: the cloud is in memory as read.
 """
 
 from __future__ import annotations
@@ -62,8 +79,8 @@ from .voxel import pack_keys, voxel_keys
 DEFAULT_BUFFER_FRACTION = 0.1  #: default ``tile_buffer`` as a fraction of ``tile_size``
 MIN_TILE_VOXELS = 10  #: a tile must be at least this many voxels wide
 MIN_IOU = 0.5  #: instances of neighbouring tiles are one when their IoU in the shared band exceeds this
-#: the CLI suggests ``--tile-size`` for clouds with more points than this (tiling stays opt-in:
-#: a good tile size depends on the scene's units and object sizes, which lrgseg cannot guess)
+#: the CLI suggests ``--tile-size`` for clouds with more points than this (untiled, at about
+#: 200-400 bytes a point, that is a few GB)
 SUGGEST_TILING_POINTS = 10_000_000
 
 
@@ -128,11 +145,22 @@ def overlap_pairs(a: np.ndarray, b: np.ndarray, min_iou: float = MIN_IOU) -> np.
     return np.stack([ua[pa[keep]], ub[pb[keep]]], axis=1)
 
 
+def _finite_bounds(xyz: np.ndarray, finite: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
+    """(2, 3) minimum and maximum of the finite points, a chunk at a time (no whole-cloud copy)."""
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for start in range(0, len(xyz), chunk):
+        part = xyz[start : start + chunk][finite[start : start + chunk]]
+        if len(part):
+            lo, hi = np.minimum(lo, part.min(axis=0)), np.maximum(hi, part.max(axis=0))
+    return np.stack([lo, hi])
+
+
 class _Grid:
     """The tile grid over a cloud: each point's core tile, and the points sorted by tile.
 
-    Coordinates are read from the cloud's own array (minus its origin) a tile at a time; no
-    whole-cloud coordinate copy is kept.
+    Coordinates are read from the cloud's own array (minus its origin) a chunk or a tile at a
+    time; what is kept for the whole cloud is a tile id and the sort order (int32 each, for fewer
+    than 2**31 points or tiles).
     """
 
     def __init__(
@@ -140,27 +168,26 @@ class _Grid:
         xyz: np.ndarray,
         origin: np.ndarray,
         finite: np.ndarray,
+        bounds: np.ndarray,
         tile_size: float,
         buffer: float,
         margin: float,
+        chunk: int = 1 << 22,
     ):
         self.xyz, self.origin = xyz, origin
         self.size, self.buffer, self.margin = tile_size, buffer, margin
-        self.lo = np.array([xyz[finite, 0].min(), xyz[finite, 1].min()]) - origin[:2]
-        with np.errstate(invalid="ignore"):
-            ix = np.where(finite, np.floor((xyz[:, 0] - origin[0] - self.lo[0]) / tile_size), 0).astype(
-                np.int64
-            )
-            iy = np.where(finite, np.floor((xyz[:, 1] - origin[1] - self.lo[1]) / tile_size), 0).astype(
-                np.int64
-            )
-        self.ny = int(iy.max()) + 1
-        ids = ix * self.ny + iy
-        del ix, iy
-        ids[~finite] = -1
-        self.tile_of = ids.astype(np.int32 if ids.max() < 2**31 - 1 else np.int64)
-        del ids
-        self.order = np.argsort(self.tile_of, kind="stable")  # within a tile: file order
+        self.lo = bounds[0, :2] - origin[:2]
+        nx, self.ny = (np.floor((bounds[1, :2] - bounds[0, :2]) / tile_size).astype(np.int64) + 1).tolist()
+        self.tile_of = np.empty(len(xyz), np.int32 if nx * self.ny < 2**31 - 1 else np.int64)
+        for start in range(0, len(xyz), chunk):
+            part = slice(start, start + chunk)
+            with np.errstate(invalid="ignore"):
+                cell = np.floor((xyz[part, :2] - origin[:2] - self.lo) / tile_size)
+            ix = np.clip(np.nan_to_num(cell[:, 0]), 0, nx - 1).astype(np.int64)
+            iy = np.clip(np.nan_to_num(cell[:, 1]), 0, self.ny - 1).astype(np.int64)
+            self.tile_of[part] = np.where(finite[part], ix * self.ny + iy, -1)
+        index_type = np.int32 if len(xyz) < 2**31 else np.int64
+        self.order = np.argsort(self.tile_of, kind="stable").astype(index_type)  # within a tile: file order
         sorted_ids = self.tile_of[self.order]
         starts = np.flatnonzero(np.r_[True, sorted_ids[1:] != sorted_ids[:-1]])
         ends = np.r_[starts[1:], len(sorted_ids)]
@@ -280,11 +307,13 @@ def segment_tiled(
         if truth_field not in cloud.fields:
             raise InputError(f"no field {truth_field!r} in the cloud")
         truth = np.asarray(cloud.fields[truth_field])
-    origin = cloud.origin
+    bounds = _finite_bounds(cloud.xyz, finite)
+    origin = np.floor(bounds[0])  # = cloud.origin, without its copy of every finite point
     # The margin makes the border band a safe superset whatever the floating-point rounding.
-    grid = _Grid(cloud.xyz, origin, finite, tile_size, buffer, margin=1e-6 * tile_size)
+    grid = _Grid(cloud.xyz, origin, finite, bounds, tile_size, buffer, margin=1e-6 * tile_size)
+    del finite
     if voxel_size is None:
-        densest = max(grid.spans, key=lambda t: grid.spans[t][1] - grid.spans[t][0])
+        densest = max(grid.spans.items(), key=lambda span: span[1][1] - span[1][0])[0]
         try:
             voxel_size = suggest_voxel_size(grid.local(grid.core(densest)))
         except ValueError:
@@ -296,13 +325,29 @@ def segment_tiled(
             f"tile size {tile_size:g} is under {MIN_TILE_VOXELS} voxels of {voxel_size:g}; "
             "use a larger tile size"
         )
-    bounds = np.array([[cloud.xyz[finite, c].min(), cloud.xyz[finite, c].max()] for c in range(3)]).T
     try:  # the whole cloud's key range, checked once instead of failing on some tile
         pack_keys(voxel_keys(bounds - origin, voxel_size))
     except ValueError as exc:
         raise InputError(f"{name}: {exc}") from None
 
     options = {"method": method, "search": search, "device": device, "seed": seed, "model": model}
+    nodes, first, pairs = _label_tiles(grid, cloud, truth, voxel_size, options, workers, progress, min_iou)
+    del grid  # the tile ids and sort order are no longer needed
+    return _merge(nodes, first, pairs)
+
+
+def _label_tiles(
+    grid: _Grid,
+    cloud: PointCloud,
+    truth: np.ndarray | None,
+    voxel_size: float,
+    options: dict,
+    workers: int,
+    progress: bool,
+    min_iou: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Segment every tile; returns each point's instance node (from its core tile), each node's
+    first point (int64 max for nodes only seen in a buffer) and the (k, 2) node pairs to unite."""
 
     def job(tile: int) -> tuple[tuple, tuple]:
         ext, border = grid.extended(tile)
@@ -316,10 +361,11 @@ def segment_tiled(
         )
         return (ext, border), args
 
-    nodes = np.full(len(cloud), -1, np.int32)  # global instance node of every point, from its core tile
+    nodes = np.full(len(grid.tile_of), -1, np.int32)
+    firsts: list[np.ndarray] = []
+    edges = [np.zeros((0, 2), np.int64)]
     borders: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # tile -> (border point indices, their nodes)
     done: set[int] = set()
-    edges = [np.zeros((0, 2), np.int64)]
     n_nodes = 0
     tiles = sorted(grid.spans)
     bar = None
@@ -331,10 +377,16 @@ def segment_tiled(
         bar.start()
     try:
         for tile, (ext, border), labels in _run_tiles(tiles, job, workers):
+            count = int(labels.max()) + 1 if len(labels) else 0
             node = np.where(labels >= 0, labels + n_nodes, -1).astype(np.int32)
-            n_nodes += int(labels.max()) + 1 if len(labels) else 0
             core = grid.tile_of[ext] == tile
-            nodes[ext[core]] = node[core]
+            core_idx, core_node = ext[core], node[core]
+            nodes[core_idx] = core_node
+            first = np.full(count, np.iinfo(np.int64).max)
+            ids, at = np.unique(core_node, return_index=True)  # core_idx is ascending
+            first[ids[ids >= 0] - n_nodes] = core_idx[at[ids >= 0]]
+            firsts.append(first)
+            n_nodes += count
             for nb in grid.neighbours(tile):
                 if nb in borders:
                     nb_idx, nb_node = borders[nb]
@@ -350,15 +402,21 @@ def segment_tiled(
     finally:
         if bar is not None:
             bar.stop()
-    pairs = np.concatenate(edges)
-    graph = sparse.coo_matrix(
-        (np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])), shape=(n_nodes, n_nodes)
-    )
+    return nodes, np.concatenate([np.zeros(0, np.int64), *firsts]), np.concatenate(edges)
+
+
+def _merge(nodes: np.ndarray, first: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Final labels: connected components of the node graph, numbered 0..K-1 by first point (as
+    :func:`lrgseg.api.compact_labels` numbers them), computed per node rather than per point."""
+    n = len(first)
+    graph = sparse.coo_matrix((np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     component = connected_components(graph, directed=False)[1]
-    labels = np.full(len(cloud), -1, np.int32)
-    valid = nodes >= 0
-    labels[valid] = component[nodes[valid]]
-    return api.compact_labels(labels)
+    start = np.full(int(component.max(initial=-1)) + 1, np.iinfo(np.int64).max)
+    np.minimum.at(start, component, first)
+    rank = np.empty(len(start), np.int32)
+    rank[np.argsort(start, kind="stable")] = np.arange(len(start))
+    table = np.append(rank[component], np.int32(-1))  # nodes of -1 read the trailing -1
+    return table[nodes]
 
 
 __all__ = [

@@ -64,6 +64,7 @@ def test_tiled_partition_matches_untiled(scene: PointCloud, method: str) -> None
     assert tiled.dtype == np.int32 and tiled.shape == whole.shape
     assert scores(whole, tiled)["ari"] > (0.999 if method == "oracle" else 0.99)
     assert np.array_equal(np.unique(tiled), np.arange(tiled.max() + 1))  # 0..K-1, every point labelled
+    assert np.array_equal(tiled, api.compact_labels(tiled))  # numbered by first point, as untiled
     if method == "oracle":  # the growing reproduces the truth, so every object has exactly one id
         gt = scene.fields["instance"]
         assert tiled.max() + 1 == gt.max() + 1
