@@ -73,7 +73,7 @@ class Samples:
 
 
 def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
-                  settings: SimulationSettings = SimulationSettings()) -> Samples:
+                  settings: SimulationSettings = SimulationSettings(), trace: list | None = None) -> Samples:
     """Grow noisy regions over one prepared scan and record samples of their steps.
 
     Sequential mode grows from every seed in turn and finishes each region, as inference does, so
@@ -81,6 +81,9 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
     instance without finishing any, so every region meets its instance's real boundaries: in
     sequential mode the table of a table-top scene is grown first and the objects are then isolated
     (measured: 2-4 % informative steps on synthetic table-tops).
+
+    ``trace``, when given, receives one dict per simulated step (indices, target, mistake
+    probabilities) so that tests can check the targets and the mistake schedule.
     """
     s = settings
     ctx = GrowContext(scan, max_steps=s.max_steps)
@@ -107,6 +110,9 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
             nb = sample_indices(region.frontier, s.neighbor_points, rng)
             med = centre(feats, region.members)
             steps.append(((feats[inl] - med), (feats[nb] - med), truth[inl] != target, truth[nb] == target))
+            if trace is not None:
+                trace.append({"seed": int(seed), "target": target, "inliers": inl, "neighbors": nb,
+                              "median": med, "p_add": float(p_add), "p_remove": float(p_rem), "calm": calm})
             cand = ctx.removal_candidates(region)
             add_gt = truth[region.frontier] == target
             rem_gt = truth[cand] != target

@@ -1,0 +1,92 @@
+"""The training simulation (exact targets, mistake schedule) and a tiny end-to-end training run."""
+
+import json
+
+import numpy as np
+import pytest
+
+from lrgseg.features import prepare_scan
+from lrgseg.simulate import SimulationSettings, simulate_scan
+from lrgseg.train import TrainConfig, parse_source, train
+from test_engine import boxes_on_floor
+
+SMALL = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per_scene=400)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    cloud = boxes_on_floor()
+    scan = prepare_scan(cloud, 0.05)
+    return scan, np.asarray(cloud.fields["instance"])[scan.grid.kept]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_targets_are_exact_ground_truth(scene, seed):
+    scan, truth = scene
+    trace: list = []
+    samples = simulate_scan(scan, truth, np.random.default_rng(seed), SMALL, trace=trace)
+    assert len(samples) and len(trace) >= len(samples)
+    feats = scan.features
+    # Every stored sample is one traced step, with targets from the ground truth of its seed's instance.
+    for k in range(len(samples)):
+        match = [t for t in trace
+                 if np.array_equal(samples.neighbors[k], (feats[t["neighbors"]] - t["median"]).astype(np.float16))]
+        assert match, "a stored sample does not correspond to a simulated step"
+        t = match[0]
+        assert truth[t["seed"]] == t["target"]
+        assert np.array_equal(samples.add[k].astype(bool), truth[t["neighbors"]] == t["target"])
+        assert np.array_equal(samples.remove[k].astype(bool), truth[t["inliers"]] != t["target"])
+
+
+def test_mistake_schedule_decays_per_step(scene):
+    scan, truth = scene
+    trace: list = []
+    settings = SimulationSettings(inlier_points=32, neighbor_points=32, mistake_decay=0.05)
+    simulate_scan(scan, truth, np.random.default_rng(5), settings, trace=trace)
+    by_region: dict[int, list] = {}
+    for t in trace:
+        by_region.setdefault(t["seed"], []).append(t)
+    assert any(len(v) > 3 for v in by_region.values())
+    for steps in by_region.values():
+        assert steps[0]["p_add"] in settings.mistake_choices and steps[0]["p_remove"] in settings.mistake_choices
+        for a, b in zip(steps, steps[1:]):
+            assert b["p_add"] == pytest.approx(max(a["p_add"] - 0.05, 0.0))
+            assert b["p_remove"] == pytest.approx(max(a["p_remove"] - 0.05, 0.0))
+
+
+def test_simulation_is_reproducible(scene):
+    scan, truth = scene
+    a = simulate_scan(scan, truth, np.random.default_rng(9), SMALL)
+    b = simulate_scan(scan, truth, np.random.default_rng(9), SMALL)
+    assert np.array_equal(a.neighbors, b.neighbors) and np.array_equal(a.add, b.add)
+
+
+def test_parse_source():
+    assert parse_source("synth:room:0-3@0.1", 0.5) == ("synth:room:0-3", 0.1)
+    assert parse_source("scans/*.laz", 0.3) == ("scans/*.laz", 0.3)
+
+
+def test_tiny_training_run_gives_a_checkpoint_the_engine_loads(tmp_path):
+    from lrgseg import io
+    from lrgseg.api import segment
+
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    for s in range(2):
+        io.write(boxes_on_floor(s), scans / f"boxes{s}.npz")
+    config = TrainConfig(sources=[f"{scans}/*.npz@0.1"], validation=[f"{scans}/boxes0.npz@0.1"],
+                         out=str(tmp_path / "run"), epochs=2, batch_size=16, workers=1,
+                         encoder_widths=(16, 16, 32), head_widths=(16,), inlier_points=32, neighbor_points=32,
+                         max_samples_per_scene=200, device="cpu")
+    model_path = train(config, log=lambda line: None)
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in log] == [1, 2] and all(np.isfinite(r["train_loss"]) for r in log)
+    assert "val_add_acc" in log[-1]
+    saved = TrainConfig.load(tmp_path / "run" / "config.json")
+    assert saved.sources == config.sources
+    labels = segment(io.read(scans / "boxes1.npz"), voxel_size=0.1, model=model_path, device="cpu")
+    assert labels.dtype == np.int32 and len(labels) == 27000 and labels.min() >= 0
+    # Resuming a finished run trains nothing more and keeps the checkpoint loadable.
+    config.epochs = 2
+    train(config, resume=True, log=lambda line: None)
+    assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 2
