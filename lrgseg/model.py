@@ -38,6 +38,7 @@ class ModelConfig:
     inlier_points: int = 256  #: I, points sampled from the region per step
     neighbor_points: int = 256  #: J, points sampled from the frontier per step
     coordinates: str = "voxel-units"  #: how xyz enters the features (see lrgseg.features)
+    region_radius: float = 0.0  #: > 0: shrink xyz of regions wider than this many voxels (see LRGNet.scaled)
 
     @property
     def num_features(self) -> int:
@@ -111,28 +112,49 @@ class LRGNet(nn.Module):
                 if module.bias is not None:
                     nn.init.zeros_(module.bias)
 
+    def coordinate_scale(self, inliers: torch.Tensor) -> torch.Tensor:
+        """Per-sample divisor of the (median-centred) coordinates.
+
+        A region hundreds of voxels wide puts its frontier hundreds of voxels from its median, far
+        outside what small regions teach the network (measured: the add probability of correct
+        frontier points of a growing table fell from 0.9 to 0.1).  With ``region_radius`` R0 > 0,
+        coordinates are divided by max(1, R / R0), R the 90th percentile of the inliers' distance to
+        the median, so small regions keep exact voxel units and big ones look like R0-wide ones.
+        """
+        if self.config.region_radius <= 0:
+            return inliers.new_ones(inliers.shape[:-2])
+        radius = torch.quantile(inliers[..., :3].norm(dim=-1), 0.9, dim=-1)
+        return torch.clamp(radius / self.config.region_radius, min=1.0)
+
+    @staticmethod
+    def _scaled(x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        return torch.cat([x[..., :3] / scale[..., None], x[..., 3:]], dim=-1)
+
     def global_feature(self, inliers: torch.Tensor, neighbors: torch.Tensor):
-        """Encode the sampled sets (B, I, F) and (B, J, F); return the global feature and skip features."""
-        in_early, in_late = self.inlier_encoder(inliers)
-        nb_early, nb_late = self.neighbor_encoder(neighbors)
+        """Encode the sampled sets (B, I, F) and (B, J, F); return the global feature, the skip
+        features and the coordinate scale of each sample."""
+        scale = self.coordinate_scale(inliers)
+        in_early, in_late = self.inlier_encoder(self._scaled(inliers, scale[:, None]))
+        nb_early, nb_late = self.neighbor_encoder(self._scaled(neighbors, scale[:, None]))
         g = torch.cat([in_late.amax(dim=-2), nb_late.amax(dim=-2)], dim=-1)
-        return g, in_early, nb_early
+        return g, in_early, nb_early, scale
 
     def forward(self, inliers: torch.Tensor, neighbors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Remove logits (B, I) for the inliers and add logits (B, J) for the neighbours."""
-        g, in_early, nb_early = self.global_feature(inliers, neighbors)
+        g, in_early, nb_early, _ = self.global_feature(inliers, neighbors)
         remove = self.remove_head(self.remove_head.global_proj(g), in_early)
         add = self.add_head(self.add_head.global_proj(g), nb_early)
         return remove, add
 
-    def score_points(self, g: torch.Tensor, points: torch.Tensor, owner: torch.Tensor, head: str) -> torch.Tensor:
+    def score_points(self, g: torch.Tensor, scale: torch.Tensor, points: torch.Tensor, owner: torch.Tensor,
+                     head: str) -> torch.Tensor:
         """Logits for any number of points (N, F), each belonging to sample ``owner[n]`` of ``g`` (B, G).
 
         Used by the engine to decide on every frontier point, not only the J sampled ones.
         """
         encoder = self.neighbor_encoder if head == "add" else self.inlier_encoder
         mod = self.add_head if head == "add" else self.remove_head
-        early = encoder.early(points)
+        early = encoder.early(self._scaled(points, scale[owner]))
         hidden = mod.point_proj(early) + mod.global_proj(g)[owner]
         return mod.rest(hidden).squeeze(-1)
 

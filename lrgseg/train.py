@@ -45,6 +45,7 @@ class TrainConfig:
     head_widths: tuple[int, ...] = (256, 128)
     inlier_points: int = 256
     neighbor_points: int = 256
+    region_radius: float = 16.0  #: see lrgseg.model.LRGNet.coordinate_scale (0: off)
     max_samples_per_scene: int = 4000
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
 
@@ -208,7 +209,8 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     log(f"{len(train_samples)} training samples" + (f", {len(val_samples)} validation" if val_samples else ""))
 
     model = LRGNet(ModelConfig(encoder_widths=tuple(config.encoder_widths), head_widths=tuple(config.head_widths),
-                               inlier_points=config.inlier_points, neighbor_points=config.neighbor_points)).to(device)
+                               inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
+                               region_radius=config.region_radius)).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     first_epoch = 0
     state_path = out / "state.pt"

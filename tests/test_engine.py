@@ -121,14 +121,14 @@ def test_split_head_equals_concatenated_layer():
     """The split first head layer is exactly a linear layer on [global, point feature]."""
     model = LRGNet(TINY).eval()
     x, y = torch.randn(3, 32, TINY.num_features), torch.randn(3, 32, TINY.num_features)
-    g, _, nb_early = model.global_feature(x, y)
+    g, _, nb_early, scale = model.global_feature(x, y)
     head = model.add_head
     weight = torch.cat([head.global_proj.weight, head.point_proj.weight], dim=1)
     joined = torch.cat([g[:, None].expand(-1, 32, -1), nb_early], dim=-1) @ weight.T + head.global_proj.bias
     expected = head.rest(joined).squeeze(-1)
     assert torch.allclose(model(x, y)[1], expected, atol=1e-5)
     owner = torch.arange(3).repeat_interleave(32)
-    scored = model.score_points(g, y.reshape(-1, TINY.num_features), owner, "add").reshape(3, 32)
+    scored = model.score_points(g, scale, y.reshape(-1, TINY.num_features), owner, "add").reshape(3, 32)
     assert torch.allclose(scored, expected, atol=1e-5)
 
 
