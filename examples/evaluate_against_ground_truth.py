@@ -22,6 +22,7 @@ from pathlib import Path
 from lrgseg import io
 from lrgseg.api import segment
 from lrgseg.errors import LrgsegError
+from lrgseg.features import suggest_voxel_size
 from lrgseg.metrics import (
     METRICS,
     evaluate_scan,
@@ -32,7 +33,6 @@ from lrgseg.metrics import (
     write_csv,
     write_json,
 )
-from lrgseg.features import suggest_voxel_size
 
 
 def score_scans(

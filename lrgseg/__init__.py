@@ -16,7 +16,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
-__all__ = ["PointCloud", "read", "write", "segment", "evaluate", "__version__"]
+__all__ = ["PointCloud", "__version__", "evaluate", "read", "segment", "write"]
 
 if TYPE_CHECKING:  # pragma: no cover
     from .api import evaluate, segment

@@ -18,7 +18,7 @@ import warnings
 from collections.abc import Callable, Sequence
 from enum import Enum
 from pathlib import Path
-from typing import Annotated, Any, Optional, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -508,21 +508,22 @@ def bench(
 def train(
     sources: list[str] = typer.Argument(None, help="Labelled scans: files, folders, globs, dataset roots or "
                                         "synth:KIND:FIRST-LAST; each may end in @VOXEL (metres)."),
-    config: Optional[Path] = typer.Option(None, "--config", help="JSON config (see lrgseg.train.TrainConfig); "
+    config: Path | None = typer.Option(None, "--config", help="JSON config (see lrgseg.train.TrainConfig); "
                                           "command-line options override it."),
-    out: Optional[Path] = typer.Option(None, "--out", help="Run folder (config, log, checkpoints)."),
-    validation: Optional[list[str]] = typer.Option(None, "--val", help="Validation sources (repeatable)."),
-    epochs: Optional[int] = typer.Option(None, min=1),
-    batch_size: Optional[int] = typer.Option(None, "--batch", min=1),
-    learning_rate: Optional[float] = typer.Option(None, "--lr"),
-    device: Optional[str] = typer.Option(None, help="auto | cpu | cuda"),
-    voxel_size: Optional[float] = typer.Option(None, help="Voxel size for sources without @VOXEL."),
-    field: Optional[str] = typer.Option(None, help="Instance field of the labelled scans."),
-    workers: Optional[int] = typer.Option(None, min=1, help="Processes for the simulation."),
+    out: Path | None = typer.Option(None, "--out", help="Run folder (config, log, checkpoints)."),
+    validation: list[str] | None = typer.Option(None, "--val", help="Validation sources (repeatable)."),
+    epochs: int | None = typer.Option(None, min=1),
+    batch_size: int | None = typer.Option(None, "--batch", min=1),
+    learning_rate: float | None = typer.Option(None, "--lr"),
+    device: str | None = typer.Option(None, help="auto | cpu | cuda"),
+    voxel_size: float | None = typer.Option(None, help="Voxel size for sources without @VOXEL."),
+    field: str | None = typer.Option(None, help="Instance field of the labelled scans."),
+    workers: int | None = typer.Option(None, min=1, help="Processes for the simulation."),
     resume: bool = typer.Option(False, help="Continue the run in --out from its last epoch."),
 ) -> None:
     """Train the network on labelled scans (region-growing simulation, then fitting)."""
-    from lrgseg.train import TrainConfig, train as run_training
+    from lrgseg.train import TrainConfig
+    from lrgseg.train import train as run_training
 
     base = TrainConfig.load(config).__dict__ if config else {"sources": []}
     overrides = {"sources": sources or None, "out": str(out) if out else None, "validation": validation or None,
@@ -570,7 +571,8 @@ def bench_features(
     points: int = typer.Option(1_000_000, min=1000, help="Points to featurize."),
 ) -> None:
     """Time lrgseg's features beside Open3D's normal estimation on the same points."""
-    from lrgseg.scaling import bench_features as run, machine
+    from lrgseg.scaling import bench_features as run
+    from lrgseg.scaling import machine
 
     r = run(points)
     print(f"machine: {machine()}")
@@ -584,13 +586,14 @@ def bench_features(
 @guarded
 def bench_scaling(
     tiles: str = typer.Option("1,10,100", help="Comma-separated tile counts (one tile ~ 10k voxel points)."),
-    model: Optional[Path] = typer.Option(None, help="Network weights (.pt); default: bundled."),
+    model: Path | None = typer.Option(None, help="Network weights (.pt); default: bundled."),
     search: str = typer.Option("greedy", help="Search strategy."),
     device: str = typer.Option("cpu", help="cpu | cuda"),
     voxel_size: float = typer.Option(0.13, help="Voxel size of the tiled synthetic room."),
 ) -> None:
     """Segment tiled synthetic rooms of growing size; print steps per region, seconds and peak memory."""
-    from lrgseg.scaling import bench_scaling as run, machine
+    from lrgseg.scaling import bench_scaling as run
+    from lrgseg.scaling import machine
 
     try:
         counts = [int(t) for t in tiles.split(",")]

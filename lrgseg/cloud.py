@@ -74,7 +74,7 @@ class PointCloud:
         colors: np.ndarray | None = None,
         intensity: np.ndarray | None = None,
         **fields: np.ndarray,
-    ) -> "PointCloud":
+    ) -> PointCloud:
         """Build a cloud from numpy arrays (colours in [0, 1] floats or 0-255 integers)."""
         xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
         if colors is not None:

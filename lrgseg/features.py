@@ -187,5 +187,14 @@ def suggest_voxel_size(xyz: np.ndarray, sample: int = 20_000, seed: int = 0) -> 
     return float(steps[np.argmin(np.abs(np.log(steps / target)))])
 
 
-__all__ = ["FEATURE_COLUMNS", "NUM_FEATURES", "Scan", "prepare_scan", "voxel_block_normals", "knn_normals",
-           "feature_matrix", "suggest_voxel_size", "voxel_keys"]
+__all__ = [
+    "FEATURE_COLUMNS",
+    "NUM_FEATURES",
+    "Scan",
+    "feature_matrix",
+    "knn_normals",
+    "prepare_scan",
+    "suggest_voxel_size",
+    "voxel_block_normals",
+    "voxel_keys",
+]

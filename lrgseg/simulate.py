@@ -57,7 +57,7 @@ class Samples:
         return len(self.add)
 
     @classmethod
-    def concatenate(cls, parts: list["Samples"]) -> "Samples":
+    def concatenate(cls, parts: list[Samples]) -> Samples:
         return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("inliers", "neighbors", "remove", "add")))
 
     def save(self, path: str | Path) -> None:
@@ -67,7 +67,7 @@ class Samples:
         tmp.replace(path)
 
     @classmethod
-    def load(cls, path: str | Path) -> "Samples":
+    def load(cls, path: str | Path) -> Samples:
         with np.load(path) as data:
             return cls(data["inliers"], data["neighbors"], data["remove"], data["add"])
 

@@ -50,7 +50,7 @@ class TrainConfig:
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
 
     @classmethod
-    def load(cls, path: str | Path) -> "TrainConfig":
+    def load(cls, path: str | Path) -> TrainConfig:
         try:
             data = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:

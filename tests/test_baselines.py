@@ -11,8 +11,8 @@ import pytest
 from lrgseg import baselines as bl
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
-from lrgseg.metrics import scores
 from lrgseg.features import prepare_scan
+from lrgseg.metrics import scores
 
 STEP = 0.02  # point spacing and voxel size
 

@@ -8,10 +8,10 @@ from lrgseg.api import compact_labels, segment
 from lrgseg.cloud import PointCloud
 from lrgseg.engine import GrowContext, csr_neighbours
 from lrgseg.errors import LrgsegError
-from lrgseg.metrics import evaluate_scan
 from lrgseg.features import prepare_scan
+from lrgseg.metrics import evaluate_scan
 from lrgseg.model import LRGNet, ModelConfig, load_checkpoint, save_checkpoint
-from lrgseg.search import STRATEGIES, NetworkPolicy, OraclePolicy, segment_scan
+from lrgseg.search import STRATEGIES, NetworkPolicy, segment_scan
 
 TINY = ModelConfig(encoder_widths=(16, 16, 32), head_widths=(16,), inlier_points=32, neighbor_points=32)
 
@@ -134,3 +134,22 @@ def test_split_head_equals_concatenated_layer():
 
 def test_compact_labels_keeps_minus_one():
     assert compact_labels(np.array([5, -1, 5, 2, 9, 2])).tolist() == [0, -1, 0, 1, 2, 1]
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_gives_the_cpu_labels():
+    scan = prepare_scan(boxes_on_floor(), 0.1)
+    torch.manual_seed(0)
+    model = LRGNet(TINY)
+    cpu, _ = segment_scan(GrowContext(scan), NetworkPolicy(model, torch.device("cpu"), scan.features))
+    gpu, _ = segment_scan(GrowContext(scan), NetworkPolicy(model.cuda(), torch.device("cuda"), scan.features))
+    assert (cpu == gpu).mean() > 0.99  # equal up to floating-point ties at p = 0.5
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is present")
+def test_cuda_requested_without_cuda_is_one_clear_error():
+    from lrgseg.api import resolve_device
+
+    with pytest.raises(LrgsegError, match="no CUDA device"):
+        resolve_device("cuda")
+    assert resolve_device("auto").type == "cpu"

@@ -4,8 +4,13 @@ import numpy as np
 import pytest
 
 from lrgseg.cloud import PointCloud
-from lrgseg.features import (FEATURE_COLUMNS, knn_normals, prepare_scan, suggest_voxel_size,
-                             voxel_block_normals)
+from lrgseg.features import (
+    FEATURE_COLUMNS,
+    knn_normals,
+    prepare_scan,
+    suggest_voxel_size,
+    voxel_block_normals,
+)
 from lrgseg.voxel import voxel_thin
 
 

@@ -4,11 +4,11 @@ import json
 
 import numpy as np
 import pytest
+from test_engine import boxes_on_floor
 
 from lrgseg.features import prepare_scan
 from lrgseg.simulate import SimulationSettings, simulate_scan
 from lrgseg.train import TrainConfig, parse_source, train
-from test_engine import boxes_on_floor
 
 SMALL = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per_scene=400)
 

@@ -20,7 +20,20 @@ from lrgseg.cloud import PointCloud
 from . import scanner
 from .semantics import BUILDING, CAR, FENCE, GROUND, LOW_VEGETATION, POLE, TREE
 from .shapes import (
-    Prim, Scene, Terrain, box, cylinder, footprint, foliage, mul, overlaps, palette, random_color, rot_x, rot_z, unit,
+    Prim,
+    Scene,
+    Terrain,
+    box,
+    cylinder,
+    foliage,
+    footprint,
+    mul,
+    overlaps,
+    palette,
+    random_color,
+    rot_x,
+    rot_z,
+    unit,
 )
 
 SENSORS = ("mobile", "terrestrial", "airborne")

@@ -16,7 +16,19 @@ from lrgseg.cloud import PointCloud
 
 from . import scanner
 from .semantics import (
-    BEAM, BOARD, BOOKCASE, CEILING, CHAIR, CLUTTER, COLUMN, DOOR, FLOOR, SOFA, TABLE, WALL, WINDOW,
+    BEAM,
+    BOARD,
+    BOOKCASE,
+    CEILING,
+    CHAIR,
+    CLUTTER,
+    COLUMN,
+    DOOR,
+    FLOOR,
+    SOFA,
+    TABLE,
+    WALL,
+    WINDOW,
 )
 from .shapes import Obj, Scene, box, cylinder, foliage, footprint, overlaps, palette, random_color
 

@@ -28,7 +28,7 @@ class Hits:
     prim: np.ndarray
     volume: np.ndarray
 
-    def select(self, sel: np.ndarray) -> "Hits":
+    def select(self, sel: np.ndarray) -> Hits:
         """The hits of the rays picked by an index array or boolean mask."""
         return Hits(self.t[sel], self.normal[sel], self.obj[sel], self.prim[sel], self.volume[sel])
 

@@ -19,8 +19,21 @@ from scipy import ndimage
 from lrgseg.cloud import PointCloud
 
 from . import scanner
-from .shapes import Scene, dot, mul, box, cylinder, footprint, overlaps, palette, random_color, rot_y, rot_z, sphere
 from .semantics import BOWL, BOX, CYLINDER, FLOOR, SPHERE, TABLE, WALL
+from .shapes import (
+    Scene,
+    box,
+    cylinder,
+    dot,
+    footprint,
+    mul,
+    overlaps,
+    palette,
+    random_color,
+    rot_y,
+    rot_z,
+    sphere,
+)
 
 FOCAL_BASELINE = 580.0 * 0.075  # Kinect focal length (px) times projector baseline (m)
 WHITE = (0.0007, 0.0004)  # independent depth error: a + b z^2 (m)
