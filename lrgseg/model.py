@@ -14,6 +14,7 @@ That also lets the engine score *every* frontier point with a global feature fro
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -39,6 +40,8 @@ class ModelConfig:
     neighbor_points: int = 256  #: J, points sampled from the frontier per step
     coordinates: str = "voxel-units"  #: how xyz enters the features (see lrgseg.features)
     region_radius: float = 0.0  #: > 0: shrink xyz of regions wider than this many voxels (see LRGNet.scaled)
+    add_prior: float = 0.5  #: share of positive add targets in the training samples (see score_points)
+    remove_prior: float = 0.5  #: share of positive remove targets in the training samples
 
     @property
     def num_features(self) -> int:
@@ -150,13 +153,22 @@ class LRGNet(nn.Module):
                      head: str) -> torch.Tensor:
         """Logits for any number of points (N, F), each belonging to sample ``owner[n]`` of ``g`` (B, G).
 
-        Used by the engine to decide on every frontier point, not only the J sampled ones.
+        Used by the engine to decide on every frontier point, not only the J sampled ones; the logits
+        include :meth:`prior_logit`.
         """
         encoder = self.neighbor_encoder if head == "add" else self.inlier_encoder
         mod = self.add_head if head == "add" else self.remove_head
         early = encoder.early(self._scaled(points, scale[owner]))
         hidden = mod.point_proj(early) + mod.global_proj(g)[owner]
-        return mod.rest(hidden).squeeze(-1)
+        return mod.rest(hidden).squeeze(-1) + self.prior_logit(head)
+
+    def prior_logit(self, head: str) -> float:
+        """Logit offset that turns the class-balanced training's scores into probabilities under the
+        real class frequencies: balancing trains the heads as if both classes were equally common,
+        but 75 % of frontier points belong to the region and 3 % of inliers must go (measured on the
+        bundled model's samples); without the offset greedy growing stops far too early."""
+        prior = self.config.add_prior if head == "add" else self.config.remove_prior
+        return math.log(prior / (1.0 - prior))
 
 
 def _balanced_bce(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -154,6 +154,11 @@ def load_samples(shards: list[Path]) -> Samples:
     return Samples.concatenate(parts)
 
 
+def _prior(targets: np.ndarray) -> float:
+    """Share of positive targets (the heads' class prior, see LRGNet.prior_logit), kept off 0 and 1."""
+    return float(np.clip(targets.mean(dtype=np.float64), 1e-3, 1 - 1e-3))
+
+
 def _batches(n: int, batch: int, rng: np.random.Generator) -> Iterator[np.ndarray]:
     order = rng.permutation(n)
     for start in range(0, n - batch + 1, batch):
@@ -210,7 +215,8 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
 
     model = LRGNet(ModelConfig(encoder_widths=tuple(config.encoder_widths), head_widths=tuple(config.head_widths),
                                inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
-                               region_radius=config.region_radius)).to(device)
+                               region_radius=config.region_radius,
+                               add_prior=_prior(train_samples.add), remove_prior=_prior(train_samples.remove))).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     first_epoch = 0
     state_path = out / "state.pt"
