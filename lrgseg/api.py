@@ -58,8 +58,9 @@ def load_model(model: str | Path | None = None, device: str = "auto"):
     return _load(str(path.resolve()), str(dev)), dev
 
 
-def prepare(cloud: PointCloud, voxel_size: float | None = None) -> tuple[Scan, np.ndarray, float]:
-    """Validate ``cloud`` and prepare its finite points.  Returns the scan, the finite mask, the voxel size."""
+def finite_points(cloud: PointCloud) -> tuple[str, np.ndarray]:
+    """The cloud's display name and its finite-coordinate mask; refuses clouds with no usable point
+    and warns about the points that will be labelled -1."""
     name = cloud.path.name if cloud.path is not None else "input"
     if len(cloud) == 0:
         raise InputError(f"{name}: the cloud has no points")
@@ -69,7 +70,13 @@ def prepare(cloud: PointCloud, voxel_size: float | None = None) -> tuple[Scan, n
         raise InputError(f"{name}: no point has finite coordinates")
     if dropped:
         warnings.warn(f"{name}: {dropped} point(s) with NaN/Inf coordinates are ignored and labelled -1",
-                      stacklevel=2)
+                      stacklevel=3)
+    return name, finite
+
+
+def prepare(cloud: PointCloud, voxel_size: float | None = None) -> tuple[Scan, np.ndarray, float]:
+    """Validate ``cloud`` and prepare its finite points.  Returns the scan, the finite mask, the voxel size."""
+    name, finite = finite_points(cloud)
     xyz = cloud.local_xyz()[finite]
     if voxel_size is None:
         try:

@@ -60,7 +60,6 @@ here: the cloud is in memory as read.
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
@@ -285,23 +284,13 @@ def segment_tiled(
     ``min_iou`` (the stitching threshold).  Returns (N,) int32: -1 for non-finite points (and
     points no segment took), instances 0..K-1 otherwise.
     """
-    name = cloud.path.name if cloud.path is not None else "input"
     checked = check_tiling(tile_size, tile_buffer)
     if checked is None:
         raise LrgsegError(f"tile_size {tile_size}: must be a positive number of file units")
     tile_size, buffer = checked
     if workers < 1:
         raise LrgsegError(f"workers {workers}: must be at least 1")
-    if len(cloud) == 0:
-        raise InputError(f"{name}: the cloud has no points")
-    finite = cloud.finite_mask()
-    dropped = int((~finite).sum())
-    if dropped == len(cloud):
-        raise InputError(f"{name}: no point has finite coordinates")
-    if dropped:
-        warnings.warn(
-            f"{name}: {dropped} point(s) with NaN/Inf coordinates are ignored and labelled -1", stacklevel=2
-        )
+    name, finite = api.finite_points(cloud)
     truth = None
     if truth_field is not None:
         if truth_field not in cloud.fields:
