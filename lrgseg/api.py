@@ -74,17 +74,31 @@ def finite_points(cloud: PointCloud) -> tuple[str, np.ndarray]:
     return name, finite
 
 
-def prepare(cloud: PointCloud, voxel_size: float | None = None) -> tuple[Scan, np.ndarray, float]:
-    """Validate ``cloud`` and prepare its finite points.  Returns the scan, the finite mask, the voxel size."""
-    name, finite = finite_points(cloud)
-    xyz = cloud.local_xyz()[finite]
+def resolve_voxel_size(name: str, voxel_size: float | None, sample_xyz) -> float:
+    """``voxel_size``, or one suggested from ``sample_xyz()`` (called only then); refuses bad values."""
     if voxel_size is None:
         try:
-            voxel_size = suggest_voxel_size(xyz)
+            voxel_size = suggest_voxel_size(sample_xyz())
         except ValueError:
             raise InputError(f"{name}: all points are identical; there is nothing to segment") from None
     if not np.isfinite(voxel_size) or voxel_size <= 0:
         raise InputError(f"{name}: the voxel size must be a positive number, got {voxel_size}")
+    return float(voxel_size)
+
+
+def truth_values(cloud: PointCloud, field: str | None) -> np.ndarray | None:
+    """The ground-truth field ``field`` of every point (None when no field is asked for)."""
+    if field is None:
+        return None
+    if field not in cloud.fields:
+        raise InputError(f"no field {field!r} in the cloud")
+    return np.asarray(cloud.fields[field])
+
+
+def prepare(cloud: PointCloud, voxel_size: float | None = None) -> tuple[Scan, np.ndarray, float]:
+    """Validate ``cloud`` and prepare its finite points.  Returns the scan, the finite mask, the voxel size."""
+    name, finite = finite_points(cloud)
+    voxel_size = resolve_voxel_size(name, voxel_size, lambda: cloud.local_xyz()[finite])
     try:
         scan = prepare_scan(cloud, voxel_size, points_mask=finite)
     except ValueError as exc:  # voxel keys out of range: a voxel far too small for the extent
@@ -165,11 +179,9 @@ def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str =
                              device=device, seed=seed, model=model, method=method, progress=progress,
                              truth_field=truth_field)
     scan, finite, _ = prepare(cloud, voxel_size)
-    truth = None
-    if truth_field is not None:
-        if truth_field not in cloud.fields:
-            raise InputError(f"no field {truth_field!r} in the cloud")
-        truth = np.asarray(cloud.fields[truth_field])[finite][scan.grid.kept]
+    truth = truth_values(cloud, truth_field)
+    if truth is not None:
+        truth = truth[finite][scan.grid.kept]
     report = None
     bar = None
     if progress:

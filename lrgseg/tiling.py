@@ -59,6 +59,7 @@ here: the cloud is in memory as read.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -72,7 +73,7 @@ from scipy.sparse.csgraph import connected_components
 from . import api
 from .cloud import PointCloud
 from .errors import InputError, LrgsegError
-from .features import prepare_scan, suggest_voxel_size
+from .features import prepare_scan
 from .voxel import pack_keys, voxel_keys
 
 DEFAULT_BUFFER_FRACTION = 0.1  #: default ``tile_buffer`` as a fraction of ``tile_size``
@@ -291,24 +292,13 @@ def segment_tiled(
     if workers < 1:
         raise LrgsegError(f"workers {workers}: must be at least 1")
     name, finite = api.finite_points(cloud)
-    truth = None
-    if truth_field is not None:
-        if truth_field not in cloud.fields:
-            raise InputError(f"no field {truth_field!r} in the cloud")
-        truth = np.asarray(cloud.fields[truth_field])
+    truth = api.truth_values(cloud, truth_field)
     bounds = _finite_bounds(cloud.xyz, finite)
     origin = np.floor(bounds[0])  # = cloud.origin, without its copy of every finite point
     # The margin makes the border band a safe superset whatever the floating-point rounding.
     grid = _Grid(cloud.xyz, origin, finite, bounds, tile_size, buffer, margin=1e-6 * tile_size)
     del finite
-    if voxel_size is None:
-        densest = max(grid.spans.items(), key=lambda span: span[1][1] - span[1][0])[0]
-        try:
-            voxel_size = suggest_voxel_size(grid.local(grid.core(densest)))
-        except ValueError:
-            raise InputError(f"{name}: all points are identical; there is nothing to segment") from None
-    if not (math.isfinite(voxel_size) and voxel_size > 0):
-        raise InputError(f"{name}: the voxel size must be a positive number, got {voxel_size}")
+    voxel_size = api.resolve_voxel_size(name, voxel_size, functools.partial(_densest_tile_xyz, grid))
     if tile_size < MIN_TILE_VOXELS * voxel_size:
         raise LrgsegError(
             f"tile size {tile_size:g} is under {MIN_TILE_VOXELS} voxels of {voxel_size:g}; "
@@ -323,6 +313,12 @@ def segment_tiled(
     nodes, first, pairs = _label_tiles(grid, cloud, truth, voxel_size, options, workers, progress, min_iou)
     del grid  # the tile ids and sort order are no longer needed
     return _merge(nodes, first, pairs)
+
+
+def _densest_tile_xyz(grid: _Grid) -> np.ndarray:
+    """Local coordinates of the core of the tile with the most points (to suggest a voxel size)."""
+    densest = max(grid.spans.items(), key=lambda span: span[1][1] - span[1][0])[0]
+    return grid.local(grid.core(densest))
 
 
 def _label_tiles(
