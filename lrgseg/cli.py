@@ -547,13 +547,12 @@ def synth(
     force: bool = typer.Option(False, help="Replace existing files."),
 ) -> None:
     """Write labelled synthetic scenes (fields instance and semantic) from the project's generator."""
-    from lrgseg.synth import SCENE_KINDS, generate_scene
+    from lrgseg.synth import SCENE_KINDS, generate_scene, seed_range
 
     if kind not in SCENE_KINDS:
         raise LrgsegError(f"unknown scene kind {kind!r}; choose from {', '.join(SCENE_KINDS)}")
-    first, _, last = seeds.partition("-")
     try:
-        span = range(int(first), int(last or first) + 1)
+        span = seed_range(seeds)
     except ValueError:
         raise LrgsegError(f"--seeds {seeds!r}: expected N or FIRST-LAST") from None
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,7 @@ import json
 import os
 import time
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ALL_COMPLETED, FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -72,77 +72,82 @@ def parse_source(source: str, default_voxel: float) -> tuple[str, float]:
         raise LrgsegError(f"source {source!r}: the part after @ must be a voxel size in metres") from None
 
 
-def iter_source(spec: str, field: str) -> Iterator[tuple[str, PointCloud]]:
-    """Scans of one source specification, lazily."""
-    if spec.startswith("synth:"):
-        from .synth import generate_scene
+def _synth_spec(spec: str) -> tuple[str, range]:
+    """``synth:KIND:FIRST-LAST`` -> (KIND, seeds)."""
+    from .synth import seed_range
 
-        try:
-            _, kind, span = spec.split(":")
-            first, _, last = span.partition("-")
-            seeds = range(int(first), int(last or first) + 1)
-        except ValueError:
-            raise LrgsegError(f"source {spec!r}: expected synth:KIND:FIRST-LAST") from None
-        for s in seeds:
-            yield f"{kind}-{s}", generate_scene(kind, s)
+    try:
+        _, kind, span = spec.split(":")
+        return kind, seed_range(span)
+    except ValueError:
+        raise LrgsegError(f"source {spec!r}: expected synth:KIND:FIRST-LAST") from None
+
+
+def _scans(spec: str, field: str) -> Iterator[tuple[int, object]]:
+    """``(k, scene)`` for every scan of a source, reading the source once: a synthetic scene as
+    ``(kind, seed)`` for the worker to generate, a file as a cloud reduced to what simulation reads."""
+    if spec.startswith("synth:"):
+        kind, seeds = _synth_spec(spec)
+        yield from enumerate((kind, s) for s in seeds)
         return
     from .datasets import iter_scans
 
-    yield from iter_scans(spec, field=field)
-
-
-def _scene(spec: str, k: int, field: str) -> PointCloud:
-    """The k-th scan of a source (a synthetic scene is generated directly, not by iterating)."""
-    if spec.startswith("synth:"):
-        from .synth import generate_scene
-
-        _, kind, span = spec.split(":")
-        return generate_scene(kind, int(span.partition("-")[0]) + k)
-    for i, (_, cloud) in enumerate(iter_source(spec, field)):
-        if i == k:
-            return cloud
-    raise LrgsegError(f"source {spec!r} has no scan number {k}")
+    for k, (_, cloud) in enumerate(iter_scans(spec, field=field)):
+        yield k, PointCloud.from_arrays(cloud.xyz, colors=cloud.colors, intensity=cloud.intensity,
+                                        **{field: cloud.fields[field]})
 
 
 def _simulate_job(args) -> int:
-    spec, voxel, index, k, field_name, augment, settings, seed, shard = args
+    scene, voxel, index, field_name, augment, settings, seed, shard = args
     rng = np.random.default_rng([seed, index])
-    cloud = _scene(spec, k, field_name)
-    samples = simulate_cloud(cloud, voxel, rng, field=field_name, augmentation=Augmentation() if augment else None,
+    if isinstance(scene, tuple):
+        from .synth import generate_scene
+
+        scene = generate_scene(*scene)
+    samples = simulate_cloud(scene, voxel, rng, field=field_name, augmentation=Augmentation() if augment else None,
                              settings=settings)
     samples.save(shard)
     return len(samples)
 
 
-def _scene_count(spec: str, field: str) -> int:
-    if spec.startswith("synth:"):
-        first, _, last = spec.split(":")[2].partition("-")
-        return int(last or first) - int(first) + 1
-    return sum(1 for _ in iter_source(spec, field))
-
-
 def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=print) -> list[Path]:
-    """Simulate every scan of ``sources`` into ``folder`` (one shard per scan; existing shards reused)."""
+    """Simulate every scan of ``sources`` into ``folder`` (one shard per scan; existing shards reused).
+
+    At most two scans per worker are in flight, so a large dataset is never held in memory at once."""
     folder.mkdir(parents=True, exist_ok=True)
     settings = SimulationSettings(inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
                                   max_samples_per_scene=config.max_samples_per_scene)
-    jobs, shards = [], []
-    for src_index, source in enumerate(sources):
-        spec, voxel = parse_source(source, config.voxel_size)
-        for k in range(_scene_count(spec, config.field)):
-            shard = folder / f"s{src_index:02d}_{k:05d}.npz"
-            shards.append(shard)
-            if not shard.exists():
-                index = src_index * 1_000_000 + k
-                jobs.append((spec, voxel, index, k, config.field, config.augment, settings, config.seed, shard))
-    if jobs:
-        start = time.time()
-        total = 0
-        with ProcessPoolExecutor(max_workers=max(1, config.workers)) as pool:
-            for n, count in enumerate(pool.map(_simulate_job, jobs, chunksize=1), 1):
-                total += count
-                if n % 10 == 0 or n == len(jobs):
-                    log(f"simulated {n}/{len(jobs)} scans, {total} samples, {time.time() - start:.0f} s")
+    workers = max(1, config.workers)
+    shards: list[Path] = []
+    done = total = 0
+    start = time.time()
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        pending: set = set()
+
+        def collect(block: bool) -> None:
+            nonlocal pending, done, total
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED if block else ALL_COMPLETED)
+            for future in finished:
+                total += future.result()
+                done += 1
+                if done % 10 == 0:
+                    log(f"simulated {done} scans, {total} samples, {time.time() - start:.0f} s")
+
+        for src_index, source in enumerate(sources):
+            spec, voxel = parse_source(source, config.voxel_size)
+            for k, scene in _scans(spec, config.field):
+                shard = folder / f"s{src_index:02d}_{k:05d}.npz"
+                shards.append(shard)
+                if shard.exists():
+                    continue
+                job = (scene, voxel, src_index * 1_000_000 + k, config.field, config.augment, settings,
+                       config.seed, shard)
+                pending.add(pool.submit(_simulate_job, job))
+                if len(pending) >= 2 * workers:
+                    collect(block=True)
+        collect(block=False)
+    if done:
+        log(f"simulated {done} scans, {total} samples, {time.time() - start:.0f} s")
     return shards
 
 

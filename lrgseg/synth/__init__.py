@@ -53,7 +53,7 @@ SCENE_KINDS = ("tabletop", "room", "outdoor")
 _COLOR_ODDS = {"tabletop": 0.95, "room": 0.85, "outdoor": 0.5}
 _INTENSITY_ODDS = {"tabletop": 0.0, "room": 0.4, "outdoor": 0.7}
 
-__all__ = ["SCENE_KINDS", "SEMANTIC_CLASSES", "generate_scene"]
+__all__ = ["SCENE_KINDS", "SEMANTIC_CLASSES", "generate_scene", "seed_range"]
 
 
 def generate_scene(
@@ -83,3 +83,9 @@ def generate_scene(
     else:
         from .outdoor import generate
     return generate(rng, color=bool(color), intensity=bool(intensity), points_scale=points_scale, noise=noise, **options)
+
+
+def seed_range(text: str) -> range:
+    """Seeds from ``"N"`` or ``"FIRST-LAST"`` (inclusive); ValueError for anything else."""
+    first, _, last = text.partition("-")
+    return range(int(first), int(last or first) + 1)
