@@ -37,7 +37,8 @@ SEARCHED = ("lrgnet",)
 COLUMNS = (*METRICS, *(f"all_{m}" for m in METRICS), "seconds", "peak_mib")
 
 
-def _maxrss_mib() -> float:
+def maxrss_mib() -> float:
+    """Peak resident memory of this process in MiB."""
     import resource
 
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -61,7 +62,7 @@ def _segment_files(
         segment = api.segment
         if method in SEARCHED:
             api.load_model(options.get("model"), options.get("device", "auto"))
-    base = _maxrss_mib()
+    base = maxrss_mib()
     labels, seconds = [], []
     for path, size in zip(files, voxel_sizes):
         cloud = io.read(path)
@@ -69,7 +70,7 @@ def _segment_files(
         out = segment(cloud, voxel_size=size, method=method, search=search, **options)
         seconds.append(time.perf_counter() - start)
         labels.append(np.asarray(out, dtype=np.int32))
-    return {"labels": labels, "seconds": seconds, "base_mib": base, "peak_mib": _maxrss_mib()}
+    return {"labels": labels, "seconds": seconds, "base_mib": base, "peak_mib": maxrss_mib()}
 
 
 def _runs(methods: Sequence[str], searches: Sequence[str]) -> list[tuple[str, str, str]]:

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import platform
-import resource
 import time
 
 import numpy as np
 
+from .benchmark import maxrss_mib
 from .cloud import PointCloud
 
 
@@ -45,10 +45,6 @@ def tiled_scene(tiles: int, *, kind: str = "room", seed: int = 7, gap: float = 2
     colors = None if base.colors is None else np.tile(base.colors, (tiles, 1))
     instance = (base.fields["instance"][None] + np.arange(tiles)[:, None] * (base.fields["instance"].max() + 1))
     return PointCloud.from_arrays(all_xyz, colors=colors, instance=instance.reshape(-1))
-
-
-def _peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _features_job(args) -> dict:
@@ -103,7 +99,7 @@ def _scaling_job(args) -> dict:
     steps = [r.steps for r in regions]
     return {"tiles": tiles, "points": len(cloud), "voxel_points": len(scan), "regions": len(regions),
             "steps_per_region": float(np.mean(steps)), "prepare_s": prep, "grow_s": grow,
-            "us_per_point": 1e6 * (prep + grow) / len(scan), "peak_mb": _peak_mb()}
+            "us_per_point": 1e6 * (prep + grow) / len(scan), "peak_mb": maxrss_mib()}
 
 
 def bench_scaling(tiles: list[int], *, model=None, search: str = "greedy", device: str = "cpu",
