@@ -75,6 +75,20 @@ class _Room:
                 return s
         return None
 
+    def against_wall(self, w: int, width: float, depth: float, height: float,
+                     gap: float) -> tuple[np.ndarray, float] | None:
+        """Claim a free floor footprint ``width`` x ``depth`` standing ``gap`` off wall ``w`` and up to
+        ``height`` on it; its centre's xy and yaw, or None where there is no room."""
+        s = self.wall_slot(w, width, 0, height)
+        if s is None:
+            return None
+        xy, yaw = self.frame(w, s, depth / 2 + gap)
+        poly = footprint(xy, np.array([width / 2, depth / 2]), yaw)
+        if not self.floor_free(poly, 0.0):
+            return None
+        self.floor.append(poly)
+        return xy, yaw
+
     def frame(self, w: int, s: float, out: float) -> tuple[np.ndarray, float]:
         """World xy of the point ``s`` along wall ``w`` and ``out`` metres into the room, and the wall's yaw."""
         o, u, n, _ = self.walls[w]
@@ -255,14 +269,10 @@ def _wall_furniture(scene: Scene, room: _Room, rng: np.random.Generator) -> None
     for _ in range(int(rng.integers(0, 5))):
         w = int(rng.integers(4))
         width, depth, height = rng.uniform(0.8, 2.0), rng.uniform(0.3, 0.42), rng.uniform(1.5, 2.2)
-        s = room.wall_slot(w, width, 0, height)
-        if s is None:
+        placed = room.against_wall(w, width, depth, height, 0.01)
+        if placed is None:
             continue
-        xy, yaw = room.frame(w, s, depth / 2 + 0.01)
-        poly = footprint(xy, np.array([width / 2, depth / 2]), yaw)
-        if not room.floor_free(poly, 0.0):
-            continue
-        room.floor.append(poly)
+        xy, yaw = placed
         wood = random_color(rng, sat=(0.1, 0.6), val=(0.2, 0.85), hue=rng.uniform(0.03, 0.12))
         bc = scene.add(BOOKCASE, palette(rng, wood, 3, 0.02), rng, texture=0.1, mix=0.7, reflectance=0.4)
         t = 0.02
@@ -284,14 +294,10 @@ def _wall_furniture(scene: Scene, room: _Room, rng: np.random.Generator) -> None
     for _ in range(int(rng.integers(0, 2))):
         w = int(rng.integers(4))
         width, depth = rng.uniform(1.5, 2.4), rng.uniform(0.8, 0.95)
-        s = room.wall_slot(w, width, 0, 0.85)
-        if s is None:
+        placed = room.against_wall(w, width, depth, 0.85, 0.02)
+        if placed is None:
             continue
-        xy, yaw = room.frame(w, s, depth / 2 + 0.02)
-        poly = footprint(xy, np.array([width / 2, depth / 2]), yaw)
-        if not room.floor_free(poly, 0.0):
-            continue
-        room.floor.append(poly)
+        xy, yaw = placed
         sofa = scene.add(SOFA, palette(rng, random_color(rng, val=(0.15, 0.8)), 3, 0.03), rng, texture=0.04, mix=0.6, reflectance=0.3, smooth=True)
         arm = rng.uniform(0.12, 0.25)
         _part(sofa, xy, yaw, (0, 0.05, 0.22), (width / 2 - arm, depth / 2 - 0.05, 0.22))
