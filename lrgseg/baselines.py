@@ -74,9 +74,12 @@ def fill_unlabelled(scan: Scan, labels: np.ndarray, min_size: int = MIN_SEGMENT)
     its nearest labelled point in feature space (``scan.features``: position in voxel units,
     colour, normal, curvature), as the reference does for LRGNet.
 
-    Returns int32 labels 0..K-1; all ``-1`` only when no segment is big enough to fill from.
+    Returns int32 labels 0..K-1.  When no segment is bigger than ``min_size`` (a scan of scattered
+    points) the segments are kept as they are rather than leaving the whole scan without instances.
     """
     out = drop_small_segments(labels, min_size)
+    if not (out >= 0).any():
+        out = drop_small_segments(labels, 0)
     missing = out < 0
     if missing.any() and not missing.all():
         tree = cKDTree(scan.features[~missing])

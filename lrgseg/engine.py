@@ -2,7 +2,12 @@
 
 Every step costs O(size of the region and its frontier), never O(points in the scan):
 
-* the 26-voxel adjacency is built once per scan (:class:`lrgseg.features.Scan`);
+* the neighbourhood graph is built once per scan: the 26-voxel adjacency of
+  :class:`lrgseg.features.Scan`, or with ``reach`` r > 1 every voxel within Chebyshev distance r.
+  A reach of 2 bridges the one-voxel gaps that real sensors leave in a surface (occlusion shadows,
+  Kinect depth-quantisation stripes, LiDAR scan lines): measured on mOSD test at 5 mm, the table of
+  test32 is 121 components of the 26-adjacency and one of the reach-2 graph.  The reference bridges
+  them with its box-shaped neighbour set (reference notes 3.5), which also reaches far off the surface;
 * a region is a sorted index array; its frontier (neighbours not in the region, not in a finished
   region, not rejected by this region) is maintained incrementally from the points added each step;
 * the add decision is taken for **every** frontier point, not only the J sampled ones: the sampled
@@ -28,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .features import Scan
+from .voxel import adjacency, cube_offsets
 
 
 def csr_neighbours(indptr: np.ndarray, indices: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -65,10 +71,11 @@ class Region:
 class GrowContext:
     """Per-scan state shared by all regions: adjacency, voxel keys, finished points."""
 
-    def __init__(self, scan: Scan, *, remove_window: int = 2, max_steps: int = 2000):
+    def __init__(self, scan: Scan, *, reach: int = 1, remove_window: int = 2, max_steps: int = 2000):
         self.scan = scan
-        self.indptr = scan.neighbors.indptr.astype(np.int64)
-        self.indices = scan.neighbors.indices.astype(np.int64)
+        graph = scan.neighbors if reach == 1 else adjacency(scan.grid.keys, cube_offsets(reach))
+        self.indptr = graph.indptr.astype(np.int64)
+        self.indices = graph.indices.astype(np.int64)
         self.keys = scan.grid.keys
         self.visited = np.zeros(len(scan), dtype=bool)
         self.remove_window = remove_window

@@ -94,7 +94,7 @@ def _scaling_job(args) -> dict:
     prep = time.perf_counter() - t
     policy = make_policy(scan, device=device, model=model)
     t = time.perf_counter()
-    _, regions = segment_scan(GrowContext(scan), policy, strategy=search)
+    _, regions = segment_scan(GrowContext(scan, reach=policy.reach), policy, strategy=search)
     grow = time.perf_counter() - t
     steps = [r.steps for r in regions]
     return {"tiles": tiles, "points": len(cloud), "voxel_points": len(scan), "regions": len(regions),

@@ -45,6 +45,7 @@ class NetworkPolicy:
         self.features_np = features
         self.I = model.config.inlier_points
         self.J = model.config.neighbor_points
+        self.reach = model.config.reach  #: the growing neighbourhood the network was trained with
 
     @torch.inference_mode()
     def __call__(self, ctx: GrowContext, regions: list[Region], rng: np.random.Generator) -> list[Decision]:
@@ -78,6 +79,8 @@ class NetworkPolicy:
 class OraclePolicy:
     """Decisions from a ground-truth instance per point: add what belongs to the seed's instance,
     remove what does not.  With it the engine must reproduce the ground truth."""
+
+    reach = 1
 
     def __init__(self, truth: np.ndarray):
         self.truth = np.asarray(truth)

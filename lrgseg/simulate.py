@@ -39,6 +39,7 @@ class SimulationSettings:
     mistake_choices: tuple[float, ...] = (0.2, 0.3, 0.4)
     mistake_decay: float = 0.005
     max_steps: int = 300
+    reach: int = 1  #: growing neighbourhood in voxels, as at inference (see lrgseg.engine)
     max_samples_per_region: int = 40  #: informative steps first, so big regions don't dominate
     plain_fraction: float = 0.25  #: share of a region's kept samples that may be plain growth
     isolated_share: float = 0.5  #: share of scans simulated in isolated mode (see simulate_scan)
@@ -86,7 +87,7 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
     probabilities) so that tests can check the targets and the mistake schedule.
     """
     s = settings
-    ctx = GrowContext(scan, max_steps=s.max_steps)
+    ctx = GrowContext(scan, reach=s.reach, max_steps=s.max_steps)
     feats = scan.features
     rows: list[tuple] = []
     isolated = rng.random() < s.isolated_share

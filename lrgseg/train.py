@@ -46,6 +46,7 @@ class TrainConfig:
     inlier_points: int = 256
     neighbor_points: int = 256
     region_radius: float = 16.0  #: see lrgseg.model.LRGNet.coordinate_scale (0: off)
+    reach: int = 2  #: growing neighbourhood in voxels, for the simulation and stored in the model
     max_samples_per_scene: int = 4000
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
 
@@ -116,7 +117,7 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
     At most two scans per worker are in flight, so a large dataset is never held in memory at once."""
     folder.mkdir(parents=True, exist_ok=True)
     settings = SimulationSettings(inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
-                                  max_samples_per_scene=config.max_samples_per_scene)
+                                  max_samples_per_scene=config.max_samples_per_scene, reach=config.reach)
     workers = max(1, config.workers)
     shards: list[Path] = []
     done = total = 0
@@ -220,7 +221,7 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
 
     model = LRGNet(ModelConfig(encoder_widths=tuple(config.encoder_widths), head_widths=tuple(config.head_widths),
                                inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
-                               region_radius=config.region_radius,
+                               region_radius=config.region_radius, reach=config.reach,
                                add_prior=_prior(train_samples.add), remove_prior=_prior(train_samples.remove))).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     first_epoch = 0

@@ -17,11 +17,18 @@ _BITS = 21
 _HALF = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
 
+
+def cube_offsets(reach: int) -> np.ndarray:
+    """The ``(2 reach + 1)^3 - 1`` offsets within Chebyshev distance ``reach`` (the voxel itself excluded)."""
+    if reach < 1:
+        raise ValueError("the neighbourhood reach must be at least one voxel")
+    span = np.arange(-reach, reach + 1)
+    offsets = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
+    return offsets[np.any(offsets != 0, axis=1)].astype(np.int64)
+
+
 #: The 26 offsets of a voxel's neighbourhood (the voxel itself excluded).
-NEIGHBOUR_OFFSETS = np.array(
-    [(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)],
-    dtype=np.int64,
-)
+NEIGHBOUR_OFFSETS = cube_offsets(1)
 
 
 def voxel_keys(xyz: np.ndarray, voxel_size: float) -> np.ndarray:

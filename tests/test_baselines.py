@@ -188,7 +188,9 @@ def test_drop_small_segments_and_nothing_to_fill_from(planes_and_box):
     scan, _ = planes_and_box
     labels = np.arange(len(scan)) // 10  # every segment has exactly 10 points: all too small
     assert (bl.drop_small_segments(labels) == -1).all()
-    assert (bl.fill_unlabelled(scan, labels) == -1).all()
+    kept = bl.fill_unlabelled(scan, labels)  # nothing to fill from: the small segments stay as they are
+    assert kept.min() == 0 and len(np.unique(kept)) == len(np.unique(labels))
+    assert np.array_equal(np.unique(kept, return_inverse=True)[1], np.unique(labels, return_inverse=True)[1])
     assert (bl.drop_small_segments(np.array([5, 5, 5, 2, 2, -1]), min_size=2) == [0, 0, 0, -1, -1, -1]).all()
 
 
