@@ -62,6 +62,21 @@ def test_oracle_with_noise_on_synthetic_room():
     assert s["rcl"] == 1.0 and s["miou"] > 0.9 and s["nmi"] > 0.9
 
 
+def test_reach_two_bridges_a_one_voxel_gap():
+    """A floor cut by a one-voxel-wide empty stripe: the 26-adjacency sees two pieces, reach 2 one."""
+    from lrgseg.search import OraclePolicy
+    from lrgseg.voxel import cube_offsets
+
+    assert len(cube_offsets(1)) == 26 and len(cube_offsets(2)) == 124
+    g = np.arange(40) * 0.05
+    xy = np.array([(x, y) for x in g for y in g if abs(x - 1.0) > 0.01])  # the column x = 1.0 is missing
+    cloud = PointCloud.from_arrays(np.column_stack([xy, np.zeros(len(xy))]), instance=np.zeros(len(xy), np.int32))
+    scan = prepare_scan(cloud, 0.05)
+    oracle = OraclePolicy(np.zeros(len(scan), np.int64))
+    pieces = {reach: len(segment_scan(GrowContext(scan, reach=reach), oracle)[1]) for reach in (1, 2)}
+    assert pieces == {1: 2, 2: 1}
+
+
 def _policy(scan, seed=0):
     torch.manual_seed(seed)
     return NetworkPolicy(LRGNet(TINY), torch.device("cpu"), scan.features)
@@ -85,6 +100,15 @@ def test_stochastic_strategies_depend_on_seed():
     a, _ = segment_scan(GrowContext(scan), _policy(scan), strategy="restart-np", seed=1, restarts=2)
     b, _ = segment_scan(GrowContext(scan), _policy(scan), strategy="restart-np", seed=2, restarts=2)
     assert not np.array_equal(a, b)
+
+
+def test_the_checkpoint_sets_the_growing_reach(tmp_path):
+    from dataclasses import replace
+
+    path = tmp_path / "reach.pt"
+    save_checkpoint(LRGNet(replace(TINY, reach=2)), path)
+    scan = prepare_scan(boxes_on_floor(), 0.05)
+    assert NetworkPolicy(load_checkpoint(path).model, torch.device("cpu"), scan.features).reach == 2
 
 
 def test_checkpoint_round_trip(tmp_path):
