@@ -20,7 +20,6 @@ from .errors import InputError, LrgsegError
 from .features import Scan, prepare_scan, suggest_voxel_size
 
 DEFAULT_MODEL = "lrgnet-default.pt"
-MIN_SEGMENT = 10  #: regions of at most this many voxel points are filled in from their neighbours
 
 
 def default_model_path() -> Path:
@@ -131,12 +130,15 @@ def make_policy(scan: Scan, *, method: str = "lrgnet", device: str = "auto", mod
 
 def segment_scan_labels(scan: Scan, *, method: str = "lrgnet", search: str = "greedy", device: str = "auto",
                         seed: int = 0, model: str | Path | None = None, truth: np.ndarray | None = None,
-                        progress=None) -> np.ndarray:
+                        progress=None, min_points: int | None = None) -> np.ndarray:
     """Labels per kept voxel point of a prepared scan (-1 only where nothing could be assigned)."""
-    from .baselines import METHODS, fill_unlabelled, run_baseline
+    from .baselines import METHODS, MIN_SEGMENT, fill_unlabelled, run_baseline
 
+    min_points = MIN_SEGMENT if min_points is None else int(min_points)
+    if min_points < 0:
+        raise LrgsegError(f"min_points {min_points}: must be 0 or more")
     if method in METHODS:
-        return run_baseline(method, scan)
+        return run_baseline(method, scan, min_size=min_points)
     from .engine import GrowContext
     from .search import STRATEGIES, segment_scan
 
@@ -145,13 +147,13 @@ def segment_scan_labels(scan: Scan, *, method: str = "lrgnet", search: str = "gr
     policy = make_policy(scan, method=method, device=device, model=model, truth=truth)
     labels, _ = segment_scan(GrowContext(scan, reach=policy.reach), policy, strategy=search, seed=seed, min_size=0,
                              progress=progress)
-    return fill_unlabelled(scan, labels, min_size=MIN_SEGMENT)
+    return fill_unlabelled(scan, labels, min_size=min_points)
 
 
 def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str = "greedy", device: str = "auto",
             seed: int = 0, model: str | Path | None = None, method: str = "lrgnet", progress: bool = False,
             truth_field: str | None = None, tile_size: float | None = None,
-            tile_buffer: float | None = None) -> np.ndarray:
+            tile_buffer: float | None = None, min_points: int | None = None) -> np.ndarray:
     """Instance labels for every point of ``cloud``.
 
     Parameters
@@ -165,6 +167,8 @@ def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str =
     method : ``lrgnet``, ``oracle`` (decisions from ``truth_field``) or a classical baseline
         (see :data:`lrgseg.baselines.METHODS`).
     progress : show a progress bar on stderr.
+    min_points : segments of at most this many voxel points are dissolved into their neighbours
+        (default :data:`lrgseg.baselines.MIN_SEGMENT`); 0 keeps every segment.
     tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer`` overlap
         (file units; default 10 % of the tile) to bound memory, see :mod:`lrgseg.tiling`; None or 0: no tiling.
 
@@ -177,7 +181,7 @@ def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str =
 
         return segment_tiled(cloud, tile_size, tile_buffer=tile_buffer, voxel_size=voxel_size, search=search,
                              device=device, seed=seed, model=model, method=method, progress=progress,
-                             truth_field=truth_field)
+                             truth_field=truth_field, min_points=min_points)
     scan, finite, _ = prepare(cloud, voxel_size)
     truth = truth_values(cloud, truth_field)
     if truth is not None:
@@ -196,7 +200,7 @@ def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str =
 
     try:
         voxel_labels = segment_scan_labels(scan, method=method, search=search, device=device, seed=seed,
-                                           model=model, truth=truth, progress=report)
+                                           model=model, truth=truth, progress=report, min_points=min_points)
     finally:
         if bar is not None:
             bar.stop()

@@ -106,6 +106,7 @@ def benchmark(
     device: str = "auto",
     seed: int = 0,
     model: str | Path | None = None,
+    min_points: int | None = None,
     segment: Callable | None = None,
     isolate: bool = True,
     log: Callable[[str], None] | None = None,
@@ -132,7 +133,7 @@ def benchmark(
         xyz = cloud.local_xyz()
         sizes.append(voxel_size if voxel_size is not None else suggest_voxel_size(xyz[cloud.finite_mask()]))
         truths.append((xyz, np.asarray(cloud.fields[gt_field])))
-    options = {"device": device, "seed": seed, "model": model}
+    options = {"device": device, "seed": seed, "model": model, "min_points": min_points}
     if segment is not None:
         options = {}  # a custom segmenter gets only the documented core arguments
     rows: list[dict[str, object]] = []

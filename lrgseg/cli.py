@@ -129,6 +129,9 @@ ColumnsOption = Annotated[str | None, typer.Option(
     "--columns", help="Column names of .npy/.txt tables: letters x y z r g b i and _ (kept as is), e.g. xyzrgb, "
                       "or comma-separated names.")]
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or messages (errors still shown).")]
+MinPointsOption = Annotated[int | None, typer.Option(
+    "--min-points", min=0, help="Segments of at most this many voxel points are merged into their neighbours "
+                                "(default 10; 0 keeps every segment).")]
 
 
 def _check_inputs(paths: Sequence[Path]) -> None:
@@ -336,6 +339,7 @@ def segment(
     tile_buffer: Annotated[float | None, typer.Option(
         "--tile-buffer", help="Overlap around each tile (file units, below half the tile; default 10 % of "
                               "--tile-size); make it larger than the objects to be kept whole.")] = None,
+    min_points: MinPointsOption = None,
     quiet: QuietOption = False,
     columns: ColumnsOption = None,
 ) -> None:
@@ -373,7 +377,8 @@ def segment(
             if not tiling and len(cloud) > SUGGEST_TILING_POINTS:
                 stderr.print("lrgseg: hint: for clouds this large, --tile-size (e.g. 50 m) bounds the memory")
         labels = api.segment(cloud, voxel_size=voxel_size, search=search.value, device=device.value, seed=seed,
-                             model=model, method=method, progress=not quiet, **tile_options)
+                             model=model, method=method, progress=not quiet, min_points=min_points,
+                             **tile_options)
         lio.write(cloud, dst, labels=labels, field=field, replace_field=force)
         if not quiet:
             count = len(set(labels[labels >= 0].tolist())) if len(labels) else 0
@@ -476,6 +481,7 @@ def bench(
     json_out: Annotated[Path | None, typer.Option("--json", help="Also write every row (per scan, per method) "
                                                                  "as JSON.")] = None,
     csv_out: Annotated[Path | None, typer.Option("--csv", help="Also write every row as CSV.")] = None,
+    min_points: MinPointsOption = None,
     quiet: QuietOption = False,
 ) -> None:
     """Run several methods on the same labelled scans and print one table: every score, seconds per scan
@@ -498,7 +504,7 @@ def bench(
     _check_report_outputs(json_out, csv_out)
     log = None if quiet else (lambda line: stderr.print(f"lrgseg: {line}"))
     rows = benchmark(inputs, names, voxel_size, gt_field=gt_field, searches=searches, device=device.value,
-                     seed=seed, model=model, log=log)
+                     seed=seed, model=model, min_points=min_points, log=log)
     print_table(rows, f"{len({r['scan'] for r in rows if r['scan'] != 'mean'})} scan(s), {gt_field}")
     _write_reports(rows, json_out, csv_out)
 

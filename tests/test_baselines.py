@@ -184,6 +184,18 @@ def test_fill_false_leaves_small_segments_unlabelled():
     assert (bl.run_baseline("dbscan", scan, min_samples=2) == 0).all()  # filled from the plane
 
 
+def test_min_points_dissolves_small_segments():
+    from test_engine import boxes_on_floor
+
+    from lrgseg.api import segment
+
+    cloud = boxes_on_floor()
+    counts = {m: len(np.unique(segment(cloud, voxel_size=0.05, method="normal", min_points=m))) for m in (0, 10, 400)}
+    assert counts[0] >= counts[10] > counts[400] >= 1
+    sizes = np.unique(segment(cloud, voxel_size=0.05, method="normal", min_points=400), return_counts=True)[1]
+    assert sizes.min() > 400  # voxel points per segment exceed 400, so points do too
+
+
 def test_drop_small_segments_and_nothing_to_fill_from(planes_and_box):
     scan, _ = planes_and_box
     labels = np.arange(len(scan)) // 10  # every segment has exactly 10 points: all too small

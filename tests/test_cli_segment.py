@@ -38,7 +38,7 @@ def test_default_output_and_api_arguments(tmp_path: Path, capsys, fake_segment: 
                        "--seed", "7", "--quiet")
     assert code == 0 and err == ""
     assert fake_segment == [{"voxel_size": 0.05, "search": "beam-ml", "device": "cpu", "seed": 7, "model": None,
-                             "method": "lrgnet", "progress": False}]
+                             "method": "lrgnet", "progress": False, "min_points": None}]
     x = io.read(src).xyz[:, 0]
     out = laspy.read(tmp_path / "tile.lrgseg.laz")
     assert np.array_equal(np.asarray(out["instance"]), (x > x.mean()).astype(np.int32))
@@ -118,6 +118,7 @@ def test_refusals_leave_everything_untouched(tmp_path: Path, capsys, fake_segmen
     (["--columns", "xyzq"], "unknown letter 'q'"),
     (["--model", "missing.pt"], "--model missing.pt: no such file"),
     (["--method", "magic"], "--method 'magic': unknown"),
+    (["--min-points", "-1"], "Invalid value for '--min-points'"),
 ])
 def test_options_are_checked_before_reading(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch,
                                             fake_segment: list[dict], option: list[str], message: str) -> None:
