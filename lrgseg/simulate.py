@@ -160,9 +160,6 @@ class Augmentation:
     jitter: float = 0.05  #: Gaussian noise on coordinates, in voxels
     keep_min: float = 0.6  #: keep a random fraction in [keep_min, 1] of the points (density changes)
     colour_shift: float = 0.08  #: per-channel gain/offset spread
-    #: per-point colour noise, its spread drawn per scene in [0, colour_noise]: the table of a real mOSD
-    #: Kinect scan varies by 0.04-0.06 per channel, a generated one by 0.017 (measured on 3 + 4 scans)
-    colour_noise: float = 0.06
     colour_dropout: float = 0.25  #: probability that a scan is used without colour or intensity
 
     def apply(self, cloud: PointCloud, voxel_size: float, rng: np.random.Generator,
@@ -183,8 +180,6 @@ class Augmentation:
         if colors is not None and self.colour_shift:
             gain = 1 + rng.normal(0, self.colour_shift, 3)
             colors = np.clip(colors * gain + rng.normal(0, self.colour_shift / 2, 3), 0, 1)
-        if colors is not None and self.colour_noise:
-            colors = np.clip(colors + rng.normal(0, rng.uniform(0, self.colour_noise), colors.shape), 0, 1)
         if rng.random() < self.colour_dropout:
             colors = intensity = None
         return PointCloud.from_arrays(xyz, colors=colors, intensity=intensity, **{field: cloud.fields[field][keep]})

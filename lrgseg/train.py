@@ -46,7 +46,8 @@ class TrainConfig:
     inlier_points: int = 256
     neighbor_points: int = 256
     region_radius: float = 16.0  #: see lrgseg.model.LRGNet.coordinate_scale (0: off)
-    reach: int = 2  #: growing neighbourhood in voxels, for the simulation and stored in the model
+    reach: int = 2  #: growing neighbourhood in voxels the model runs with (stored in it; see lrgseg.engine)
+    simulation_reach: int | None = None  #: the neighbourhood the simulation grows with (None: ``reach``)
     max_samples_per_scene: int = 4000
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
 
@@ -117,7 +118,8 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
     At most two scans per worker are in flight, so a large dataset is never held in memory at once."""
     folder.mkdir(parents=True, exist_ok=True)
     settings = SimulationSettings(inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
-                                  max_samples_per_scene=config.max_samples_per_scene, reach=config.reach)
+                                  max_samples_per_scene=config.max_samples_per_scene,
+                                  reach=config.reach if config.simulation_reach is None else config.simulation_reach)
     workers = max(1, config.workers)
     shards: list[Path] = []
     done = total = 0
