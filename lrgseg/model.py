@@ -40,7 +40,7 @@ class ModelConfig:
     neighbor_points: int = 256  #: J, points sampled from the frontier per step
     coordinates: str = "voxel-units"  #: how xyz enters the features (see lrgseg.features)
     region_radius: float = 0.0  #: > 0: shrink xyz of regions wider than this many voxels (see LRGNet.scaled)
-    reach: int = 1  #: growing neighbourhood (Chebyshev voxels) it was trained with (see lrgseg.engine)
+    reach: int = 1  #: growing neighbourhood (Chebyshev voxels) this network runs with (see lrgseg.engine)
     add_prior: float = 0.5  #: share of positive add targets in the training samples (see score_points)
     remove_prior: float = 0.5  #: share of positive remove targets in the training samples
 
