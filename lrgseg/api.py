@@ -145,7 +145,7 @@ def segment_scan_labels(scan: Scan, *, method: str = "lrgnet", search: str = "gr
     if search not in STRATEGIES:
         raise LrgsegError(f"unknown search strategy {search!r}; choose from {', '.join(STRATEGIES)}")
     policy = make_policy(scan, method=method, device=device, model=model, truth=truth)
-    labels, _ = segment_scan(GrowContext(scan, reach=policy.reach), policy, strategy=search, seed=seed, min_size=0,
+    labels, _ = segment_scan(GrowContext(scan, reach=policy.reach), policy, strategy=search, seed=seed,
                              progress=progress)
     return fill_unlabelled(scan, labels, min_size=min_points)
 

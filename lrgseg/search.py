@@ -174,24 +174,21 @@ def grow(strategy: str, ctx: GrowContext, seed: int, policy, rng, *, restarts: i
     raise ValueError(f"unknown search strategy {strategy!r}; choose from {', '.join(STRATEGIES)}")
 
 
-def segment_scan(ctx: GrowContext, policy, *, strategy: str = "greedy", seed: int = 0, min_size: int = 10,
+def segment_scan(ctx: GrowContext, policy, *, strategy: str = "greedy", seed: int = 0,
                  restarts: int = 10, beam_width: int = 3, progress=None) -> tuple[np.ndarray, list[Region]]:
-    """Grow regions from every seed in ascending curvature; label regions of more than ``min_size``
-    points 0..K-1 and leave the rest -1 (filled in afterwards).  Returns labels per kept point and
-    every region grown (accepted or not), for diagnostics."""
+    """Grow regions from every seed in ascending curvature and label them 0..K-1 in growing order
+    (small ones are dropped and filled in afterwards, :func:`lrgseg.baselines.fill_unlabelled`).
+    Returns labels per kept point and every region grown, for diagnostics."""
     rng = np.random.default_rng(seed)
     labels = np.full(len(ctx.scan), -1, dtype=np.int32)
     regions: list[Region] = []
-    accepted = 0
     for s in ctx.seeds():
         if ctx.visited[s]:
             continue
         region = grow(strategy, ctx, int(s), policy, rng, restarts=restarts, beam_width=beam_width)
         ctx.finish(region)
+        labels[region.members] = len(regions)
         regions.append(region)
-        if len(region.members) > min_size:
-            labels[region.members] = accepted
-            accepted += 1
         if progress is not None:
             progress(int(ctx.visited.sum()))
     return labels, regions
