@@ -17,6 +17,7 @@ the paper does for x, y, colour, normal and curvature; here z is centred too (no
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,12 +144,17 @@ class Scan:
     colors: np.ndarray | None  #: (M, 3) float32 colour (RGB or grey intensity) or None
     normals: np.ndarray  #: (M, 3) float32 unit normals (sign arbitrary)
     curvature: np.ndarray  #: (M,) float32 lambda_min / sum(lambda)
-    neighbors: sparse.csr_matrix  #: (M, M) 26-voxel adjacency
     features: np.ndarray  #: (M, F) float32, see FEATURE_COLUMNS
     voxel_size: float
 
     def __len__(self) -> int:
         return len(self.points)
+
+    @functools.cached_property
+    def neighbors(self) -> sparse.csr_matrix:
+        """(M, M) 26-voxel adjacency, built on first use: networks growing with a wider reach
+        (lrgseg.engine) never need it, the classical baselines do."""
+        return self.grid.neighbours()
 
 
 def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarray | None = None) -> Scan:
@@ -168,7 +174,7 @@ def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarra
     kept_colors = None if colors is None else colors[grid.kept]
     features = feature_matrix(points / voxel_size, kept_colors, normals, curvature)
     return Scan(grid=grid, points=points, colors=kept_colors, normals=normals, curvature=curvature,
-                neighbors=grid.neighbours(), features=features, voxel_size=float(voxel_size))
+                features=features, voxel_size=float(voxel_size))
 
 
 def suggest_voxel_size(xyz: np.ndarray, sample: int = 20_000, seed: int = 0) -> float:

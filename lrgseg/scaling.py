@@ -59,6 +59,7 @@ def _features_job(args) -> dict:
     out = {"points": len(cloud)}
     t = time.perf_counter()
     scan = prepare_scan(cloud, 0.05)
+    _ = scan.neighbors  # built on first use; timed here so that the figure keeps its meaning
     out["lrgseg_prepare_s"] = time.perf_counter() - t  # thinning + 27-voxel normals + adjacency + features
     out["voxels"] = len(scan)
     t = time.perf_counter()
