@@ -39,6 +39,9 @@ class SimulationSettings:
     mistake_choices: tuple[float, ...] = (0.2, 0.3, 0.4)
     mistake_decay: float = 0.005
     max_steps: int = 300
+    detour_probability: float = 0.0  #: chance per step of a patch-shaped mistake (see simulate_scan)
+    detour_steps: int = 3  #: a detour follows the other instance for 1 to this many steps
+    max_detours: int = 2  #: per region
     reach: int = 1  #: growing neighbourhood in voxels, as at inference (see lrgseg.engine)
     max_samples_per_region: int = 40  #: informative steps first, so big regions don't dominate
     plain_fraction: float = 0.25  #: share of a region's kept samples that may be plain growth
@@ -83,8 +86,16 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
     sequential mode the table of a table-top scene is grown first and the objects are then isolated
     (measured: 2-4 % informative steps on synthetic table-tops).
 
+    Random flips scatter single wrong points, but the mistake that costs most at inference is
+    coherent: a table's region creeps into an object standing on it, step by step.  So with
+    ``detour_probability`` per step a region follows one neighbouring instance for a few steps as
+    if it belonged to it (adding its frontier points, keeping them), then goes back to the truth:
+    the recorded steps teach the add head to stop at a patch already taken by mistake and the
+    remove head to drop it (measured before: 20 of 55 mOSD objects absorbed by their table).
+
     ``trace``, when given, receives one dict per simulated step (indices, target, mistake
-    probabilities) so that tests can check the targets and the mistake schedule.
+    probabilities, the instance a detour follows or -1) so that tests can check the targets, the
+    mistake schedule and the detours.
     """
     s = settings
     ctx = GrowContext(scan, reach=s.reach, max_steps=s.max_steps)
@@ -105,18 +116,30 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
         region = ctx.start(int(seed))
         p_add, p_rem = rng.choice(s.mistake_choices, 2)
         calm = False  # mistakes are paused for the step after a stalled one
+        intruder, detour_left, detours = -1, 0, 0
         steps: list[tuple] = []
         while not region.done:
             inl = sample_indices(region.members, s.inlier_points, rng)
             nb = sample_indices(region.frontier, s.neighbor_points, rng)
             med = centre(feats, region.members)
             steps.append(((feats[inl] - med), (feats[nb] - med), truth[inl] != target, truth[nb] == target))
+            if s.detour_probability and not detour_left and detours < s.max_detours and rng.random() < s.detour_probability:
+                others = truth[region.frontier]
+                others = others[(others >= 0) & (others != target)]
+                if len(others):
+                    intruder, detour_left = int(rng.choice(others)), int(rng.integers(1, s.detour_steps + 1))
+                    detours += 1
             if trace is not None:
                 trace.append({"seed": int(seed), "target": target, "inliers": inl, "neighbors": nb,
-                              "median": med, "p_add": float(p_add), "p_remove": float(p_rem), "calm": calm})
+                              "median": med, "p_add": float(p_add), "p_remove": float(p_rem), "calm": calm,
+                              "detour": intruder if detour_left else -1})
             cand = ctx.removal_candidates(region)
             add_gt = truth[region.frontier] == target
             rem_gt = truth[cand] != target
+            if detour_left:  # follow the other instance: add its frontier points, keep its members
+                add_gt |= truth[region.frontier] == intruder
+                rem_gt &= truth[cand] != intruder
+                detour_left -= 1
             if not add_gt.any() and not rem_gt.any():
                 break  # nothing left that the ground truth would change: the region is complete
             if not calm:

@@ -49,6 +49,7 @@ class TrainConfig:
     reach: int = 2  #: growing neighbourhood in voxels the model runs with (stored in it; see lrgseg.engine)
     simulation_reach: int | None = None  #: the neighbourhood the simulation grows with (None: ``reach``)
     max_samples_per_scene: int = 4000
+    detour_probability: float = 0.0  #: patch-shaped simulation mistakes per step (see lrgseg.simulate.simulate_scan)
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
 
     @classmethod
@@ -119,6 +120,7 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
     folder.mkdir(parents=True, exist_ok=True)
     settings = SimulationSettings(inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
                                   max_samples_per_scene=config.max_samples_per_scene,
+                                  detour_probability=config.detour_probability,
                                   reach=config.reach if config.simulation_reach is None else config.simulation_reach)
     workers = max(1, config.workers)
     shards: list[Path] = []

@@ -55,6 +55,30 @@ def test_mistake_schedule_decays_per_step(scene):
             assert b["p_remove"] == pytest.approx(max(a["p_remove"] - 0.05, 0.0))
 
 
+def test_detours_are_coherent_mistakes_with_exact_targets(scene):
+    """A detour adds a patch of another instance and keeps it; the stored targets stay exact."""
+    scan, truth = scene
+    settings = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per_scene=400,
+                                  mistake_choices=(0.0,), detour_probability=0.5)
+    trace: list = []
+    samples = simulate_scan(scan, truth, np.random.default_rng(3), settings, trace=trace)
+    detoured = [t for t in trace if t["detour"] >= 0]
+    assert detoured and all(t["detour"] != t["target"] for t in detoured)
+    # Without random flips, wrong inliers can only come from detours: patches of the followed instance.
+    wrong = [t for t in trace if (truth[t["inliers"]] != t["target"]).any()]
+    assert wrong
+    for t in wrong:
+        intruders = set(truth[t["inliers"]][truth[t["inliers"]] != t["target"]].tolist())
+        followed = {d["detour"] for d in detoured if d["seed"] == t["seed"]}
+        assert intruders <= followed
+    assert samples.remove.any()
+    for k in range(len(samples)):
+        t = next(t for t in trace
+                 if np.array_equal(samples.neighbors[k], (scan.features[t["neighbors"]] - t["median"]).astype(np.float16)))
+        assert np.array_equal(samples.add[k].astype(bool), truth[t["neighbors"]] == t["target"])
+        assert np.array_equal(samples.remove[k].astype(bool), truth[t["inliers"]] != t["target"])
+
+
 def test_simulation_is_reproducible(scene):
     scan, truth = scene
     a = simulate_scan(scan, truth, np.random.default_rng(9), SMALL)
