@@ -39,14 +39,20 @@ class ModelConfig:
     inlier_points: int = 256  #: I, points sampled from the region per step
     neighbor_points: int = 256  #: J, points sampled from the frontier per step
     coordinates: str = "voxel-units"  #: how xyz enters the features (see lrgseg.features)
-    region_radius: float = 0.0  #: > 0: shrink xyz of regions wider than this many voxels (see LRGNet.scaled)
+    region_radius: float = 0.0  #: > 0: shrink xyz of regions wider than this many voxels (see LRGNet.region_frame)
     reach: int = 1  #: growing neighbourhood (Chebyshev voxels) this network runs with (see lrgseg.engine)
+    plane_distance: bool = False  #: add each point's distance to the inliers' plane as an input (see RegionFrame)
     add_prior: float = 0.5  #: share of positive add targets in the training samples (see score_points)
     remove_prior: float = 0.5  #: share of positive remove targets in the training samples
 
     @property
     def num_features(self) -> int:
         return len(self.feature_columns)
+
+    @property
+    def input_width(self) -> int:
+        """Columns the encoders eat: the features, plus the plane distance when enabled."""
+        return self.num_features + int(self.plane_distance)
 
     @classmethod
     def from_dict(cls, data: dict) -> ModelConfig:
@@ -97,6 +103,24 @@ class Head(nn.Module):
         return self.rest(self.point_proj(point_feature) + global_part.unsqueeze(-2)).squeeze(-1)
 
 
+#: Plane distances are clipped at this many voxels: beyond it a point is simply "off the plane".
+PLANE_CLIP = 8.0
+
+
+@dataclass
+class RegionFrame:
+    """Per-sample quantities derived from the sampled inliers that every input of the sample uses.
+
+    The plane distance exists because the median-centred features hide the region's absolute
+    orientation: measured on mOSD learn20, the object points a table region wrongly took had the
+    table's normal (|n| within 0.05 of its median) and differed only in their height above it.
+    """
+
+    scale: torch.Tensor  #: (B,) coordinate divisor
+    centroid: torch.Tensor | None = None  #: (B, 3) inlier centroid, median-centred voxel units
+    normal: torch.Tensor | None = None  #: (B, 3) unit normal of the inliers' plane
+
+
 class LRGNet(nn.Module):
     """Add/remove classifier for one region-growing step."""
 
@@ -106,8 +130,8 @@ class LRGNet(nn.Module):
         c = self.config
         skip_width = c.encoder_widths[c.skip_layer]
         global_width = 2 * c.encoder_widths[-1]
-        self.inlier_encoder = Encoder(c.num_features, c.encoder_widths, c.skip_layer)
-        self.neighbor_encoder = Encoder(c.num_features, c.encoder_widths, c.skip_layer)
+        self.inlier_encoder = Encoder(c.input_width, c.encoder_widths, c.skip_layer)
+        self.neighbor_encoder = Encoder(c.input_width, c.encoder_widths, c.skip_layer)
         self.remove_head = Head(global_width, skip_width, c.head_widths)
         self.add_head = Head(global_width, skip_width, c.head_widths)
         for module in self.modules():
@@ -116,32 +140,48 @@ class LRGNet(nn.Module):
                 if module.bias is not None:
                     nn.init.zeros_(module.bias)
 
-    def coordinate_scale(self, inliers: torch.Tensor) -> torch.Tensor:
-        """Per-sample divisor of the (median-centred) coordinates.
+    def region_frame(self, inliers: torch.Tensor) -> RegionFrame:
+        """What each sample's sampled inliers (B, I, F) say about its region, for scaling every input.
 
-        A region hundreds of voxels wide puts its frontier hundreds of voxels from its median, far
-        outside what small regions teach the network (measured: the add probability of correct
-        frontier points of a growing table fell from 0.9 to 0.1).  With ``region_radius`` R0 > 0,
-        coordinates are divided by max(1, R / R0), R the 90th percentile of the inliers' distance to
-        the median, so small regions keep exact voxel units and big ones look like R0-wide ones.
+        Coordinate scale: a region hundreds of voxels wide puts its frontier hundreds of voxels from
+        its median, far outside what small regions teach the network (measured: the add probability
+        of correct frontier points of a growing table fell from 0.9 to 0.1).  With ``region_radius``
+        R0 > 0, coordinates are divided by max(1, R / R0), R the 90th percentile of the inliers'
+        distance to the median, so small regions keep exact voxel units and big ones look like
+        R0-wide ones.
+
+        Plane: the least-squares plane of the inliers (centroid and smallest-eigenvalue direction).
         """
-        if self.config.region_radius <= 0:
-            return inliers.new_ones(inliers.shape[:-2])
-        radius = torch.quantile(inliers[..., :3].norm(dim=-1), 0.9, dim=-1)
-        return torch.clamp(radius / self.config.region_radius, min=1.0)
+        xyz = inliers[..., :3]
+        if self.config.region_radius > 0:
+            radius = torch.quantile(xyz.norm(dim=-1), 0.9, dim=-1)
+            scale = torch.clamp(radius / self.config.region_radius, min=1.0)
+        else:
+            scale = inliers.new_ones(inliers.shape[:-2])
+        if not self.config.plane_distance:
+            return RegionFrame(scale)
+        centroid = xyz.mean(dim=-2)
+        d = xyz - centroid[..., None, :]
+        _, vectors = torch.linalg.eigh(d.transpose(-1, -2) @ d)
+        return RegionFrame(scale, centroid, vectors[..., 0])
 
-    @staticmethod
-    def _scaled(x: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-        return torch.cat([x[..., :3] / scale[..., None], x[..., 3:]], dim=-1)
+    def _inputs(self, x: torch.Tensor, frame: RegionFrame, owner: torch.Tensor | None = None) -> torch.Tensor:
+        """Encoder inputs of points ``x`` (B, P, F), or (N, F) with ``owner`` giving each point's sample."""
+        pick = (lambda t: t[:, None]) if owner is None else (lambda t: t[owner])
+        columns = [x[..., :3] / pick(frame.scale)[..., None], x[..., 3:]]
+        if frame.normal is not None:
+            offset = ((x[..., :3] - pick(frame.centroid)) * pick(frame.normal)).sum(-1).abs()
+            columns.append((offset.clamp(max=PLANE_CLIP) / PLANE_CLIP)[..., None])
+        return torch.cat(columns, dim=-1)
 
     def global_feature(self, inliers: torch.Tensor, neighbors: torch.Tensor):
         """Encode the sampled sets (B, I, F) and (B, J, F); return the global feature, the skip
-        features and the coordinate scale of each sample."""
-        scale = self.coordinate_scale(inliers)
-        in_early, in_late = self.inlier_encoder(self._scaled(inliers, scale[:, None]))
-        nb_early, nb_late = self.neighbor_encoder(self._scaled(neighbors, scale[:, None]))
+        features and the :class:`RegionFrame` of each sample."""
+        frame = self.region_frame(inliers)
+        in_early, in_late = self.inlier_encoder(self._inputs(inliers, frame))
+        nb_early, nb_late = self.neighbor_encoder(self._inputs(neighbors, frame))
         g = torch.cat([in_late.amax(dim=-2), nb_late.amax(dim=-2)], dim=-1)
-        return g, in_early, nb_early, scale
+        return g, in_early, nb_early, frame
 
     def forward(self, inliers: torch.Tensor, neighbors: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Remove logits (B, I) for the inliers and add logits (B, J) for the neighbours."""
@@ -150,7 +190,7 @@ class LRGNet(nn.Module):
         add = self.add_head(self.add_head.global_proj(g), nb_early)
         return remove, add
 
-    def score_points(self, g: torch.Tensor, scale: torch.Tensor, points: torch.Tensor, owner: torch.Tensor,
+    def score_points(self, g: torch.Tensor, frame: RegionFrame, points: torch.Tensor, owner: torch.Tensor,
                      head: str) -> torch.Tensor:
         """Logits for any number of points (N, F), each belonging to sample ``owner[n]`` of ``g`` (B, G).
 
@@ -159,7 +199,7 @@ class LRGNet(nn.Module):
         """
         encoder = self.neighbor_encoder if head == "add" else self.inlier_encoder
         mod = self.add_head if head == "add" else self.remove_head
-        early = encoder.early(self._scaled(points, scale[owner]))
+        early = encoder.early(self._inputs(points, frame, owner))
         hidden = mod.point_proj(early) + mod.global_proj(g)[owner]
         return mod.rest(hidden).squeeze(-1) + self.prior_logit(head)
 

@@ -1,5 +1,7 @@
 """The growing engine, the search strategies and the checkpoint file, independent of a trained model."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -141,19 +143,40 @@ def test_checkpoint_refuses_foreign_and_mismatched_files(tmp_path):
         load_checkpoint(path)
 
 
-def test_split_head_equals_concatenated_layer():
-    """The split first head layer is exactly a linear layer on [global, point feature]."""
-    model = LRGNet(TINY).eval()
+@pytest.mark.parametrize("plane", [False, True])
+def test_split_head_equals_concatenated_layer(plane):
+    """The split first head layer is exactly a linear layer on [global, point feature], and scoring
+    any points with a sample's frame gives what the batched forward pass gives."""
+    model = LRGNet(dataclasses.replace(TINY, plane_distance=plane)).eval()
     x, y = torch.randn(3, 32, TINY.num_features), torch.randn(3, 32, TINY.num_features)
-    g, _, nb_early, scale = model.global_feature(x, y)
+    g, _, nb_early, frame = model.global_feature(x, y)
     head = model.add_head
     weight = torch.cat([head.global_proj.weight, head.point_proj.weight], dim=1)
     joined = torch.cat([g[:, None].expand(-1, 32, -1), nb_early], dim=-1) @ weight.T + head.global_proj.bias
     expected = head.rest(joined).squeeze(-1)
     assert torch.allclose(model(x, y)[1], expected, atol=1e-5)
     owner = torch.arange(3).repeat_interleave(32)
-    scored = model.score_points(g, scale, y.reshape(-1, TINY.num_features), owner, "add").reshape(3, 32)
+    scored = model.score_points(g, frame, y.reshape(-1, TINY.num_features), owner, "add").reshape(3, 32)
     assert torch.allclose(scored, expected, atol=1e-5)
+
+
+def test_plane_distance_is_the_height_above_the_inliers_plane():
+    """Inliers on a tilted plane: a point on it reads 0, a point 3 voxels off it reads 3 / PLANE_CLIP."""
+    from lrgseg.model import PLANE_CLIP
+
+    model = LRGNet(dataclasses.replace(TINY, plane_distance=True))
+    rng = np.random.default_rng(0)
+    u, v = np.array([1.0, 0, 1.0]) / np.sqrt(2), np.array([0, 1.0, 0])
+    normal = np.cross(u, v)
+    xyz = rng.uniform(-20, 20, (32, 1)) * u + rng.uniform(-20, 20, (32, 1)) * v
+    inliers = torch.zeros(1, 32, TINY.num_features)
+    inliers[0, :, :3] = torch.from_numpy(xyz)
+    frame = model.region_frame(inliers)
+    probe = torch.zeros(1, 2, TINY.num_features)
+    probe[0, 0, :3] = torch.from_numpy(5 * u)
+    probe[0, 1, :3] = torch.from_numpy(5 * u + 3 * normal)
+    column = model._inputs(probe, frame)[0, :, -1]
+    assert torch.allclose(column, torch.tensor([0.0, 3 / PLANE_CLIP]), atol=1e-4)
 
 
 def test_compact_labels_keeps_minus_one():
