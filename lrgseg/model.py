@@ -44,7 +44,6 @@ class ModelConfig:
     plane_distance: bool = False  #: add each point's distance to the inliers' plane as an input (see RegionFrame)
     add_prior: float = 0.5  #: share of positive add targets in the training samples (see score_points)
     remove_prior: float = 0.5  #: share of positive remove targets in the training samples
-    add_decision_prior: float | None = None  #: the add prior that decisions assume (None: add_prior; see prior_logit)
 
     @property
     def num_features(self) -> int:
@@ -208,17 +207,8 @@ class LRGNet(nn.Module):
         """Logit offset that turns the class-balanced training's scores into probabilities under the
         real class frequencies: balancing trains the heads as if both classes were equally common,
         but 75 % of frontier points belong to the region and 3 % of inliers must go (measured on the
-        bundled model's samples); without the offset greedy growing stops far too early.
-
-        The samples' share is not the best add prior for every network: one that sees the plane
-        distance rejects off-plane points with a moderate balanced score (measured on mOSD learn20:
-        about 0.25, against 0.99 for the table's own frontier), which the full offset turns into
-        adds.  ``add_decision_prior`` is then chosen on validation scans (see the model card)."""
-        c = self.config
-        if head == "add":
-            prior = c.add_prior if c.add_decision_prior is None else c.add_decision_prior
-        else:
-            prior = c.remove_prior
+        bundled model's samples); without the offset greedy growing stops far too early."""
+        prior = self.config.add_prior if head == "add" else self.config.remove_prior
         return math.log(prior / (1.0 - prior))
 
 

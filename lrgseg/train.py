@@ -49,7 +49,6 @@ class TrainConfig:
     reach: int = 2  #: growing neighbourhood in voxels the model runs with (stored in it; see lrgseg.engine)
     simulation_reach: int | None = None  #: the neighbourhood the simulation grows with (None: ``reach``)
     plane_distance: bool = False  #: see lrgseg.model.RegionFrame
-    add_decision_prior: float | None = None  #: stored in the model (see lrgseg.model.LRGNet.prior_logit)
     max_samples_per_scene: int = 4000
     detour_probability: float = 0.0  #: patch-shaped simulation mistakes per step (see lrgseg.simulate.simulate_scan)
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
@@ -228,7 +227,7 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     model = LRGNet(ModelConfig(encoder_widths=tuple(config.encoder_widths), head_widths=tuple(config.head_widths),
                                inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
                                region_radius=config.region_radius, reach=config.reach,
-                               plane_distance=config.plane_distance, add_decision_prior=config.add_decision_prior,
+                               plane_distance=config.plane_distance,
                                add_prior=_prior(train_samples.add), remove_prior=_prior(train_samples.remove))).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     first_epoch = 0

@@ -160,14 +160,6 @@ def test_split_head_equals_concatenated_layer(plane):
     assert torch.allclose(scored, expected, atol=1e-5)
 
 
-def test_add_decision_prior_replaces_the_sample_share_in_the_add_offset():
-    config = dataclasses.replace(TINY, add_prior=0.8, remove_prior=0.03)
-    assert LRGNet(config).prior_logit("add") == pytest.approx(np.log(0.8 / 0.2))
-    tuned = LRGNet(dataclasses.replace(config, add_decision_prior=0.6))
-    assert tuned.prior_logit("add") == pytest.approx(np.log(0.6 / 0.4))
-    assert tuned.prior_logit("remove") == pytest.approx(np.log(0.03 / 0.97))
-
-
 def test_plane_distance_is_the_height_above_the_inliers_plane():
     """Inliers on a tilted plane: a point on it reads 0, a point 3 voxels off it reads 3 / PLANE_CLIP."""
     from lrgseg.model import PLANE_CLIP

@@ -102,12 +102,9 @@ def test_tiny_training_run_gives_a_checkpoint_the_engine_loads(tmp_path):
     config = TrainConfig(sources=[f"{scans}/*.npz@0.1"], validation=[f"{scans}/boxes0.npz@0.1"],
                          out=str(tmp_path / "run"), epochs=2, batch_size=16, workers=1,
                          encoder_widths=(16, 16, 32), head_widths=(16,), inlier_points=32, neighbor_points=32,
-                         max_samples_per_scene=200, device="cpu", reach=2, simulation_reach=1,
-                         plane_distance=True, add_decision_prior=0.6)
+                         max_samples_per_scene=200, device="cpu", reach=2, simulation_reach=1)
     model_path = train(config, log=lambda line: None)
-    stored = load_checkpoint(model_path).model.config
-    assert stored.reach == 2  # the model runs with reach, not simulation_reach
-    assert stored.plane_distance and stored.add_decision_prior == 0.6 and 0 < stored.add_prior < 1
+    assert load_checkpoint(model_path).model.config.reach == 2  # the model runs with reach, not simulation_reach
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in log] == [1, 2] and all(np.isfinite(r["train_loss"]) for r in log)
     assert "val_add_acc" in log[-1]
