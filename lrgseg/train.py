@@ -48,7 +48,7 @@ class TrainConfig:
     region_radius: float = 16.0  #: see lrgseg.model.LRGNet.coordinate_scale (0: off)
     reach: int = 2  #: growing neighbourhood in voxels the model runs with (stored in it; see lrgseg.engine)
     simulation_reach: int | None = None  #: the neighbourhood the simulation grows with (None: ``reach``)
-    plane_distance: bool = False  #: see lrgseg.model.RegionFrame
+    plane_distance: bool = True  #: the plane-distance input (see lrgseg.model.RegionFrame)
     max_samples_per_scene: int = 4000
     detour_probability: float = 0.0  #: patch-shaped simulation mistakes per step (see lrgseg.simulate.simulate_scan)
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept

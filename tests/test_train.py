@@ -104,7 +104,9 @@ def test_tiny_training_run_gives_a_checkpoint_the_engine_loads(tmp_path):
                          encoder_widths=(16, 16, 32), head_widths=(16,), inlier_points=32, neighbor_points=32,
                          max_samples_per_scene=200, device="cpu", reach=2, simulation_reach=1)
     model_path = train(config, log=lambda line: None)
-    assert load_checkpoint(model_path).model.config.reach == 2  # the model runs with reach, not simulation_reach
+    stored = load_checkpoint(model_path).model.config
+    assert stored.reach == 2  # the model runs with reach, not simulation_reach
+    assert stored.plane_distance  # new networks get the plane-distance input by default
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in log] == [1, 2] and all(np.isfinite(r["train_loss"]) for r in log)
     assert "val_add_acc" in log[-1]
