@@ -90,8 +90,10 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
     coherent: a table's region creeps into an object standing on it, step by step.  So with
     ``detour_probability`` per step a region follows one neighbouring instance for a few steps as
     if it belonged to it (adding its frontier points, keeping them), then goes back to the truth:
-    the recorded steps teach the add head to stop at a patch already taken by mistake and the
-    remove head to drop it (measured before: 20 of 55 mOSD objects absorbed by their table).
+    the recorded steps should teach the add head to stop at a patch already taken by mistake and
+    the remove head to drop it.  Measured with ``detour_probability`` 0.1 after one epoch: absorbed
+    mOSD learn objects 39 -> 36 of 144, but tables fragmented (NMI .718 -> .584), so it is off by
+    default and the bundled network is trained without it.
 
     ``trace``, when given, receives one dict per simulated step (indices, target, mistake
     probabilities, the instance a detour follows or -1) so that tests can check the targets, the
@@ -123,7 +125,8 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
             nb = sample_indices(region.frontier, s.neighbor_points, rng)
             med = centre(feats, region.members)
             steps.append(((feats[inl] - med), (feats[nb] - med), truth[inl] != target, truth[nb] == target))
-            if s.detour_probability and not detour_left and detours < s.max_detours and rng.random() < s.detour_probability:
+            may_detour = s.detour_probability and not detour_left and detours < s.max_detours
+            if may_detour and rng.random() < s.detour_probability:
                 others = truth[region.frontier]
                 others = others[(others >= 0) & (others != target)]
                 if len(others):

@@ -45,7 +45,7 @@ class TrainConfig:
     head_widths: tuple[int, ...] = (256, 128)
     inlier_points: int = 256
     neighbor_points: int = 256
-    region_radius: float = 16.0  #: see lrgseg.model.LRGNet.coordinate_scale (0: off)
+    region_radius: float = 16.0  #: see lrgseg.model.LRGNet.region_frame (0: off)
     reach: int = 2  #: growing neighbourhood in voxels the model runs with (stored in it; see lrgseg.engine)
     simulation_reach: int | None = None  #: the neighbourhood the simulation grows with (None: ``reach``)
     plane_distance: bool = True  #: the plane-distance input (see lrgseg.model.RegionFrame)
