@@ -125,10 +125,10 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
             nb = sample_indices(region.frontier, s.neighbor_points, rng)
             med = centre(feats, region.members)
             steps.append(((feats[inl] - med), (feats[nb] - med), truth[inl] != target, truth[nb] == target))
+            front = truth[region.frontier]
             may_detour = s.detour_probability and not detour_left and detours < s.max_detours
             if may_detour and rng.random() < s.detour_probability:
-                others = truth[region.frontier]
-                others = others[(others >= 0) & (others != target)]
+                others = front[(front >= 0) & (front != target)]
                 if len(others):
                     intruder, detour_left = int(rng.choice(others)), int(rng.integers(1, s.detour_steps + 1))
                     detours += 1
@@ -137,11 +137,12 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
                               "median": med, "p_add": float(p_add), "p_remove": float(p_rem), "calm": calm,
                               "detour": intruder if detour_left else -1})
             cand = ctx.removal_candidates(region)
-            add_gt = truth[region.frontier] == target
-            rem_gt = truth[cand] != target
+            cand_truth = truth[cand]
+            add_gt = front == target
+            rem_gt = cand_truth != target
             if detour_left:  # follow the other instance: add its frontier points, keep its members
-                add_gt |= truth[region.frontier] == intruder
-                rem_gt &= truth[cand] != intruder
+                add_gt |= front == intruder
+                rem_gt &= cand_truth != intruder
                 detour_left -= 1
             if not add_gt.any() and not rem_gt.any():
                 break  # nothing left that the ground truth would change: the region is complete
