@@ -7,8 +7,8 @@ import pytest
 from test_engine import boxes_on_floor
 
 from lrgseg.features import prepare_scan
-from lrgseg.simulate import SimulationSettings, simulate_scan
 from lrgseg.model import load_checkpoint
+from lrgseg.simulate import SimulationSettings, simulate_scan
 from lrgseg.train import TrainConfig, parse_source, train
 
 SMALL = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per_scene=400)
@@ -27,8 +27,12 @@ def test_targets_are_exact_ground_truth(scene, seed):
     trace: list = []
     samples = simulate_scan(scan, truth, np.random.default_rng(seed), SMALL, trace=trace)
     assert len(samples) and len(trace) >= len(samples)
+    assert_targets_exact(scan, truth, samples, trace)
+
+
+def assert_targets_exact(scan, truth, samples, trace):
+    """Every stored sample is one traced step, with targets from the ground truth of its seed's instance."""
     feats = scan.features
-    # Every stored sample is one traced step, with targets from the ground truth of its seed's instance.
     for k in range(len(samples)):
         match = [t for t in trace
                  if np.array_equal(samples.neighbors[k], (feats[t["neighbors"]] - t["median"]).astype(np.float16))]
@@ -72,11 +76,7 @@ def test_detours_are_coherent_mistakes_with_exact_targets(scene):
         followed = {d["detour"] for d in detoured if d["seed"] == t["seed"]}
         assert intruders <= followed
     assert samples.remove.any()
-    for k in range(len(samples)):
-        t = next(t for t in trace
-                 if np.array_equal(samples.neighbors[k], (scan.features[t["neighbors"]] - t["median"]).astype(np.float16)))
-        assert np.array_equal(samples.add[k].astype(bool), truth[t["neighbors"]] == t["target"])
-        assert np.array_equal(samples.remove[k].astype(bool), truth[t["inliers"]] != t["target"])
+    assert_targets_exact(scan, truth, samples, trace)
 
 
 def test_simulation_is_reproducible(scene):
