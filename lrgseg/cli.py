@@ -521,6 +521,8 @@ def train(
     epochs: int | None = typer.Option(None, min=1),
     batch_size: int | None = typer.Option(None, "--batch", min=1),
     learning_rate: float | None = typer.Option(None, "--lr"),
+    anneal_epochs: int | None = typer.Option(None, min=0, help="Lower --lr to 0 along a half cosine over the "
+                                             "last N epochs."),
     device: str | None = typer.Option(None, help="auto | cpu | cuda"),
     voxel_size: float | None = typer.Option(None, help="Voxel size for sources without @VOXEL."),
     field: str | None = typer.Option(None, help="Instance field of the labelled scans."),
@@ -533,8 +535,9 @@ def train(
 
     base = TrainConfig.load(config).__dict__ if config else {"sources": []}
     overrides = {"sources": sources or None, "out": str(out) if out else None, "validation": validation or None,
-                 "epochs": epochs, "batch_size": batch_size, "learning_rate": learning_rate, "device": device,
-                 "voxel_size": voxel_size, "field": field, "workers": workers}
+                 "epochs": epochs, "batch_size": batch_size, "learning_rate": learning_rate,
+                 "anneal_epochs": anneal_epochs, "device": device, "voxel_size": voxel_size, "field": field,
+                 "workers": workers}
     base.update({k: v for k, v in overrides.items() if v is not None})
     if not base.get("sources"):
         raise LrgsegError("no training sources: give SOURCES or --config")

@@ -35,6 +35,7 @@ class TrainConfig:
     epochs: int = 10
     batch_size: int = 64
     learning_rate: float = 1e-3
+    anneal_epochs: int = 0  #: the last N epochs lower the learning rate to 0 along a half cosine (0: constant)
     device: str = "auto"
     seed: int = 0
     field: str = "instance"
@@ -207,6 +208,16 @@ def _evaluate(model, samples: Samples, device, batch: int = 256) -> dict:
     return {"loss": loss_sum / max(n, 1), "add_acc": float(acc[0]), "remove_acc": float(acc[1])}
 
 
+def _learning_rate(config: TrainConfig, epoch: int, progress: float) -> float:
+    """Constant, then a half cosine to 0 over the last ``anneal_epochs`` epochs.  Why: at a constant
+    rate, mOSD learn mIoU swung .652 -> .767 -> .716 over epochs 1-3, so the last epoch is a lucky draw."""
+    first = config.epochs - config.anneal_epochs
+    if config.anneal_epochs <= 0 or epoch < first:
+        return config.learning_rate
+    t = (epoch - first + progress) / config.anneal_epochs
+    return config.learning_rate * 0.5 * (1.0 + np.cos(np.pi * t))
+
+
 def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     """Run the whole recipe; returns the path of the final ``model.pt``."""
     import torch
@@ -245,7 +256,10 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
         model.train()
         losses = []
         rng = np.random.default_rng([config.seed, epoch])  # per epoch, so a resumed run is the same run
-        for idx in _batches(len(train_samples), config.batch_size, rng):
+        n_batches = max(len(train_samples) // config.batch_size, 1)
+        for step, idx in enumerate(_batches(len(train_samples), config.batch_size, rng)):
+            for group in optimizer.param_groups:
+                group["lr"] = _learning_rate(config, epoch, step / n_batches)
             idx = np.sort(idx)
             inl = torch.from_numpy(train_samples.inliers[idx].astype(np.float32)).to(device)
             nb = torch.from_numpy(train_samples.neighbors[idx].astype(np.float32)).to(device)

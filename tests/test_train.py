@@ -4,12 +4,13 @@ import json
 
 import numpy as np
 import pytest
+from conftest import run
 from test_engine import boxes_on_floor
 
 from lrgseg.features import prepare_scan
 from lrgseg.model import load_checkpoint
 from lrgseg.simulate import SimulationSettings, simulate_scan
-from lrgseg.train import TrainConfig, parse_source, train
+from lrgseg.train import TrainConfig, _learning_rate, parse_source, train
 
 SMALL = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per_scene=400)
 
@@ -91,6 +92,17 @@ def test_parse_source():
     assert parse_source("scans/*.laz", 0.3) == ("scans/*.laz", 0.3)
 
 
+def test_learning_rate_is_constant_then_anneals_to_zero_over_the_last_epochs():
+    config = TrainConfig(sources=[], epochs=4, learning_rate=1e-3, anneal_epochs=2)
+    assert _learning_rate(config, 0, 0.5) == _learning_rate(config, 1, 0.99) == 1e-3
+    assert _learning_rate(config, 2, 0.0) == pytest.approx(1e-3)
+    assert _learning_rate(config, 3, 0.0) == pytest.approx(5e-4)  # half way through the annealing
+    assert _learning_rate(config, 3, 1.0) == pytest.approx(0.0, abs=1e-12)
+    steps = [_learning_rate(config, e, p) for e in (2, 3) for p in np.linspace(0, 1, 10, endpoint=False)]
+    assert all(a > b for a, b in zip(steps, steps[1:]))
+    assert _learning_rate(TrainConfig(sources=[], epochs=4), 3, 0.9) == 1e-3  # off by default
+
+
 def test_tiny_training_run_gives_a_checkpoint_the_engine_loads(tmp_path):
     from lrgseg import io
     from lrgseg.api import segment
@@ -102,7 +114,7 @@ def test_tiny_training_run_gives_a_checkpoint_the_engine_loads(tmp_path):
     config = TrainConfig(sources=[f"{scans}/*.npz@0.1"], validation=[f"{scans}/boxes0.npz@0.1"],
                          out=str(tmp_path / "run"), epochs=2, batch_size=16, workers=1,
                          encoder_widths=(16, 16, 32), head_widths=(16,), inlier_points=32, neighbor_points=32,
-                         max_samples_per_scene=200, device="cpu", reach=2, simulation_reach=1)
+                         max_samples_per_scene=200, device="cpu", reach=2, simulation_reach=1, anneal_epochs=1)
     model_path = train(config, log=lambda line: None)
     stored = load_checkpoint(model_path).model.config
     assert stored.reach == 2  # the model runs with reach, not simulation_reach
@@ -118,3 +130,20 @@ def test_tiny_training_run_gives_a_checkpoint_the_engine_loads(tmp_path):
     config.epochs = 2
     train(config, resume=True, log=lambda line: None)
     assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 2
+
+
+def test_train_command_options_override_the_config_file(tmp_path, capsys):
+    from lrgseg import io
+
+    io.write(boxes_on_floor(0), tmp_path / "boxes.npz")
+    tiny = TrainConfig(sources=[f"{tmp_path}/boxes.npz@0.1"], out=str(tmp_path / "ignored"), epochs=3, batch_size=16,
+                       workers=1, encoder_widths=(16, 16, 32), head_widths=(16,), inlier_points=32,
+                       neighbor_points=32, max_samples_per_scene=100, device="cpu")
+    tiny.save(tmp_path / "tiny.json")
+    code, out, _ = run(capsys, "train", "--config", tmp_path / "tiny.json", "--out", tmp_path / "run",
+                       "--epochs", "1", "--anneal-epochs", "1", "--lr", "0.002")
+    assert code == 0 and out.strip() == str(tmp_path / "run" / "model.pt")
+    saved = TrainConfig.load(tmp_path / "run" / "config.json")
+    assert (saved.epochs, saved.anneal_epochs, saved.learning_rate) == (1, 1, 0.002)
+    assert saved.encoder_widths == [16, 16, 32]  # the rest comes from the file
+    load_checkpoint(tmp_path / "run" / "model.pt")
