@@ -188,6 +188,7 @@ class Augmentation:
     keep_min: float = 0.6  #: keep a random fraction in [keep_min, 1] of the points (density changes)
     colour_shift: float = 0.08  #: per-channel gain/offset spread
     colour_dropout: float = 0.25  #: probability that a scan is used without colour or intensity
+    illumination: float = 0.4  #: largest amplitude of a smooth brightness field over the scene (0: off)
 
     def apply(self, cloud: PointCloud, voxel_size: float, rng: np.random.Generator,
               field: str = "instance") -> PointCloud:
@@ -207,9 +208,33 @@ class Augmentation:
         if colors is not None and self.colour_shift:
             gain = 1 + rng.normal(0, self.colour_shift, 3)
             colors = np.clip(colors * gain + rng.normal(0, self.colour_shift / 2, 3), 0, 1)
+        if self.illumination:
+            light = illumination_field(xyz, rng, rng.uniform(0, self.illumination))
+            colors = None if colors is None else np.clip(colors * light[:, None], 0, 1)
+            intensity = None if intensity is None else np.clip(intensity * light, 0, 1)
         if rng.random() < self.colour_dropout:
             colors = intensity = None
         return PointCloud.from_arrays(xyz, colors=colors, intensity=intensity, **{field: cloud.fields[field][keep]})
+
+
+def illumination_field(xyz: np.ndarray, rng: np.random.Generator, amplitude: float, waves: int = 3) -> np.ndarray:
+    """A brightness gain per point, 1 +- ``amplitude``, varying smoothly over the scene (a sum of
+    ``waves`` random plane waves, wavelengths 0.5-2 scene extents).
+
+    Why: the generator lights a scene with one directional light, so a flat surface comes out evenly
+    bright, while real light falls off and vignettes.  Measured at 5 mm: the colour of mOSD scans
+    strays 0.03-0.07 (median per point) from the scan's median colour against 0.014 in synthetic
+    table-tops, and the bundled network did better on mOSD learn with colour contrast halved
+    (NMI .788 -> .846, mIoU .780 -> .839).
+    """
+    extent = max(float(np.ptp(xyz, axis=0).max()), 1e-9) if len(xyz) else 1.0
+    field = np.zeros(len(xyz))
+    for _ in range(waves):
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        wavelength = extent * rng.uniform(0.5, 2.0)
+        field += np.cos(2 * np.pi * (xyz @ direction) / wavelength + rng.uniform(0, 2 * np.pi))
+    return 1.0 + amplitude * field / waves
 
 
 def simulate_cloud(cloud: PointCloud, voxel_size: float, rng: np.random.Generator, *,

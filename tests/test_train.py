@@ -9,7 +9,7 @@ from test_engine import boxes_on_floor
 
 from lrgseg.features import prepare_scan
 from lrgseg.model import load_checkpoint
-from lrgseg.simulate import SimulationSettings, simulate_scan
+from lrgseg.simulate import Augmentation, SimulationSettings, illumination_field, simulate_scan
 from lrgseg.train import TrainConfig, _learning_rate, parse_source, train
 
 SMALL = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per_scene=400)
@@ -85,6 +85,24 @@ def test_simulation_is_reproducible(scene):
     a = simulate_scan(scan, truth, np.random.default_rng(9), SMALL)
     b = simulate_scan(scan, truth, np.random.default_rng(9), SMALL)
     assert np.array_equal(a.neighbors, b.neighbors) and np.array_equal(a.add, b.add)
+
+
+def test_illumination_is_smooth_bounded_and_keeps_labels():
+    rng = np.random.default_rng(3)
+    xyz = np.stack(np.meshgrid(np.linspace(0, 1, 40), np.linspace(0, 1, 40), [0.0]), -1).reshape(-1, 3)
+    light = illumination_field(xyz, rng, 0.4)
+    assert np.all(np.abs(light - 1) <= 0.4 + 1e-9) and np.ptp(light) > 0.05
+    step = np.abs(np.diff(light.reshape(40, 40), axis=0)).max()  # between grid neighbours, 1/39 apart
+    assert step < 0.4 * 2 * np.pi * (1 / 39) / 0.5 + 1e-9  # slope bound of the shortest wave
+    assert np.array_equal(illumination_field(xyz, rng, 0.0), np.ones(len(xyz)))
+    cloud = boxes_on_floor(0)
+    cloud.colors = np.full((len(cloud), 3), 0.5, np.float32)
+    aug = Augmentation(rotate=False, jitter=0.0, keep_min=1.0, colour_shift=0.0, colour_dropout=0.0)
+    out = aug.apply(cloud, 0.1, np.random.default_rng(0))
+    assert np.ptp(out.colors[:, 0]) > 0.01 and np.allclose(out.colors[:, 0], out.colors[:, 1])  # grey stays grey
+    assert np.array_equal(out.fields["instance"], cloud.fields["instance"])
+    plain = Augmentation(rotate=False, jitter=0.0, keep_min=1.0, colour_shift=0.0, colour_dropout=0.0, illumination=0.0)
+    assert np.array_equal(plain.apply(cloud, 0.1, np.random.default_rng(0)).colors, cloud.colors)
 
 
 def test_parse_source():
