@@ -12,6 +12,7 @@ its voxel size (metres), e.g. ``synth:tabletop:0-199@0.005``.
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import time
@@ -36,6 +37,7 @@ class TrainConfig:
     batch_size: int = 64
     learning_rate: float = 1e-3
     anneal_epochs: int = 0  #: the last N epochs lower the learning rate to 0 along a half cosine (0: constant)
+    average_epochs: int = 1  #: the network written is the mean of the weights after each of the last N epochs
     device: str = "auto"
     seed: int = 0
     field: str = "instance"
@@ -218,6 +220,20 @@ def _learning_rate(config: TrainConfig, epoch: int, progress: float) -> float:
     return config.learning_rate * 0.5 * (1.0 + np.cos(np.pi * t))
 
 
+def _running_average(average: dict | None, model, index: int) -> dict | None:
+    """The mean of the weights after each averaged epoch, ``index`` the count of averaged epochs before
+    this one (negative: not averaging yet).  Why: on mOSD learn the mean of epochs 2 and 3 beat each
+    alone (NMI .788 against .771 and .634; 19 objects absorbed against 29 and 36)."""
+    if index < 0:
+        return None
+    current = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    if index == 0:
+        return current
+    if average is None:
+        raise LrgsegError("average_epochs: the state to resume from has no running average")
+    return {k: (average[k] * index + v) / (index + 1) if v.is_floating_point() else v for k, v in current.items()}
+
+
 def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     """Run the whole recipe; returns the path of the final ``model.pt``."""
     import torch
@@ -225,6 +241,8 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     from .api import resolve_device
     from .model import LRGNet, ModelConfig, save_checkpoint, step_loss
 
+    if not 1 <= config.average_epochs <= config.epochs:
+        raise LrgsegError(f"average_epochs {config.average_epochs}: must be 1 to epochs ({config.epochs})")
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     config.save(out / "config.json")
@@ -242,12 +260,14 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
                                add_prior=_prior(train_samples.add), remove_prior=_prior(train_samples.remove))).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     first_epoch = 0
+    average = None  #: running mean of the weights over the averaged epochs so far
     state_path = out / "state.pt"
     if resume and state_path.exists():
         state = torch.load(state_path, map_location=device, weights_only=False)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         first_epoch = state["epoch"] + 1
+        average = state.get("average")
         log(f"resumed after epoch {state['epoch'] + 1}")
     started = time.time()
     log_path = out / "log.jsonl"
@@ -274,12 +294,18 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
         seconds = time.time() - t0
         record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)) if losses else float("nan"),
                   "samples_per_s": len(losses) * config.batch_size / max(seconds, 1e-9), "epoch_s": seconds}
+        if config.average_epochs > 1:
+            average = _running_average(average, model, epoch - (config.epochs - config.average_epochs))
+        shipped = model
+        if average is not None:
+            shipped = copy.deepcopy(model)
+            shipped.load_state_dict(average)
         if val_samples is not None:
-            record.update({f"val_{k}": v for k, v in _evaluate(model, val_samples, device).items()})
+            record.update({f"val_{k}": v for k, v in _evaluate(shipped, val_samples, device).items()})
         meta = {"epoch": epoch + 1, "train_config": asdict(config), "log": record}
-        save_checkpoint(model, out / "model.pt", meta)
-        torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch},
-                   out / "state.tmp")
+        save_checkpoint(shipped, out / "model.pt", meta)
+        torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
+                    "average": average}, out / "state.tmp")
         os.replace(out / "state.tmp", state_path)
         with open(log_path, "a") as fh:
             fh.write(json.dumps(record) + "\n")

@@ -7,6 +7,7 @@ import pytest
 from conftest import run
 from test_engine import boxes_on_floor
 
+from lrgseg.errors import LrgsegError
 from lrgseg.features import prepare_scan
 from lrgseg.model import load_checkpoint
 from lrgseg.simulate import Augmentation, SimulationSettings, illumination_field, simulate_scan
@@ -165,3 +166,27 @@ def test_train_command_options_override_the_config_file(tmp_path, capsys):
     assert (saved.epochs, saved.anneal_epochs, saved.learning_rate) == (1, 1, 0.002)
     assert saved.encoder_widths == [16, 16, 32]  # the rest comes from the file
     load_checkpoint(tmp_path / "run" / "model.pt")
+
+
+def test_average_epochs_ships_the_mean_of_the_last_epochs_weights(tmp_path):
+    import torch
+
+    from lrgseg import io
+
+    io.write(boxes_on_floor(0), tmp_path / "boxes.npz")
+
+    def run_config(out, epochs, average):
+        return TrainConfig(sources=[f"{tmp_path}/boxes.npz@0.1"], out=str(tmp_path / out), epochs=epochs,
+                           average_epochs=average, batch_size=16, workers=1, encoder_widths=(16, 16, 32),
+                           head_widths=(16,), inlier_points=32, neighbor_points=32, max_samples_per_scene=100,
+                           device="cpu")
+
+    quiet = {"log": lambda line: None}
+    first = load_checkpoint(train(run_config("plain", 1, 1), **quiet)).model.state_dict()
+    second = load_checkpoint(train(run_config("plain", 2, 1), resume=True, **quiet)).model.state_dict()
+    averaged = load_checkpoint(train(run_config("avg", 2, 2), **quiet)).model.state_dict()
+    assert any(not torch.equal(first[k], second[k]) for k in first)
+    for k in averaged:
+        assert torch.allclose(averaged[k], (first[k] + second[k]) / 2, atol=1e-6)
+    with pytest.raises(LrgsegError, match="average_epochs 3"):
+        train(run_config("bad", 2, 3), **quiet)
