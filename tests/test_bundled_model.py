@@ -1,7 +1,7 @@
 """The bundled network on a few small scans: it loads, is deterministic, and segments known scenes well.
 
 Floors sit well below the figures measured when the model was bundled (see lrgseg/models/MODEL_CARD.md):
-synthetic table-top seed 101 scored 1.0 on every metric, mOSD test0 ARI .966 / mIoU .958.
+synthetic table-top seed 101 scored 1.0 on every metric, mOSD test0 ARI .972 / mIoU .865.
 """
 
 import numpy as np
