@@ -224,8 +224,8 @@ def illumination_field(xyz: np.ndarray, rng: np.random.Generator, amplitude: flo
     Why: the generator lights a scene with one directional light, so a flat surface comes out evenly
     bright, while real light falls off and vignettes.  Measured at 5 mm: the colour of mOSD scans
     strays 0.03-0.07 (median per point) from the scan's median colour against 0.014 in synthetic
-    table-tops, and the bundled network did better on mOSD learn with colour contrast halved
-    (NMI .788 -> .846, mIoU .780 -> .839).
+    table-tops, and the network trained without this did better on mOSD learn with colour contrast
+    halved (NMI .788 -> .846, mIoU .780 -> .839).
     """
     extent = max(float(np.ptp(xyz, axis=0).max()), 1e-9) if len(xyz) else 1.0
     field = np.zeros(len(xyz))
