@@ -16,6 +16,14 @@ from lrgseg.train import TrainConfig, _learning_rate, parse_source, train
 SMALL = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per_scene=400)
 
 
+def tiny_config(sources, out, **overrides) -> TrainConfig:
+    """A training run of seconds on CPU: a 16-16-32 network on 32-point samples."""
+    settings = dict(sources=sources, out=str(out), batch_size=16, workers=1, encoder_widths=(16, 16, 32),
+                    head_widths=(16,), inlier_points=32, neighbor_points=32, max_samples_per_scene=100,
+                    device="cpu")
+    return TrainConfig(**{**settings, **overrides})
+
+
 @pytest.fixture(scope="module")
 def scene():
     cloud = boxes_on_floor()
@@ -130,10 +138,8 @@ def test_tiny_training_run_gives_a_checkpoint_the_engine_loads(tmp_path):
     scans.mkdir()
     for s in range(2):
         io.write(boxes_on_floor(s), scans / f"boxes{s}.npz")
-    config = TrainConfig(sources=[f"{scans}/*.npz@0.1"], validation=[f"{scans}/boxes0.npz@0.1"],
-                         out=str(tmp_path / "run"), epochs=2, batch_size=16, workers=1,
-                         encoder_widths=(16, 16, 32), head_widths=(16,), inlier_points=32, neighbor_points=32,
-                         max_samples_per_scene=200, device="cpu", reach=2, simulation_reach=1, anneal_epochs=1)
+    config = tiny_config([f"{scans}/*.npz@0.1"], tmp_path / "run", validation=[f"{scans}/boxes0.npz@0.1"],
+                         epochs=2, max_samples_per_scene=200, reach=2, simulation_reach=1, anneal_epochs=1)
     model_path = train(config, log=lambda line: None)
     stored = load_checkpoint(model_path).model.config
     assert stored.reach == 2  # the model runs with reach, not simulation_reach
@@ -155,10 +161,7 @@ def test_train_command_options_override_the_config_file(tmp_path, capsys):
     from lrgseg import io
 
     io.write(boxes_on_floor(0), tmp_path / "boxes.npz")
-    tiny = TrainConfig(sources=[f"{tmp_path}/boxes.npz@0.1"], out=str(tmp_path / "ignored"), epochs=3, batch_size=16,
-                       workers=1, encoder_widths=(16, 16, 32), head_widths=(16,), inlier_points=32,
-                       neighbor_points=32, max_samples_per_scene=100, device="cpu")
-    tiny.save(tmp_path / "tiny.json")
+    tiny_config([f"{tmp_path}/boxes.npz@0.1"], tmp_path / "ignored", epochs=3).save(tmp_path / "tiny.json")
     code, out, _ = run(capsys, "train", "--config", tmp_path / "tiny.json", "--out", tmp_path / "run",
                        "--epochs", "1", "--anneal-epochs", "1", "--lr", "0.002")
     assert code == 0 and out.strip() == str(tmp_path / "run" / "model.pt")
@@ -176,10 +179,7 @@ def test_average_epochs_ships_the_mean_of_the_last_epochs_weights(tmp_path):
     io.write(boxes_on_floor(0), tmp_path / "boxes.npz")
 
     def run_config(out, epochs, average):
-        return TrainConfig(sources=[f"{tmp_path}/boxes.npz@0.1"], out=str(tmp_path / out), epochs=epochs,
-                           average_epochs=average, batch_size=16, workers=1, encoder_widths=(16, 16, 32),
-                           head_widths=(16,), inlier_points=32, neighbor_points=32, max_samples_per_scene=100,
-                           device="cpu")
+        return tiny_config([f"{tmp_path}/boxes.npz@0.1"], tmp_path / out, epochs=epochs, average_epochs=average)
 
     quiet = {"log": lambda line: None}
     first = load_checkpoint(train(run_config("plain", 1, 1), **quiet)).model.state_dict()
