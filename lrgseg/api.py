@@ -20,6 +20,11 @@ from .errors import InputError, LrgsegError
 from .features import Scan, prepare_scan, suggest_voxel_size
 
 DEFAULT_MODEL = "lrgnet-default.pt"
+#: Names ``--model`` accepts besides a file: the bundled weights, with settings for a kind of sensor.
+#: ``rgbd`` scales the colour differences the network sees by 0.3, for RGB-D camera scans (Kinect,
+#: RealSense), whose colour varies more within an object than the training scenes' does (chosen on
+#: mOSD learn, see MODEL_CARD.md).
+BUNDLED_MODELS = {"default": {}, "rgbd": {"colour_scale": 0.3}}
 
 
 def default_model_path() -> Path:
@@ -42,19 +47,23 @@ def resolve_device(device: str):
 
 
 @functools.lru_cache(maxsize=4)
-def _load(path: str, device: str):
+def _load(path: str, device: str, name: str | None):
     from .model import load_checkpoint
 
-    return load_checkpoint(path, device)
+    return load_checkpoint(path, device, overrides=BUNDLED_MODELS.get(name, {}))
 
 
 def load_model(model: str | Path | None = None, device: str = "auto"):
-    """The checkpoint at ``model`` (default: the bundled one) on the resolved device, cached."""
+    """The checkpoint ``model`` on the resolved device, cached: a file, or a name of
+    :data:`BUNDLED_MODELS` (``None``: ``default``)."""
     dev = resolve_device(device)
-    path = Path(model) if model is not None else default_model_path()
-    if model is None and not path.is_file():
+    name = "default" if model is None else str(model)
+    if name not in BUNDLED_MODELS:
+        return _load(str(Path(model).resolve()), str(dev), None), dev
+    path = default_model_path()
+    if not path.is_file():
         raise LrgsegError(f"the bundled model {path.name} is missing from this installation; pass --model")
-    return _load(str(path.resolve()), str(dev)), dev
+    return _load(str(path.resolve()), str(dev), name), dev
 
 
 def finite_points(cloud: PointCloud) -> tuple[str, np.ndarray]:

@@ -280,6 +280,9 @@ class Device(str, Enum):
     cuda = "cuda"
 
 
+MODEL_HELP = "Network: a bundled one, 'default' or 'rgbd' (RGB-D camera scans), or a .pt from lrgseg train."
+
+
 def _known_methods() -> tuple[str, ...]:
     try:
         from lrgseg.baselines import METHODS
@@ -300,7 +303,9 @@ def _check_segment_options(voxel_size: float | None, field: str, columns: str | 
     lio.check_field_name(field)
     if columns is not None:
         lio.parse_columns(columns)
-    if model is not None and not model.is_file():
+    from lrgseg.api import BUNDLED_MODELS
+
+    if model is not None and str(model) not in BUNDLED_MODELS and not model.is_file():
         raise InputError(f"--model {model}: no such file")
     if device is Device.cuda:
         import torch
@@ -325,7 +330,7 @@ def segment(
     seed: Annotated[int, typer.Option(
         "--seed", help="Random seed (same input, seed and device give the same labels).")] = 0,
     model: Annotated[Path | None, typer.Option(
-        "--model", help="Network weights (.pt); default: the bundled model.")] = None,
+        "--model", help=MODEL_HELP)] = None,
     method: Annotated[str, typer.Option(
         "--method", help="Segmentation method (lrgnet, or a classical baseline).")] = "lrgnet",
     field: Annotated[str, typer.Option(
@@ -477,7 +482,8 @@ def bench(
         "--voxel-size", help="Voxel size (default: chosen per cloud, as segment does).")] = None,
     device: Annotated[Device, typer.Option("--device", help="Where the network runs.")] = Device.auto,
     seed: Annotated[int, typer.Option("--seed", help="Random seed of the stochastic searches.")] = 0,
-    model: Annotated[Path | None, typer.Option("--model", help="Network weights (.pt); default: bundled.")] = None,
+    model: Annotated[Path | None, typer.Option(
+        "--model", help=MODEL_HELP)] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="Also write every row (per scan, per method) "
                                                                  "as JSON.")] = None,
     csv_out: Annotated[Path | None, typer.Option("--csv", help="Also write every row as CSV.")] = None,

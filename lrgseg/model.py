@@ -44,6 +44,7 @@ class ModelConfig:
     plane_distance: bool = False  #: add each point's distance to the inliers' plane as an input (see RegionFrame)
     add_prior: float = 0.5  #: share of positive add targets in the training samples (see score_points)
     remove_prior: float = 0.5  #: share of positive remove targets in the training samples
+    colour_scale: float = 1.0  #: colour inputs (region-centred) are multiplied by this (see LRGNet._inputs)
 
     @property
     def num_features(self) -> int:
@@ -134,6 +135,8 @@ class LRGNet(nn.Module):
         self.neighbor_encoder = Encoder(c.input_width, c.encoder_widths, c.skip_layer)
         self.remove_head = Head(global_width, skip_width, c.head_widths)
         self.add_head = Head(global_width, skip_width, c.head_widths)
+        gain = torch.tensor([c.colour_scale if name in ("r", "g", "b") else 1.0 for name in c.feature_columns])
+        self.register_buffer("feature_gain", gain, persistent=False)  # not in state_dict: a config setting
         for module in self.modules():
             if isinstance(module, nn.Linear):
                 nn.init.xavier_uniform_(module.weight)
@@ -166,9 +169,14 @@ class LRGNet(nn.Module):
         return RegionFrame(scale, centroid, vectors[..., 0])
 
     def _inputs(self, x: torch.Tensor, frame: RegionFrame, owner: torch.Tensor | None = None) -> torch.Tensor:
-        """Encoder inputs of points ``x`` (B, P, F), or (N, F) with ``owner`` giving each point's sample."""
+        """Encoder inputs of points ``x`` (B, P, F), or (N, F) with ``owner`` giving each point's sample.
+
+        The colour columns are scaled by ``config.colour_scale``: the inputs are centred on the region's
+        median, so this scales every colour difference the network sees, as if the scan's colour
+        contrast were that much lower (a calibration for sensors whose colour varies more within an
+        object than the training scenes' did, see MODEL_CARD.md)."""
         pick = (lambda t: t[:, None]) if owner is None else (lambda t: t[owner])
-        columns = [x[..., :3] / pick(frame.scale)[..., None], x[..., 3:]]
+        columns = [x[..., :3] / pick(frame.scale)[..., None], x[..., 3:] * self.feature_gain[3:]]
         if frame.normal is not None:
             offset = ((x[..., :3] - pick(frame.centroid)) * pick(frame.normal)).sum(-1).abs()
             columns.append((offset.clamp(max=PLANE_CLIP) / PLANE_CLIP)[..., None])
@@ -257,8 +265,10 @@ def save_checkpoint(model: LRGNet, path: str | Path, meta: dict | None = None) -
     tmp.replace(path)
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> Checkpoint:
-    """Load and validate a checkpoint; refuse clearly when it does not match this code."""
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", overrides: dict | None = None) -> Checkpoint:
+    """Load and validate a checkpoint; refuse clearly when it does not match this code.
+
+    ``overrides`` replace stored settings that do not change the weights' shapes (e.g. ``colour_scale``)."""
     path = Path(path)
     if not path.is_file():
         raise LrgsegError(f"{path}: model file not found")
@@ -274,7 +284,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> Che
     if payload.get("version") != CHECKPOINT_VERSION:
         raise LrgsegError(f"{path}: checkpoint version {payload.get('version')} is not supported "
                           f"(this lrgseg reads version {CHECKPOINT_VERSION})")
-    config = ModelConfig.from_dict(payload["config"])
+    config = ModelConfig.from_dict({**payload["config"], **(overrides or {})})
     if tuple(config.feature_columns) != FEATURE_COLUMNS:
         raise LrgsegError(f"{path}: model expects features {list(config.feature_columns)}, "
                           f"this lrgseg computes {list(FEATURE_COLUMNS)}")

@@ -6,8 +6,9 @@ synthetic table-top seed 101 scored 1.0 on every metric, mOSD test0 ARI .972 / m
 
 import numpy as np
 import pytest
+import torch
 
-from lrgseg.api import default_model_path, segment
+from lrgseg.api import BUNDLED_MODELS, default_model_path, load_model, segment
 from lrgseg.metrics import evaluate_scan
 from lrgseg.model import load_checkpoint
 
@@ -36,5 +37,17 @@ def test_bundled_model_on_a_real_kinect_scan(shared_data):
 
     cloud = read(shared_data / "mosd" / "test" / "test0.ply")
     labels = segment(cloud, voxel_size=0.005, device="cpu")
+    s = evaluate_scan(cloud.xyz, np.asarray(cloud.fields["instance"]), labels, 0.005)
+    assert s["ari"] > 0.8 and s["rcl"] >= 2 / 3
+
+
+def test_rgbd_is_the_bundled_weights_with_lower_colour_contrast(shared_data):
+    from lrgseg.io import read
+
+    default, rgbd = load_model("default", "cpu")[0].model, load_model("rgbd", "cpu")[0].model
+    assert rgbd.config.colour_scale == BUNDLED_MODELS["rgbd"]["colour_scale"] < 1 == default.config.colour_scale
+    assert all(torch.equal(a, b) for a, b in zip(default.state_dict().values(), rgbd.state_dict().values()))
+    cloud = read(shared_data / "mosd" / "test" / "test0.ply")
+    labels = segment(cloud, voxel_size=0.005, device="cpu", model="rgbd")
     s = evaluate_scan(cloud.xyz, np.asarray(cloud.fields["instance"]), labels, 0.005)
     assert s["ari"] > 0.8 and s["rcl"] >= 2 / 3

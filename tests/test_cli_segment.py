@@ -45,6 +45,13 @@ def test_default_output_and_api_arguments(tmp_path: Path, capsys, fake_segment: 
     assert sha256(src) == before
 
 
+def test_a_bundled_network_by_name(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
+    src = make_ply(tmp_path / "scan.ply")
+    code, _, err = run(capsys, "segment", src, "--model", "rgbd", "-q")
+    assert code == 0, err
+    assert str(fake_segment[0]["model"]) == "rgbd"
+
+
 def test_progress_messages_and_field_name(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
     src = make_ply(tmp_path / "scan.ply")
     code, _, err = run(capsys, "segment", src, "--field", "ClusterID")

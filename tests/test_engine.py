@@ -160,6 +160,25 @@ def test_split_head_equals_concatenated_layer(plane):
     assert torch.allclose(scored, expected, atol=1e-5)
 
 
+def test_colour_scale_is_the_same_network_on_lower_contrast_colour(tmp_path):
+    """A checkpoint loaded with ``colour_scale`` k gives, on any inputs, what the stored network gives
+    with the (region-centred) colour columns multiplied by k; the weights are untouched."""
+    model = LRGNet(dataclasses.replace(TINY, plane_distance=True)).eval()
+    path = tmp_path / "m.pt"
+    save_checkpoint(model, path)
+    scaled = load_checkpoint(path, overrides={"colour_scale": 0.3}).model
+    assert scaled.config.colour_scale == 0.3 and load_checkpoint(path).model.config.colour_scale == 1.0
+    x, y = torch.randn(2, 32, TINY.num_features), torch.randn(2, 32, TINY.num_features)
+    low_x, low_y = x.clone(), y.clone()
+    low_x[..., 3:6] *= 0.3
+    low_y[..., 3:6] *= 0.3
+    with torch.no_grad():
+        for a, b in zip(scaled(x, y), model(low_x, low_y)):
+            assert torch.allclose(a, b, atol=1e-6)
+        assert not torch.allclose(scaled(x, y)[1], model(x, y)[1])
+    assert set(scaled.state_dict()) == set(model.state_dict())  # the gain is a setting, not a weight
+
+
 def test_plane_distance_is_the_height_above_the_inliers_plane():
     """Inliers on a tilted plane: a point on it reads 0, a point 3 voxels off it reads 3 / PLANE_CLIP."""
     from lrgseg.model import PLANE_CLIP
