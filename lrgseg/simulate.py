@@ -189,7 +189,6 @@ class Augmentation:
     colour_shift: float = 0.08  #: per-channel gain/offset spread
     colour_dropout: float = 0.25  #: probability that a scan is used without colour or intensity
     illumination: float = 0.4  #: largest amplitude of a smooth brightness field over the scene (0: off)
-    contrast: float = 1.0  #: colour deviations from the scene median are scaled by a gain log-uniform in [1, this]
 
     def apply(self, cloud: PointCloud, voxel_size: float, rng: np.random.Generator,
               field: str = "instance") -> PointCloud:
@@ -209,10 +208,6 @@ class Augmentation:
         if colors is not None and self.colour_shift:
             gain = 1 + rng.normal(0, self.colour_shift, 3)
             colors = np.clip(colors * gain + rng.normal(0, self.colour_shift / 2, 3), 0, 1)
-        if self.contrast > 1:
-            gain = np.exp(rng.uniform(0, np.log(self.contrast)))
-            colors = None if colors is None else _stretch(colors, gain)
-            intensity = None if intensity is None else _stretch(intensity, gain)
         if self.illumination:
             light = illumination_field(xyz, rng, rng.uniform(0, self.illumination))
             colors = None if colors is None else np.clip(colors * light[:, None], 0, 1)
@@ -220,16 +215,6 @@ class Augmentation:
         if rng.random() < self.colour_dropout:
             colors = intensity = None
         return PointCloud.from_arrays(xyz, colors=colors, intensity=intensity, **{field: cloud.fields[field][keep]})
-
-
-def _stretch(values: np.ndarray, gain: float) -> np.ndarray:
-    """``values`` with their deviations from the median multiplied by ``gain``, clipped to [0, 1].
-
-    Why: real colour varies within an object far more than the generator's (shading, exposure,
-    texture).  The network trained without this did better on mOSD learn with colour contrast cut
-    to 0.3 at inference (NMI .857 -> .903, RCL .815 -> .896), which hurt synthetic rooms."""
-    median = np.median(values, axis=0)
-    return np.clip(median + gain * (values - median), 0, 1)
 
 
 def illumination_field(xyz: np.ndarray, rng: np.random.Generator, amplitude: float, waves: int = 3) -> np.ndarray:

@@ -43,7 +43,6 @@ class TrainConfig:
     field: str = "instance"
     voxel_size: float = 0.1  #: for sources without ``@VOXEL``
     augment: bool = True
-    colour_contrast: float = 1.0  #: augmentation: colour contrast gain up to this (see lrgseg.simulate.Augmentation)
     workers: int = 2
     encoder_widths: tuple[int, ...] = (64, 64, 64, 128, 512)
     head_widths: tuple[int, ...] = (256, 128)
@@ -106,13 +105,13 @@ def _scans(spec: str, field: str) -> Iterator[tuple[int, object]]:
 
 
 def _simulate_job(args) -> int:
-    scene, voxel, index, field_name, augmentation, settings, seed, shard = args
+    scene, voxel, index, field_name, augment, settings, seed, shard = args
     rng = np.random.default_rng([seed, index])
     if isinstance(scene, tuple):
         from .synth import generate_scene
 
         scene = generate_scene(*scene)
-    samples = simulate_cloud(scene, voxel, rng, field=field_name, augmentation=augmentation,
+    samples = simulate_cloud(scene, voxel, rng, field=field_name, augmentation=Augmentation() if augment else None,
                              settings=settings)
     samples.save(shard)
     return len(samples)
@@ -127,7 +126,6 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
                                   max_samples_per_scene=config.max_samples_per_scene,
                                   detour_probability=config.detour_probability,
                                   reach=config.reach if config.simulation_reach is None else config.simulation_reach)
-    augmentation = Augmentation(contrast=config.colour_contrast) if config.augment else None
     workers = max(1, config.workers)
     shards: list[Path] = []
     done = total = 0
@@ -151,7 +149,7 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
                 shards.append(shard)
                 if shard.exists():
                     continue
-                job = (scene, voxel, src_index * 1_000_000 + k, config.field, augmentation, settings,
+                job = (scene, voxel, src_index * 1_000_000 + k, config.field, config.augment, settings,
                        config.seed, shard)
                 pending.add(pool.submit(_simulate_job, job))
                 if len(pending) >= 2 * workers:
@@ -243,8 +241,6 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     from .api import resolve_device
     from .model import LRGNet, ModelConfig, save_checkpoint, step_loss
 
-    if not config.colour_contrast >= 1:
-        raise LrgsegError(f"colour_contrast {config.colour_contrast}: must be 1 (off) or more")
     if not 1 <= config.average_epochs <= config.epochs:
         raise LrgsegError(f"average_epochs {config.average_epochs}: must be 1 to epochs ({config.epochs})")
     out = Path(config.out)

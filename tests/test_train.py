@@ -114,23 +114,6 @@ def test_illumination_is_smooth_bounded_and_keeps_labels():
     assert np.array_equal(plain.apply(cloud, 0.1, np.random.default_rng(0)).colors, cloud.colors)
 
 
-def test_contrast_augmentation_stretches_colour_about_the_scene_median():
-    cloud = boxes_on_floor(0)
-    rng = np.random.default_rng(5)
-    cloud.colors = np.clip(0.5 + rng.normal(0, 0.05, (len(cloud), 3)), 0, 1).astype(np.float32)
-    fixed = dict(rotate=False, jitter=0.0, keep_min=1.0, colour_shift=0.0, colour_dropout=0.0, illumination=0.0)
-    out = Augmentation(contrast=3.0, **fixed).apply(cloud, 0.1, np.random.default_rng(1))
-    deviation, stretched = cloud.colors - np.median(cloud.colors, 0), out.colors - np.median(cloud.colors, 0)
-    measurable = (np.abs(deviation) > 0.01) & (out.colors > 0) & (out.colors < 1)  # not clipped
-    gain = stretched[measurable] / deviation[measurable]
-    assert 1 <= gain.min() and np.allclose(gain, gain[0], rtol=1e-3) and gain[0] <= 3  # one gain per scene
-    assert np.allclose(np.median(out.colors, 0), np.median(cloud.colors, 0), atol=1e-6)
-    first = Augmentation(contrast=1.0, **fixed).apply(cloud, 0.1, np.random.default_rng(1))
-    assert np.array_equal(first.colors, cloud.colors)  # off: no stretch, and no random draw
-    with pytest.raises(LrgsegError, match="colour_contrast"):
-        train(TrainConfig(sources=["synth:room:0-0"], colour_contrast=0.5), log=lambda *_: None)
-
-
 def test_parse_source():
     assert parse_source("synth:room:0-3@0.1", 0.5) == ("synth:room:0-3", 0.1)
     assert parse_source("scans/*.laz", 0.3) == ("scans/*.laz", 0.3)
