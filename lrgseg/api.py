@@ -172,7 +172,8 @@ def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str =
     search : ``greedy`` | ``restart-np`` | ``restart-ml`` | ``beam-np`` | ``beam-ml``.
     device : ``auto`` | ``cpu`` | ``cuda``.
     seed : makes the stochastic strategies reproducible (greedy ignores it).
-    model : a checkpoint written by ``lrgseg train``; default the bundled network.
+    model : a checkpoint written by ``lrgseg train``, or a name of :data:`BUNDLED_MODELS`
+        (``None``: ``default``; ``rgbd`` for RGB-D camera scans).
     method : ``lrgnet``, ``oracle`` (decisions from ``truth_field``) or a classical baseline
         (see :data:`lrgseg.baselines.METHODS`).
     progress : show a progress bar on stderr.
