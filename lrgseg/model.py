@@ -265,7 +265,8 @@ def save_checkpoint(model: LRGNet, path: str | Path, meta: dict | None = None) -
     tmp.replace(path)
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", overrides: dict | None = None) -> Checkpoint:
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
+                    overrides: dict | None = None) -> Checkpoint:
     """Load and validate a checkpoint; refuse clearly when it does not match this code.
 
     ``overrides`` replace stored settings that do not change the weights' shapes (e.g. ``colour_scale``)."""
