@@ -13,8 +13,10 @@ Reported per method:
   added.
 
 Scores are :func:`lrgseg.metrics.evaluate_scan` per scan, averaged with every scan weighted
-equally; the voxel size is the given one or, per scan, the one ``segment`` would pick, and it is
-passed explicitly so that growing and scoring use the same voxels.
+equally.  The voxel size is the given one or, per scan, the one ``segment`` would pick, and it is
+passed explicitly so that growing and scoring use the same voxels, unless ``score_voxel_size`` fixes
+the scoring voxels on their own: a dataset's protocol scores on its own voxels (mOSD: 5 mm) whatever
+voxel size the segmenter grows on.
 """
 
 from __future__ import annotations
@@ -107,6 +109,7 @@ def benchmark(
     seed: int = 0,
     model: str | Path | None = None,
     min_points: int | None = None,
+    score_voxel_size: float | None = None,
     segment: Callable | None = None,
     isolate: bool = True,
     log: Callable[[str], None] | None = None,
@@ -117,6 +120,7 @@ def benchmark(
     of ``searches``) and baseline names (:data:`lrgseg.baselines.METHODS`).  ``segment`` replaces
     :func:`lrgseg.api.segment` (same signature; it must be a module-level function so that the
     worker process can import it).  ``isolate=False`` runs in this process (no memory figures).
+    ``score_voxel_size``: score on one point per voxel of this size (default: the growing voxel).
 
     Returns flat rows: one per (method, scan) with ``method``, ``scan``, the scores and ``seconds``,
     then one ``scan="mean"`` row per method that adds ``peak_mib`` and ``extra_mib``.
@@ -154,7 +158,9 @@ def benchmark(
                 {
                     "method": name,
                     "scan": path.stem,
-                    **evaluate_scan(xyz, gt, labels, size),
+                    **evaluate_scan(xyz, gt, labels, score_voxel_size or size),
+                    "voxel_size": size,
+                    "score_voxel_size": score_voxel_size or size,
                     "seconds": seconds,
                 }
             )

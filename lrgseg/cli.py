@@ -480,6 +480,9 @@ def bench(
     gt_field: Annotated[str, typer.Option("--gt-field", help="Ground-truth instance field.")] = "instance",
     voxel_size: Annotated[float | None, typer.Option(
         "--voxel-size", help="Voxel size (default: chosen per cloud, as segment does).")] = None,
+    score_voxel_size: Annotated[float | None, typer.Option(
+        "--score-voxel-size", help="Score on one point per voxel of this size, e.g. a dataset's protocol "
+                                   "voxel (default: --voxel-size).")] = None,
     device: Annotated[Device, typer.Option("--device", help="Where the network runs.")] = Device.auto,
     seed: Annotated[int, typer.Option("--seed", help="Random seed of the stochastic searches.")] = 0,
     model: Annotated[Path | None, typer.Option(
@@ -507,10 +510,12 @@ def bench(
     if not names or not searches:
         raise LrgsegError("give at least one method and one search strategy")
     _check_segment_options(voxel_size, "instance", None, model, device, seed, names[0])
+    if score_voxel_size is not None and not (math.isfinite(score_voxel_size) and score_voxel_size > 0):
+        raise LrgsegError(f"--score-voxel-size {score_voxel_size}: must be a positive number of metres (file units)")
     _check_report_outputs(json_out, csv_out)
     log = None if quiet else (lambda line: stderr.print(f"lrgseg: {line}"))
     rows = benchmark(inputs, names, voxel_size, gt_field=gt_field, searches=searches, device=device.value,
-                     seed=seed, model=model, min_points=min_points, log=log)
+                     seed=seed, model=model, min_points=min_points, score_voxel_size=score_voxel_size, log=log)
     print_table(rows, f"{len({r['scan'] for r in rows if r['scan'] != 'mean'})} scan(s), {gt_field}")
     _write_reports(rows, json_out, csv_out)
 

@@ -12,10 +12,11 @@ from conftest import one_error_line, run
 from sklearn.metrics import adjusted_mutual_info_score, adjusted_rand_score, normalized_mutual_info_score
 from sklearn.metrics.cluster._expected_mutual_info_fast import expected_mutual_information
 
-from lrgseg import benchmark
+from lrgseg import benchmark, io
 from lrgseg import metrics as ev
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError
+from lrgseg.voxel import voxel_thin
 
 
 def _sklearn(gt, pred):
@@ -304,6 +305,12 @@ def test_benchmark_harness_and_cli(tmp_path, capsys):
     assert summary[0]["seconds"] > 0 and summary[0]["peak_mib"] > 10 and summary[0]["extra_mib"] >= 0
     custom = benchmark.benchmark(paths[:1], ["whole"], 0.02, segment=_one_instance, isolate=False)
     assert custom[-1]["nmi"] == 0.0 and np.isnan(custom[-1]["peak_mib"])
+    # A protocol voxel of its own: growing on 2 cm voxels, scoring on one point per 5 cm voxel.
+    coarse = benchmark.benchmark(paths[:1], ["whole"], 0.02, segment=_one_instance, isolate=False,
+                                 score_voxel_size=0.05)[0]
+    xyz = io.read(paths[0]).local_xyz()
+    assert coarse["voxel_size"] == 0.02 and coarse["score_voxel_size"] == 0.05
+    assert coarse["points"] == len(voxel_thin(xyz - np.floor(xyz.min(0) / 0.05) * 0.05, 0.05).kept) < custom[0]["points"]
     code, out, err = run(
         capsys,
         "bench",
@@ -321,6 +328,8 @@ def test_benchmark_harness_and_cli(tmp_path, capsys):
     assert len(json.loads((tmp_path / "b.json").read_text())) == 3
     code, _, err = run(capsys, "bench", tmp_path / "scans", "--methods", "watershed")
     assert code == 2 and "unknown method 'watershed'" in one_error_line(err)
+    code, _, err = run(capsys, "bench", tmp_path / "scans", "--methods", "dbscan", "--score-voxel-size", "0")
+    assert code == 2 and "--score-voxel-size 0.0: must be a positive number" in one_error_line(err)
 
 
 def _one_instance(cloud, *, voxel_size, method, search):
