@@ -21,10 +21,11 @@ from .features import Scan, prepare_scan, suggest_voxel_size
 
 DEFAULT_MODEL = "lrgnet-default.pt"
 #: Names ``--model`` accepts besides a file: the bundled weights, with settings for a kind of sensor.
-#: ``rgbd`` scales the colour differences the network sees by 0.3, for RGB-D camera scans (Kinect,
-#: RealSense), whose colour varies more within an object than the training scenes' does (chosen on
-#: mOSD learn, see MODEL_CARD.md).
-BUNDLED_MODELS = {"default": {}, "rgbd": {"colour_scale": 0.3}}
+#: ``rgbd`` is for RGB-D camera scans (Kinect, RealSense), chosen on mOSD learn (see MODEL_CARD.md):
+#: it scales the colour differences the network sees by 0.3, because their colour varies more
+#: within an object than the training scenes' does, and estimates normals over 5x5x5 voxels instead
+#: of 3x3x3, because their depth noise is comparable to a 5 mm voxel.
+BUNDLED_MODELS = {"default": {}, "rgbd": {"colour_scale": 0.3, "normal_reach": 2}}
 
 
 def default_model_path() -> Path:
@@ -103,12 +104,21 @@ def truth_values(cloud: PointCloud, field: str | None) -> np.ndarray | None:
     return np.asarray(cloud.fields[field])
 
 
-def prepare(cloud: PointCloud, voxel_size: float | None = None) -> tuple[Scan, np.ndarray, float]:
+def normal_reach(method: str = "lrgnet", model: str | Path | None = None, device: str = "auto") -> int:
+    """The voxel block the normals must be estimated over for ``method``: the network's own setting
+    for ``lrgnet``, the reference's 3x3x3 (1) otherwise."""
+    if method != "lrgnet":
+        return 1
+    return load_model(model, device)[0].model.config.normal_reach
+
+
+def prepare(cloud: PointCloud, voxel_size: float | None = None, *,
+            normal_reach: int = 1) -> tuple[Scan, np.ndarray, float]:
     """Validate ``cloud`` and prepare its finite points.  Returns the scan, the finite mask, the voxel size."""
     name, finite = finite_points(cloud)
     voxel_size = resolve_voxel_size(name, voxel_size, lambda: cloud.local_xyz()[finite])
     try:
-        scan = prepare_scan(cloud, voxel_size, points_mask=finite)
+        scan = prepare_scan(cloud, voxel_size, points_mask=finite, normal_reach=normal_reach)
     except ValueError as exc:  # voxel keys out of range: a voxel far too small for the extent
         raise InputError(f"{name}: {exc}") from None
     if len(scan) < 2:
@@ -132,6 +142,10 @@ def make_policy(scan: Scan, *, method: str = "lrgnet", device: str = "auto", mod
     import torch
 
     checkpoint, dev = load_model(model, device)
+    expected = checkpoint.model.config.normal_reach
+    if scan.normal_reach != expected:
+        raise LrgsegError(f"the scan's normals span {2 * scan.normal_reach + 1}^3 voxels but this network expects "
+                          f"{2 * expected + 1}^3; prepare it with normal_reach={expected} (see lrgseg.api.normal_reach)")
     if dev.type == "cpu":
         torch.set_num_threads(1)  # per-step tensors are small: one thread is fastest (measured)
     return NetworkPolicy(checkpoint.model, dev, scan.features)
@@ -140,7 +154,8 @@ def make_policy(scan: Scan, *, method: str = "lrgnet", device: str = "auto", mod
 def segment_scan_labels(scan: Scan, *, method: str = "lrgnet", search: str = "greedy", device: str = "auto",
                         seed: int = 0, model: str | Path | None = None, truth: np.ndarray | None = None,
                         progress=None, min_points: int | None = None) -> np.ndarray:
-    """Labels per kept voxel point of a prepared scan (-1 only where nothing could be assigned)."""
+    """Labels per kept voxel point of a scan prepared with :func:`normal_reach` (-1 only where nothing
+    could be assigned)."""
     from .baselines import METHODS, MIN_SEGMENT, fill_unlabelled, run_baseline
 
     min_points = MIN_SEGMENT if min_points is None else int(min_points)
@@ -192,7 +207,7 @@ def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str =
         return segment_tiled(cloud, tile_size, tile_buffer=tile_buffer, voxel_size=voxel_size, search=search,
                              device=device, seed=seed, model=model, method=method, progress=progress,
                              truth_field=truth_field, min_points=min_points)
-    scan, finite, _ = prepare(cloud, voxel_size)
+    scan, finite, _ = prepare(cloud, voxel_size, normal_reach=normal_reach(method, model, device))
     truth = truth_values(cloud, truth_field)
     if truth is not None:
         truth = truth[finite][scan.grid.kept]

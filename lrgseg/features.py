@@ -25,13 +25,11 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from .cloud import PointCloud
-from .voxel import VoxelGrid, pack_keys, voxel_keys, voxel_thin
+from .voxel import VoxelGrid, cube_offsets, pack_keys, voxel_keys, voxel_thin
 
 #: Names of the feature columns, in order.
 FEATURE_COLUMNS = ("x", "y", "z", "r", "g", "b", "nx", "ny", "nz", "curvature")
 NUM_FEATURES = len(FEATURE_COLUMNS)
-#: Voxel-block offsets used for normal estimation: the 27 voxels around and including a point's own.
-_BLOCK = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1)], dtype=np.int64)
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
@@ -64,13 +62,15 @@ def _eigen_normals(cov: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.n
     return normals, curvature
 
 
-def voxel_block_normals(xyz: np.ndarray, grid: VoxelGrid) -> tuple[np.ndarray, np.ndarray]:
-    """PCA normals of every kept point over all raw points in the 3x3x3 voxels around it.
+def voxel_block_normals(xyz: np.ndarray, grid: VoxelGrid, reach: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """PCA normals of every kept point over all raw points in the (2 reach + 1)^3 voxels around it.
 
-    This is the reference's neighbourhood, computed from per-voxel sufficient statistics
+    ``reach`` 1 is the reference's 3x3x3 neighbourhood.  A wider block suits sensors whose depth
+    noise is comparable to the voxel (RGB-D cameras at 5 mm, see ``ModelConfig.normal_reach``).
+    The sums come from per-voxel sufficient statistics
     (count, sum, sum of outer products, each relative to its voxel centre so that no precision is
     lost far from the origin) that are shifted linearly to the centre voxel and summed over the 27
-    voxels, then one batched ``eigh``.  Cost: O(N) to accumulate plus 27 sorted look-ups.
+    voxels, then one batched ``eigh``.  Cost: O(N) to accumulate plus (2 reach + 1)^3 sorted look-ups.
     """
     size = grid.voxel_size
     m = len(grid)
@@ -81,7 +81,7 @@ def voxel_block_normals(xyz: np.ndarray, grid: VoxelGrid) -> tuple[np.ndarray, n
 
     packed = pack_keys(grid.keys)  # voxel_thin leaves the keys sorted by their packed value
     total = np.zeros((m, 10))
-    for off in _BLOCK:
+    for off in cube_offsets(reach, centre=True):
         # Packing is linear in the key, so the probes are the packed keys plus one constant.
         probe = packed + int(pack_keys(off[None])[0] - pack_keys(np.zeros((1, 3), np.int64))[0])
         pos = np.minimum(np.searchsorted(packed, probe), max(m - 1, 0))
@@ -146,6 +146,7 @@ class Scan:
     curvature: np.ndarray  #: (M,) float32 lambda_min / sum(lambda)
     features: np.ndarray  #: (M, F) float32, see FEATURE_COLUMNS
     voxel_size: float
+    normal_reach: int = 1  #: the voxel block the normals were estimated over (see voxel_block_normals)
 
     def __len__(self) -> int:
         return len(self.points)
@@ -157,11 +158,12 @@ class Scan:
         return self.grid.neighbours()
 
 
-def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarray | None = None) -> Scan:
+def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarray | None = None,
+                 normal_reach: int = 1) -> Scan:
     """Thin ``cloud`` to one point per voxel and compute everything growing needs.
 
     ``points_mask`` restricts the work to some points (e.g. the finite ones); the grid's ``inverse``
-    then indexes the masked points.
+    then indexes the masked points.  ``normal_reach``: see :func:`voxel_block_normals`.
     """
     xyz = cloud.local_xyz()
     colors = colour_channels(cloud)
@@ -169,12 +171,12 @@ def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarra
         xyz = xyz[points_mask]
         colors = None if colors is None else colors[points_mask]
     grid = voxel_thin(xyz, voxel_size)
-    normals, curvature = voxel_block_normals(xyz, grid)
+    normals, curvature = voxel_block_normals(xyz, grid, normal_reach)
     points = xyz[grid.kept]
     kept_colors = None if colors is None else colors[grid.kept]
     features = feature_matrix(points / voxel_size, kept_colors, normals, curvature)
     return Scan(grid=grid, points=points, colors=kept_colors, normals=normals, curvature=curvature,
-                features=features, voxel_size=float(voxel_size))
+                features=features, voxel_size=float(voxel_size), normal_reach=int(normal_reach))
 
 
 def suggest_voxel_size(xyz: np.ndarray, sample: int = 20_000, seed: int = 0) -> float:

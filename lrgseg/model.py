@@ -45,6 +45,7 @@ class ModelConfig:
     add_prior: float = 0.5  #: share of positive add targets in the training samples (see score_points)
     remove_prior: float = 0.5  #: share of positive remove targets in the training samples
     colour_scale: float = 1.0  #: colour inputs (region-centred) are multiplied by this (see LRGNet._inputs)
+    normal_reach: int = 1  #: the voxel block of the normals it is given (see lrgseg.features.voxel_block_normals)
 
     @property
     def num_features(self) -> int:

@@ -84,14 +84,15 @@ def bench_features(points: int = 1_000_000, seed: int = 0) -> dict:
 
 def _scaling_job(args) -> dict:
     tiles, model, search, device, voxel = args
-    from .api import make_policy
+    from .api import make_policy, normal_reach
     from .engine import GrowContext
     from .features import prepare_scan
     from .search import segment_scan
 
     cloud = tiled_scene(tiles)
+    reach = normal_reach(model=model, device=device)
     t = time.perf_counter()
-    scan = prepare_scan(cloud, voxel)
+    scan = prepare_scan(cloud, voxel, normal_reach=reach)
     prep = time.perf_counter() - t
     policy = make_policy(scan, device=device, model=model)
     t = time.perf_counter()

@@ -43,6 +43,7 @@ class SimulationSettings:
     detour_steps: int = 3  #: a detour follows the other instance for 1 to this many steps
     max_detours: int = 2  #: per region
     reach: int = 1  #: growing neighbourhood in voxels, as at inference (see lrgseg.engine)
+    normal_reach: int = 1  #: the normals' voxel block, as at inference (see lrgseg.features.voxel_block_normals)
     max_samples_per_region: int = 40  #: informative steps first, so big regions don't dominate
     plain_fraction: float = 0.25  #: share of a region's kept samples that may be plain growth
     isolated_share: float = 0.5  #: share of scans simulated in isolated mode (see simulate_scan)
@@ -244,6 +245,6 @@ def simulate_cloud(cloud: PointCloud, voxel_size: float, rng: np.random.Generato
     if augmentation is not None:
         cloud = augmentation.apply(cloud, voxel_size, rng, field)
     finite = cloud.finite_mask()
-    scan = prepare_scan(cloud, voxel_size, points_mask=finite)
+    scan = prepare_scan(cloud, voxel_size, points_mask=finite, normal_reach=settings.normal_reach)
     truth = np.asarray(cloud.fields[field])[finite][scan.grid.kept]
     return simulate_scan(scan, truth, rng, settings)

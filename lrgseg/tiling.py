@@ -124,7 +124,8 @@ def _label_tile(
     options: dict,
 ) -> np.ndarray:
     """Labels (tile-local ids, -1 none) of one tile's points; runs in a worker process too."""
-    scan = prepare_scan(_TileCloud(xyz=xyz, colors=colors, intensity=intensity), voxel_size)
+    reach = api.normal_reach(options["method"], options["model"], options["device"])
+    scan = prepare_scan(_TileCloud(xyz=xyz, colors=colors, intensity=intensity), voxel_size, normal_reach=reach)
     if len(scan) < 2:
         return np.full(len(xyz), -1, np.int32)
     kept_truth = None if truth is None else truth[scan.grid.kept]

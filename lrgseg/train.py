@@ -52,6 +52,7 @@ class TrainConfig:
     reach: int = 2  #: growing neighbourhood in voxels the model runs with (stored in it; see lrgseg.engine)
     simulation_reach: int | None = None  #: the neighbourhood the simulation grows with (None: ``reach``)
     plane_distance: bool = True  #: the plane-distance input (see lrgseg.model.RegionFrame)
+    normal_reach: int = 1  #: the normals' voxel block (see lrgseg.features.voxel_block_normals)
     max_samples_per_scene: int = 4000
     detour_probability: float = 0.0  #: patch-shaped simulation mistakes per step (see lrgseg.simulate.simulate_scan)
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
@@ -125,6 +126,7 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
     settings = SimulationSettings(inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
                                   max_samples_per_scene=config.max_samples_per_scene,
                                   detour_probability=config.detour_probability,
+                                  normal_reach=config.normal_reach,
                                   reach=config.reach if config.simulation_reach is None else config.simulation_reach)
     workers = max(1, config.workers)
     shards: list[Path] = []
@@ -256,7 +258,7 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     model = LRGNet(ModelConfig(encoder_widths=tuple(config.encoder_widths), head_widths=tuple(config.head_widths),
                                inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
                                region_radius=config.region_radius, reach=config.reach,
-                               plane_distance=config.plane_distance,
+                               plane_distance=config.plane_distance, normal_reach=config.normal_reach,
                                add_prior=_prior(train_samples.add), remove_prior=_prior(train_samples.remove))).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     first_epoch = 0

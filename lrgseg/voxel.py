@@ -18,13 +18,14 @@ _HALF = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
 
 
-def cube_offsets(reach: int) -> np.ndarray:
-    """The ``(2 reach + 1)^3 - 1`` offsets within Chebyshev distance ``reach`` (the voxel itself excluded)."""
+def cube_offsets(reach: int, *, centre: bool = False) -> np.ndarray:
+    """The ``(2 reach + 1)^3 - 1`` offsets within Chebyshev distance ``reach``, in lexicographic order
+    (the voxel itself excluded unless ``centre``)."""
     if reach < 1:
         raise ValueError("the neighbourhood reach must be at least one voxel")
     span = np.arange(-reach, reach + 1)
     offsets = np.stack(np.meshgrid(span, span, span, indexing="ij"), axis=-1).reshape(-1, 3)
-    return offsets[np.any(offsets != 0, axis=1)].astype(np.int64)
+    return (offsets if centre else offsets[np.any(offsets != 0, axis=1)]).astype(np.int64)
 
 
 #: The 26 offsets of a voxel's neighbourhood (the voxel itself excluded).

@@ -41,11 +41,12 @@ def test_bundled_model_on_a_real_kinect_scan(shared_data):
     assert s["ari"] > 0.8 and s["rcl"] >= 2 / 3
 
 
-def test_rgbd_is_the_bundled_weights_with_lower_colour_contrast(shared_data):
+def test_rgbd_is_the_bundled_weights_with_rgbd_settings(shared_data):
     from lrgseg.io import read
 
     default, rgbd = load_model("default", "cpu")[0].model, load_model("rgbd", "cpu")[0].model
     assert rgbd.config.colour_scale == BUNDLED_MODELS["rgbd"]["colour_scale"] < 1 == default.config.colour_scale
+    assert rgbd.config.normal_reach == BUNDLED_MODELS["rgbd"]["normal_reach"] > 1 == default.config.normal_reach
     assert all(torch.equal(a, b) for a, b in zip(default.state_dict().values(), rgbd.state_dict().values()))
     cloud = read(shared_data / "mosd" / "test" / "test0.ply")
     labels = segment(cloud, voxel_size=0.005, device="cpu", model="rgbd")

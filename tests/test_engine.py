@@ -179,6 +179,23 @@ def test_colour_scale_is_the_same_network_on_lower_contrast_colour(tmp_path):
     assert set(scaled.state_dict()) == set(model.state_dict())  # the gain is a setting, not a weight
 
 
+def test_scans_are_prepared_with_the_networks_normal_block(tmp_path):
+    """A network stored with ``normal_reach`` 2 gets 5x5x5-voxel normals from ``segment``, and a scan
+    prepared otherwise is refused rather than silently fed normals it was not made for."""
+    from lrgseg.api import make_policy, normal_reach, segment_scan_labels
+
+    path = tmp_path / "m.pt"
+    save_checkpoint(LRGNet(dataclasses.replace(TINY, normal_reach=2)), path)
+    assert normal_reach("lrgnet", path, "cpu") == 2 and normal_reach("smoothness", path, "cpu") == 1
+    cloud = boxes_on_floor()
+    with pytest.raises(LrgsegError, match="expects 5\\^3; prepare it with normal_reach=2"):
+        make_policy(prepare_scan(cloud, 0.1), model=path, device="cpu")
+    scan = prepare_scan(cloud, 0.1, normal_reach=2)
+    assert scan.normal_reach == 2 and not np.allclose(np.abs(scan.normals), np.abs(prepare_scan(cloud, 0.1).normals))
+    expected = scan.grid.expand(segment_scan_labels(scan, model=path, device="cpu"))
+    assert np.array_equal(segment(cloud, voxel_size=0.1, model=path, device="cpu"), compact_labels(expected))
+
+
 def test_plane_distance_is_the_height_above_the_inliers_plane():
     """Inliers on a tilted plane: a point on it reads 0, a point 3 voxels off it reads 3 / PLANE_CLIP."""
     from lrgseg.model import PLANE_CLIP

@@ -41,13 +41,14 @@ def test_voxel_thin_keeps_first_point_and_maps_every_point():
     assert grid.expand(np.array([7, 8]))[[0, 1, 3]].tolist() == [grid.expand(np.array([7, 8]))[0]] * 3
 
 
-def test_block_normals_equal_direct_eigen_decomposition():
+@pytest.mark.parametrize("reach", [1, 2])
+def test_block_normals_equal_direct_eigen_decomposition(reach):
     rng = np.random.default_rng(0)
     xyz = rng.normal(size=(3000, 3)) * [1.0, 0.6, 0.1]
     grid = voxel_thin(xyz, 0.3)
-    normals, curvature = voxel_block_normals(xyz, grid)
+    normals, curvature = voxel_block_normals(xyz, grid, reach)
     for i in rng.choice(len(grid), 20, replace=False):
-        block = np.abs(grid.keys[grid.inverse] - grid.keys[i]).max(axis=1) <= 1
+        block = np.abs(grid.keys[grid.inverse] - grid.keys[i]).max(axis=1) <= reach
         w, v = np.linalg.eigh(np.cov(xyz[block].T, bias=True))
         assert abs(abs(v[:, 0] @ normals[i]) - 1) < 1e-5
         assert curvature[i] == pytest.approx(w[0] / w.sum(), rel=1e-4, abs=1e-7)

@@ -1,5 +1,6 @@
 """The training simulation (exact targets, mistake schedule) and a tiny end-to-end training run."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -10,7 +11,7 @@ from test_engine import boxes_on_floor
 from lrgseg.errors import LrgsegError
 from lrgseg.features import prepare_scan
 from lrgseg.model import load_checkpoint
-from lrgseg.simulate import Augmentation, SimulationSettings, illumination_field, simulate_scan
+from lrgseg.simulate import Augmentation, SimulationSettings, illumination_field, simulate_cloud, simulate_scan
 from lrgseg.train import TrainConfig, _learning_rate, parse_source, train
 
 SMALL = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per_scene=400)
@@ -96,6 +97,15 @@ def test_simulation_is_reproducible(scene):
     assert np.array_equal(a.neighbors, b.neighbors) and np.array_equal(a.add, b.add)
 
 
+def test_simulation_sees_the_normals_the_network_will_get():
+    cloud = boxes_on_floor(0)
+    wide = simulate_cloud(cloud, 0.1, np.random.default_rng(3), settings=dataclasses.replace(SMALL, normal_reach=2))
+    same = simulate_cloud(cloud, 0.1, np.random.default_rng(3), settings=SMALL)
+    assert np.array_equal(wide.add, same.add)  # the same growth; only the normal columns differ
+    assert np.array_equal(wide.neighbors[..., :6], same.neighbors[..., :6])
+    assert not np.allclose(wide.neighbors[..., 6:9], same.neighbors[..., 6:9])
+
+
 def test_illumination_is_smooth_bounded_and_keeps_labels():
     rng = np.random.default_rng(3)
     xyz = np.stack(np.meshgrid(np.linspace(0, 1, 40), np.linspace(0, 1, 40), [0.0]), -1).reshape(-1, 3)
@@ -139,10 +149,12 @@ def test_tiny_training_run_gives_a_checkpoint_the_engine_loads(tmp_path):
     for s in range(2):
         io.write(boxes_on_floor(s), scans / f"boxes{s}.npz")
     config = tiny_config([f"{scans}/*.npz@0.1"], tmp_path / "run", validation=[f"{scans}/boxes0.npz@0.1"],
-                         epochs=2, max_samples_per_scene=200, reach=2, simulation_reach=1, anneal_epochs=1)
+                         epochs=2, max_samples_per_scene=200, reach=2, simulation_reach=1, anneal_epochs=1,
+                         normal_reach=2)
     model_path = train(config, log=lambda line: None)
     stored = load_checkpoint(model_path).model.config
     assert stored.reach == 2  # the model runs with reach, not simulation_reach
+    assert stored.normal_reach == 2  # and with the normals it was trained on
     assert stored.plane_distance  # new networks get the plane-distance input by default
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in log] == [1, 2] and all(np.isfinite(r["train_loss"]) for r in log)
