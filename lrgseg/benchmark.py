@@ -122,7 +122,8 @@ def benchmark(
     worker process can import it).  ``isolate=False`` runs in this process (no memory figures).
     ``score_voxel_size``: score on one point per voxel of this size (default: the growing voxel).
 
-    Returns flat rows: one per (method, scan) with ``method``, ``scan``, the scores and ``seconds``,
+    Returns flat rows: one per (method, scan) with ``method``, ``model`` (the network's name or path
+    for ``lrgnet``, else None), ``scan``, the voxel sizes, the scores and ``seconds``,
     then one ``scan="mean"`` row per method that adds ``peak_mib`` and ``extra_mib``.
     """
     from . import io
@@ -150,6 +151,7 @@ def benchmark(
         else:
             result = _segment_files(files, sizes, method, search, options, segment)
             result["peak_mib"] = result["base_mib"] = float("nan")
+        network = ("default" if model is None else str(model)) if method in SEARCHED and segment is None else None
         scan_rows = []
         for path, (xyz, gt), size, labels, seconds in zip(
             files, truths, sizes, result["labels"], result["seconds"]
@@ -157,6 +159,7 @@ def benchmark(
             scan_rows.append(
                 {
                     "method": name,
+                    "model": network,
                     "scan": path.stem,
                     **evaluate_scan(xyz, gt, labels, score_voxel_size or size),
                     "voxel_size": size,
@@ -166,6 +169,7 @@ def benchmark(
             )
         summary = {
             "method": name,
+            "model": network,
             **mean_row(scan_rows),
             "peak_mib": result["peak_mib"],
             "extra_mib": result["peak_mib"] - result["base_mib"],

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import one_error_line, run
+from test_engine import TINY
 from sklearn.metrics import adjusted_mutual_info_score, adjusted_rand_score, normalized_mutual_info_score
 from sklearn.metrics.cluster._expected_mutual_info_fast import expected_mutual_information
 
@@ -16,6 +17,7 @@ from lrgseg import benchmark, io
 from lrgseg import metrics as ev
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError
+from lrgseg.model import LRGNet, save_checkpoint
 from lrgseg.voxel import voxel_thin
 
 
@@ -299,12 +301,16 @@ def test_benchmark_harness_and_cli(tmp_path, capsys):
     paths = _labelled_files(tmp_path / "scans")
     rows = benchmark.benchmark(tmp_path / "scans", ["dbscan", "smoothness"], 0.02)
     summary = benchmark.summary_rows(rows)
-    assert [r["method"] for r in summary] == ["dbscan", "smoothness"]
+    assert [r["method"] for r in summary] == ["dbscan", "smoothness"] and summary[0]["model"] is None
     assert [r["scan"] for r in rows if r["method"] == "dbscan"] == ["scan0", "scan1", "mean"]
     assert summary[0]["nmi"] == 1.0  # two separated planes: dbscan finds both in both scans
     assert summary[0]["seconds"] > 0 and summary[0]["peak_mib"] > 10 and summary[0]["extra_mib"] >= 0
     custom = benchmark.benchmark(paths[:1], ["whole"], 0.02, segment=_one_instance, isolate=False)
     assert custom[-1]["nmi"] == 0.0 and np.isnan(custom[-1]["peak_mib"])
+    network = tmp_path / "tiny.pt"
+    save_checkpoint(LRGNet(TINY), network)
+    learned = benchmark.benchmark(paths[:1], ["lrgnet"], 0.02, model=network, device="cpu", isolate=False)
+    assert [r["model"] for r in learned] == [str(network)] * 2  # which network ran is on every row
     # A protocol voxel of its own: growing on 2 cm voxels, scoring on one point per 5 cm voxel.
     coarse = benchmark.benchmark(paths[:1], ["whole"], 0.02, segment=_one_instance, isolate=False,
                                  score_voxel_size=0.05)[0]
