@@ -69,8 +69,8 @@ def voxel_block_normals(xyz: np.ndarray, grid: VoxelGrid, reach: int = 1) -> tup
     noise is comparable to the voxel (RGB-D cameras at 5 mm, see ``ModelConfig.normal_reach``).
     The sums come from per-voxel sufficient statistics
     (count, sum, sum of outer products, each relative to its voxel centre so that no precision is
-    lost far from the origin) that are shifted linearly to the centre voxel and summed over the 27
-    voxels, then one batched ``eigh``.  Cost: O(N) to accumulate plus (2 reach + 1)^3 sorted look-ups.
+    lost far from the origin) that are shifted linearly to the centre voxel and summed over the
+    block, then one batched ``eigh``.  Cost: O(N) to accumulate plus (2 reach + 1)^3 sorted look-ups.
     """
     size = grid.voxel_size
     m = len(grid)

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import one_error_line, run
-from test_engine import TINY
 from sklearn.metrics import adjusted_mutual_info_score, adjusted_rand_score, normalized_mutual_info_score
 from sklearn.metrics.cluster._expected_mutual_info_fast import expected_mutual_information
+from test_engine import TINY
 
 from lrgseg import benchmark, io
 from lrgseg import metrics as ev

@@ -11,7 +11,13 @@ from test_engine import boxes_on_floor
 from lrgseg.errors import LrgsegError
 from lrgseg.features import prepare_scan
 from lrgseg.model import load_checkpoint
-from lrgseg.simulate import Augmentation, SimulationSettings, illumination_field, simulate_cloud, simulate_scan
+from lrgseg.simulate import (
+    Augmentation,
+    SimulationSettings,
+    illumination_field,
+    simulate_cloud,
+    simulate_scan,
+)
 from lrgseg.train import TrainConfig, _learning_rate, parse_source, train
 
 SMALL = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per_scene=400)
