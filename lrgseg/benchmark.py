@@ -156,14 +156,15 @@ def benchmark(
         for path, (xyz, gt), size, labels, seconds in zip(
             files, truths, sizes, result["labels"], result["seconds"]
         ):
+            scored = score_voxel_size or size
             scan_rows.append(
                 {
                     "method": name,
                     "model": network,
                     "scan": path.stem,
-                    **evaluate_scan(xyz, gt, labels, score_voxel_size or size),
+                    **evaluate_scan(xyz, gt, labels, scored),
                     "voxel_size": size,
-                    "score_voxel_size": score_voxel_size or size,
+                    "score_voxel_size": scored,
                     "seconds": seconds,
                 }
             )

@@ -291,13 +291,18 @@ def _known_methods() -> tuple[str, ...]:
     return ("lrgnet", *METHODS)
 
 
+def _check_length(option: str, value: float | None) -> None:
+    """Refuse a length option (file units) that is given but not a positive finite number."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise LrgsegError(f"{option} {value}: must be a positive number of metres (file units)")
+
+
 def _check_segment_options(voxel_size: float | None, field: str, columns: str | None, model: Path | None,
                            device: Device, seed: int, method: str) -> None:
     known = _known_methods()
     if method not in known:
         raise LrgsegError(f"--method {method!r}: unknown; choose from {', '.join(known)}")
-    if voxel_size is not None and not (math.isfinite(voxel_size) and voxel_size > 0):
-        raise LrgsegError(f"--voxel-size {voxel_size}: must be a positive number of metres (file units)")
+    _check_length("--voxel-size", voxel_size)
     if seed < 0:
         raise LrgsegError(f"--seed {seed}: must be >= 0")
     lio.check_field_name(field)
@@ -443,8 +448,7 @@ def evaluate(
     """
     from lrgseg import metrics as ev
 
-    if voxel_size is not None and not (math.isfinite(voxel_size) and voxel_size > 0):
-        raise LrgsegError(f"--voxel-size {voxel_size}: must be a positive number (file units)")
+    _check_length("--voxel-size", voxel_size)
     if pred is None and gt_field == pred_field:
         raise LrgsegError(f"ground truth and prediction would both be field {gt_field!r}: give PRED, or name the "
                           "fields with --gt-field / --pred-field")
@@ -510,8 +514,7 @@ def bench(
     if not names or not searches:
         raise LrgsegError("give at least one method and one search strategy")
     _check_segment_options(voxel_size, "instance", None, model, device, seed, names[0])
-    if score_voxel_size is not None and not (math.isfinite(score_voxel_size) and score_voxel_size > 0):
-        raise LrgsegError(f"--score-voxel-size {score_voxel_size}: must be a positive number of metres (file units)")
+    _check_length("--score-voxel-size", score_voxel_size)
     _check_report_outputs(json_out, csv_out)
     log = None if quiet else (lambda line: stderr.print(f"lrgseg: {line}"))
     rows = benchmark(inputs, names, voxel_size, gt_field=gt_field, searches=searches, device=device.value,

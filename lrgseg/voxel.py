@@ -19,8 +19,8 @@ _MASK = (1 << _BITS) - 1
 
 
 def cube_offsets(reach: int, *, centre: bool = False) -> np.ndarray:
-    """The ``(2 reach + 1)^3 - 1`` offsets within Chebyshev distance ``reach``, in lexicographic order
-    (the voxel itself excluded unless ``centre``)."""
+    """The offsets within Chebyshev distance ``reach``, in lexicographic order: ``(2 reach + 1)^3`` with
+    ``centre``, else the ``(2 reach + 1)^3 - 1`` without the voxel itself."""
     if reach < 1:
         raise ValueError("the neighbourhood reach must be at least one voxel")
     span = np.arange(-reach, reach + 1)
