@@ -563,7 +563,7 @@ def train(
 @app.command()
 @guarded
 def synth(
-    kind: str = typer.Argument(..., help="tabletop | room | outdoor"),
+    kind: str = typer.Argument(..., help="tabletop | clutter | room | outdoor"),
     out_dir: Path = typer.Argument(..., help="Folder for the scenes."),
     seeds: str = typer.Option("0", help="Seed or range FIRST-LAST."),
     fmt: str = typer.Option("ply", "--format", help="ply | las | laz | npz | txt"),

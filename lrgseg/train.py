@@ -56,6 +56,9 @@ class TrainConfig:
     max_samples_per_scene: int = 4000
     detour_probability: float = 0.0  #: patch-shaped simulation mistakes per step (see lrgseg.simulate.simulate_scan)
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
+    #: start from this network (a bundled name such as "rgbd", or a checkpoint file) instead of random
+    #: weights; its shape and input settings replace the config's (see :func:`_start_network`)
+    init: str | None = None
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
@@ -236,15 +239,48 @@ def _running_average(average: dict | None, model, index: int) -> dict | None:
     return {k: (average[k] * index + v) / (index + 1) if v.is_floating_point() else v for k, v in current.items()}
 
 
+#: the TrainConfig fields that describe the network rather than the run: an ``init`` network brings its own
+NETWORK_FIELDS = ("encoder_widths", "head_widths", "inlier_points", "neighbor_points", "region_radius", "reach",
+                  "plane_distance", "normal_reach")
+
+
+def _fresh_network(config: TrainConfig, samples: Samples):
+    """A randomly initialised network shaped by the config, with the samples' class priors."""
+    from .model import LRGNet, ModelConfig
+
+    return LRGNet(ModelConfig(encoder_widths=tuple(config.encoder_widths), head_widths=tuple(config.head_widths),
+                              inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
+                              region_radius=config.region_radius, reach=config.reach,
+                              plane_distance=config.plane_distance, normal_reach=config.normal_reach,
+                              add_prior=_prior(samples.add), remove_prior=_prior(samples.remove)))
+
+
+def _init_network(config: TrainConfig):
+    """A copy of ``config.init`` to fine-tune (None without one), its settings copied into the config.
+
+    The network keeps everything it was trained with (shape, input settings, colour scale, class
+    priors), so it stays a drop-in for the one it starts from; the config's network fields take its
+    values, so the simulation prepares matching features and the saved config tells the truth."""
+    if config.init is None:
+        return None
+    from .api import load_model
+
+    start, _ = load_model(config.init, "cpu")
+    for name in NETWORK_FIELDS:
+        setattr(config, name, getattr(start.model.config, name))
+    return copy.deepcopy(start.model)
+
+
 def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     """Run the whole recipe; returns the path of the final ``model.pt``."""
     import torch
 
     from .api import resolve_device
-    from .model import LRGNet, ModelConfig, save_checkpoint, step_loss
+    from .model import save_checkpoint, step_loss
 
     if not 1 <= config.average_epochs <= config.epochs:
         raise LrgsegError(f"average_epochs {config.average_epochs}: must be 1 to epochs ({config.epochs})")
+    start = _init_network(config)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     config.save(out / "config.json")
@@ -255,11 +291,9 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
                    if config.validation else None)
     log(f"{len(train_samples)} training samples" + (f", {len(val_samples)} validation" if val_samples else ""))
 
-    model = LRGNet(ModelConfig(encoder_widths=tuple(config.encoder_widths), head_widths=tuple(config.head_widths),
-                               inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
-                               region_radius=config.region_radius, reach=config.reach,
-                               plane_distance=config.plane_distance, normal_reach=config.normal_reach,
-                               add_prior=_prior(train_samples.add), remove_prior=_prior(train_samples.remove))).to(device)
+    model = (start if start is not None else _fresh_network(config, train_samples)).to(device)
+    if start is not None:
+        log(f"fine-tuning {config.init}")
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     first_epoch = 0
     average = None  #: running mean of the weights over the averaged epochs so far

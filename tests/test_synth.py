@@ -8,7 +8,7 @@ import pytest
 
 from lrgseg.synth import SCENE_KINDS, SEMANTIC_CLASSES, generate_scene
 
-SMALL = {"tabletop": 0.3, "room": 0.1, "outdoor": 0.05}
+SMALL = {"tabletop": 0.3, "clutter": 0.3, "room": 0.1, "outdoor": 0.05}
 
 
 def small(kind: str, seed: int, **kw):
@@ -52,6 +52,24 @@ def test_tabletop_looks_like_a_kinect_view():
     world = small("tabletop", 5, n_objects=6, frame="world")
     table_z = world.xyz[world.fields["semantic"] == 7, 2]
     assert abs(np.median(table_z)) < 0.01  # table top at z = 0, up to depth noise
+
+
+def test_clutter_crowds_the_table_with_flat_objects_side_by_side():
+    """``clutter`` is the table-top camera with more objects, many of them flat (books, lids)."""
+    from lrgseg.synth.semantics import TABLE
+
+    def objects(kind, seed):
+        world = small(kind, seed, frame="world")
+        inst, sem = world.fields["instance"], world.fields["semantic"]
+        ids = [i for i in np.unique(inst) if sem[inst == i][0] not in (0, 2, TABLE)]  # not floor, wall, table
+        tops = [np.percentile(world.xyz[inst == i, 2], 95) for i in ids]
+        return len(ids), sum(t < 0.045 for t in tops)
+
+    crowded = [objects("clutter", s) for s in range(6)]
+    plain = [objects("tabletop", s) for s in range(6)]
+    assert np.median([n for n, _ in crowded]) > np.median([n for n, _ in plain]) + 3
+    assert sum(f for _, f in crowded) >= 6  # standing objects are at least 4 cm tall; flat ones are not
+    assert sum(f for _, f in plain) <= 2  # (an object stacked on nothing flat never is)
 
 
 def test_room_is_room_sized_with_z_up():

@@ -189,6 +189,29 @@ def test_train_command_options_override_the_config_file(tmp_path, capsys):
     load_checkpoint(tmp_path / "run" / "model.pt")
 
 
+def test_fine_tuning_starts_from_a_network_and_keeps_its_settings(tmp_path):
+    """``init`` continues a trained network: same shape and input settings (whatever the config says),
+    new weights, and a saved config that records what actually ran."""
+    import torch
+
+    from lrgseg import io
+
+    io.write(boxes_on_floor(0), tmp_path / "boxes.npz")
+    source = [f"{tmp_path}/boxes.npz@0.1"]
+    quiet = {"log": lambda line: None}
+    base_path = train(tiny_config(source, tmp_path / "base", normal_reach=2, reach=2, simulation_reach=1), **quiet)
+    base = load_checkpoint(base_path).model
+    tuned_path = train(tiny_config(source, tmp_path / "tuned", init=str(base_path), encoder_widths=(8, 8),
+                                   normal_reach=1, reach=1, learning_rate=1e-2), **quiet)
+    tuned = load_checkpoint(tuned_path).model
+    assert tuned.config == base.config  # shape, reach, normals and class priors all come from init
+    assert any(not torch.equal(base.state_dict()[k], tuned.state_dict()[k]) for k in base.state_dict())
+    saved = TrainConfig.load(tmp_path / "tuned" / "config.json")
+    assert (saved.init, saved.encoder_widths, saved.normal_reach, saved.reach) == (str(base_path), [16, 16, 32], 2, 2)
+    with pytest.raises(LrgsegError, match="model file not found"):
+        train(tiny_config(source, tmp_path / "bad", init=str(tmp_path / "missing.pt")), **quiet)
+
+
 def test_average_epochs_ships_the_mean_of_the_last_epochs_weights(tmp_path):
     import torch
 

@@ -10,6 +10,8 @@ Scene kinds
 -----------
 ``tabletop``  Kinect-like RGB-D view of objects on a table, in the camera frame (x right, y down,
               z ahead) like the mOSD scans, thinned to 5 mm; ~25k-75k points. See :mod:`.tabletop`.
+``clutter``   a crowded ``tabletop``: 8-24 objects, a third of them flat (books, boards, lids,
+              plates), mostly touching and often in similar colours. See :mod:`.tabletop`.
 ``room``      S3DIS-like room (walls, doors, windows, beams, columns, furniture, clutter) scanned by
               1-3 terrestrial scanners; z up, floor at 0; ~100k-300k points. See :mod:`.room`.
 ``outdoor``   a 60-100 m lidar tile (terrain, buildings, trees, cars, poles, fences, bushes) from a
@@ -18,8 +20,8 @@ Scene kinds
 Options (all kinds)
 -------------------
 color : bool | None
-    Give RGB colours. None (default) picks at random: nearly always for ``tabletop`` (an RGB-D camera),
-    usually for ``room``, in some tiles only for ``outdoor``.
+    Give RGB colours. None (default) picks at random: nearly always for ``tabletop`` and ``clutter``
+    (an RGB-D camera), usually for ``room``, in some tiles only for ``outdoor``.
 intensity : bool | None
     Give lidar-like intensity in [0, 1]. None (default) picks at random (never for ``tabletop``,
     where a camera has none; in ``outdoor`` tiles it is often the only attribute).
@@ -31,7 +33,7 @@ noise : float
 
 Kind-specific options
 ---------------------
-tabletop: ``n_objects`` (default random 1-12), ``frame`` ("camera" default, or "world": z up, table
+tabletop, clutter: ``n_objects`` (default random 1-12; clutter 8-24), ``frame`` ("camera" default, or "world": z up, table
 top at z = 0), ``voxel`` (thinning voxel in m, default 0.005; None keeps every pixel).
 room: ``n_scanners`` (default random 1-3).
 outdoor: ``sensor`` ("mobile", "terrestrial", "airborne"; default random), ``offset`` (None default,
@@ -47,11 +49,11 @@ from lrgseg.cloud import PointCloud
 
 from .semantics import SEMANTIC_CLASSES
 
-SCENE_KINDS = ("tabletop", "room", "outdoor")
+SCENE_KINDS = ("tabletop", "clutter", "room", "outdoor")
 
 # chance that color / intensity is present when the option is None, per kind
-_COLOR_ODDS = {"tabletop": 0.95, "room": 0.85, "outdoor": 0.5}
-_INTENSITY_ODDS = {"tabletop": 0.0, "room": 0.4, "outdoor": 0.7}
+_COLOR_ODDS = {"tabletop": 0.95, "clutter": 0.95, "room": 0.85, "outdoor": 0.5}
+_INTENSITY_ODDS = {"tabletop": 0.0, "clutter": 0.0, "room": 0.4, "outdoor": 0.7}
 
 __all__ = ["SCENE_KINDS", "SEMANTIC_CLASSES", "generate_scene", "seed_range"]
 
@@ -76,8 +78,11 @@ def generate_scene(
         color = bool(rng.random() < _COLOR_ODDS[kind])
     if intensity is None:
         intensity = bool(rng.random() < _INTENSITY_ODDS[kind])
-    if kind == "tabletop":
-        from .tabletop import generate
+    if kind in ("tabletop", "clutter"):
+        from .tabletop import CLUTTER, generate
+
+        if kind == "clutter":
+            options["crowding"] = CLUTTER
     elif kind == "room":
         from .room import generate
     else:

@@ -7,6 +7,11 @@ depth noise grows with z^2 (1.5 mm at 1 m, mostly spatially correlated), depth i
 structured-light disparity is,
 surfaces at grazing angles and points the projector cannot see (it sits 7.5 cm beside the camera) are
 lost, and the cloud is thinned to the first point of each 5 mm voxel as the mOSD scans were.
+
+The ``clutter`` variant (:data:`CLUTTER`) crowds 8-24 objects on the table, a third of them flat
+(books, boards, lids and plates 0.8-4 cm thick), mostly touching a neighbour and often in near copies
+of its colour: mOSD's cluttered scenes, where a flat object's top has the table's normal and only a
+small step and its colour set it apart.
 """
 
 from __future__ import annotations
@@ -40,6 +45,21 @@ WHITE = (0.0007, 0.0004)  # independent depth error: a + b z^2 (m)
 SMOOTH = 0.0012  # spatially correlated depth error: SMOOTH z^2 (m)
 
 
+@dataclass(frozen=True)
+class Crowding:
+    """How objects are chosen and placed: counts, the share of flat ones, layout odds, colour copies."""
+
+    n_objects: tuple[int, int] = (1, 12)
+    flat: float = 0.0  #: chance an object is flat (a book, board, lid or plate)
+    modes: tuple[float, float, float] = (0.5, 0.3, 0.2)  #: odds of free-standing, touching, stacked
+    similar: float = 0.3  #: chance an object's colour is a near copy of the previous object's
+    spread: float = 1.0  #: scales the area objects are placed in
+
+
+TABLETOP = Crowding()
+CLUTTER = Crowding(n_objects=(8, 24), flat=0.35, modes=(0.2, 0.6, 0.2), similar=0.5, spread=1.4)
+
+
 @dataclass
 class _Placed:
     poly: np.ndarray
@@ -50,13 +70,13 @@ class _Placed:
     flat_top: bool
 
 
-def _object_color(rng: np.random.Generator, prev: np.ndarray | None) -> dict:
-    """Palette and texture of one object; sometimes a near copy of the previous object's colour.
+def _object_color(rng: np.random.Generator, prev: np.ndarray | None, similar: float) -> dict:
+    """Palette and texture of one object; with chance ``similar`` a near copy of the previous object's colour.
 
     The base colour fills about half the cells, the rest are print colours, in blocky (packaging)
     or smooth (painted, glossy) patterns from 1 to 6 cm.
     """
-    if prev is not None and rng.random() < 0.3:
+    if prev is not None and rng.random() < similar:
         base = np.clip(prev + rng.normal(0, 0.04, 3), 0, 1)
     else:
         base = random_color(rng)
@@ -66,8 +86,16 @@ def _object_color(rng: np.random.Generator, prev: np.ndarray | None) -> dict:
             "mix": float(rng.choice([0.0, rng.uniform(0.3, 0.9)]))}
 
 
-def _shape(rng: np.random.Generator) -> tuple[str, np.ndarray, float]:
-    """A random object: kind, footprint half extents (in its yaw frame) and height."""
+def _shape(rng: np.random.Generator, flat: float) -> tuple[str, np.ndarray, float]:
+    """A random object: kind, footprint half extents (in its yaw frame) and height.
+
+    With chance ``flat`` it is a flat box (book, board) or disc (lid, plate) 0.8-4 cm thick."""
+    if flat and rng.random() < flat:
+        height = float(np.exp(rng.uniform(np.log(0.008), np.log(0.04))))
+        if rng.random() < 0.7:
+            return "box", np.exp(rng.uniform(np.log(0.03), np.log(0.16), 2)), height
+        r = rng.uniform(0.04, 0.12)
+        return "cylinder", np.array([r, r]), height
     kind = rng.choice(["box", "cylinder", "lying_cylinder", "sphere", "bowl"], p=[0.5, 0.25, 0.08, 0.07, 0.1])
     if kind == "box":
         dims = np.exp(rng.uniform(np.log(0.04), np.log(0.3), 3))
@@ -106,13 +134,13 @@ def _add_object(scene: Scene, rng, kind: str, half: np.ndarray, height: float, x
         obj.prims.append(sphere([xy[0], xy[1], z0 + half[0]], half[0], bowl=True))
 
 
-def _layout(scene: Scene, rng: np.random.Generator, n: int, region: np.ndarray) -> None:
+def _layout(scene: Scene, rng: np.random.Generator, n: int, region: np.ndarray, crowding: Crowding) -> None:
     """Place ``n`` objects free-standing, touching a neighbour side by side, or stacked on a box."""
     placed: list[_Placed] = []
     prev_colour = None
     for _ in range(n):
-        kind, half, height = _shape(rng)
-        mode = rng.choice(["free", "touch", "stack"], p=[0.5, 0.3, 0.2]) if placed else "free"
+        kind, half, height = _shape(rng, crowding.flat)
+        mode = rng.choice(["free", "touch", "stack"], p=list(crowding.modes)) if placed else "free"
         for _try in range(30):
             yaw = rng.uniform(0, np.pi)
             z0 = 0.0
@@ -143,7 +171,7 @@ def _layout(scene: Scene, rng: np.random.Generator, n: int, region: np.ndarray) 
             poly = footprint(xy, half, yaw)
             if any(p.z0 < z0 + height and z0 < p.z1 and overlaps(poly, p.poly, 0.0003) for p in placed):
                 continue
-            colour = _object_color(rng, prev_colour)
+            colour = _object_color(rng, prev_colour, crowding.similar)
             _add_object(scene, rng, kind, half, height, xy, z0, yaw, colour)
             prev_colour = colour["palette"][0]
             placed.append(_Placed(poly, z0, z0 + height, yaw, half, kind == "box"))
@@ -206,6 +234,7 @@ def generate(
     n_objects: int | None = None,
     frame: str = "camera",
     voxel: float | None = 0.005,
+    crowding: Crowding = TABLETOP,
 ) -> PointCloud:
     """Build and scan one table-top scene; see :func:`lrgseg.synth.generate_scene` for the options."""
     scene = Scene()
@@ -215,8 +244,10 @@ def generate(
     far = rng.uniform(0.3, 1.0)
     _surroundings(scene, rng, near, far)
     region = np.array([rng.uniform(0.1, 0.35), rng.uniform(0.08, max(0.1, min(0.25, near - 0.05, far - 0.05)))])
-    n = int(rng.integers(1, 13)) if n_objects is None else int(n_objects)
-    _layout(scene, rng, n, region)
+    region = region * crowding.spread
+    low, high = crowding.n_objects
+    n = int(rng.integers(low, high + 1)) if n_objects is None else int(n_objects)
+    _layout(scene, rng, n, region, crowding)
 
     width, height = (np.array([640, 480]) * np.sqrt(points_scale)).round().astype(int)
     dirs = mul(scanner.pinhole_rays(int(width), int(height), 57.0), rcam.T)
