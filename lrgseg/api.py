@@ -19,18 +19,23 @@ from .cloud import PointCloud
 from .errors import InputError, LrgsegError
 from .features import Scan, prepare_scan, suggest_voxel_size
 
-DEFAULT_MODEL = "lrgnet-default.pt"
-#: Names ``--model`` accepts besides a file: the bundled weights, with settings for a kind of sensor.
-#: ``rgbd`` is for RGB-D camera scans (Kinect, RealSense), chosen on mOSD learn (see MODEL_CARD.md):
-#: it scales the colour differences the network sees by 0.3, because their colour varies more
-#: within an object than the training scenes' does, and estimates normals over 5x5x5 voxels instead
-#: of 3x3x3, because their depth noise is comparable to a 5 mm voxel.
-BUNDLED_MODELS = {"default": {}, "rgbd": {"colour_scale": 0.3, "normal_reach": 2}}
+#: Names ``--model`` accepts besides a file: the networks shipped in the package (see MODEL_CARD.md).
+#: ``default`` serves rooms, outdoor scans and synthetic data. ``rgbd`` is for RGB-D camera scans
+#: (Kinect, RealSense): ``default`` fine-tuned on plain and cluttered synthetic table-tops, with colour
+#: differences scaled by 0.3 (their colour varies more within an object than the training scenes'
+#: does), normals over 5x5x5 voxels (their depth noise is about a 5 mm voxel) and segments of up to
+#: 40 voxel points filled in. Each file carries these settings.
+BUNDLED_MODELS = {"default": "lrgnet-default.pt", "rgbd": "lrgnet-rgbd.pt"}
+
+
+def bundled_model_path(name: str = "default") -> Path:
+    """The file of the bundled network ``name`` inside the package."""
+    return Path(str(resources.files("lrgseg") / "models" / BUNDLED_MODELS[name]))
 
 
 def default_model_path() -> Path:
-    """The network shipped inside the package."""
-    return Path(str(resources.files("lrgseg") / "models" / DEFAULT_MODEL))
+    """The network ``segment`` runs when none is named."""
+    return bundled_model_path("default")
 
 
 def resolve_device(device: str):
@@ -48,23 +53,27 @@ def resolve_device(device: str):
 
 
 @functools.lru_cache(maxsize=4)
-def _load(path: str, device: str, name: str | None):
+def _load(path: str, device: str):
     from .model import load_checkpoint
 
-    return load_checkpoint(path, device, overrides=BUNDLED_MODELS.get(name, {}))
+    return load_checkpoint(path, device)
+
+
+def model_file(model: str | Path | None = None) -> Path:
+    """The checkpoint file ``model`` names: a name of :data:`BUNDLED_MODELS` (``None``: ``default``) or a path."""
+    name = "default" if model is None else str(model)
+    if name not in BUNDLED_MODELS:
+        return Path(model).resolve()
+    path = bundled_model_path(name)
+    if not path.is_file():
+        raise LrgsegError(f"the bundled model {path.name} is missing from this installation; pass --model")
+    return path.resolve()
 
 
 def load_model(model: str | Path | None = None, device: str = "auto"):
-    """The checkpoint ``model`` on the resolved device, cached: a file, or a name of
-    :data:`BUNDLED_MODELS` (``None``: ``default``)."""
+    """The checkpoint ``model`` (see :func:`model_file`) on the resolved device, cached."""
     dev = resolve_device(device)
-    name = "default" if model is None else str(model)
-    if name not in BUNDLED_MODELS:
-        return _load(str(Path(model).resolve()), str(dev), None), dev
-    path = default_model_path()
-    if not path.is_file():
-        raise LrgsegError(f"the bundled model {path.name} is missing from this installation; pass --model")
-    return _load(str(path.resolve()), str(dev), name), dev
+    return _load(str(model_file(model)), str(dev)), dev
 
 
 def finite_points(cloud: PointCloud) -> tuple[str, np.ndarray]:
@@ -112,6 +121,16 @@ def normal_reach(method: str = "lrgnet", model: str | Path | None = None, device
     return load_model(model, device)[0].model.config.normal_reach
 
 
+def default_min_points(method: str = "lrgnet", model: str | Path | None = None, device: str = "auto") -> int:
+    """The default fill-in size for ``method``: the one the network was chosen with for ``lrgnet``,
+    :data:`lrgseg.baselines.MIN_SEGMENT` otherwise."""
+    from .baselines import MIN_SEGMENT
+
+    if method != "lrgnet":
+        return MIN_SEGMENT
+    return load_model(model, device)[0].model.config.min_points
+
+
 def prepare(cloud: PointCloud, voxel_size: float | None = None, *,
             normal_reach: int = 1) -> tuple[Scan, np.ndarray, float]:
     """Validate ``cloud`` and prepare its finite points.  Returns the scan, the finite mask, the voxel size."""
@@ -156,9 +175,9 @@ def segment_scan_labels(scan: Scan, *, method: str = "lrgnet", search: str = "gr
                         progress=None, min_points: int | None = None) -> np.ndarray:
     """Labels per kept voxel point of a scan prepared with :func:`normal_reach` (-1 only where nothing
     could be assigned)."""
-    from .baselines import METHODS, MIN_SEGMENT, fill_unlabelled, run_baseline
+    from .baselines import METHODS, fill_unlabelled, run_baseline
 
-    min_points = MIN_SEGMENT if min_points is None else int(min_points)
+    min_points = default_min_points(method, model, device) if min_points is None else int(min_points)
     if min_points < 0:
         raise LrgsegError(f"min_points {min_points}: must be 0 or more")
     if method in METHODS:
@@ -193,7 +212,7 @@ def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str =
         (see :data:`lrgseg.baselines.METHODS`).
     progress : show a progress bar on stderr.
     min_points : segments of at most this many voxel points are dissolved into their neighbours
-        (default :data:`lrgseg.baselines.MIN_SEGMENT`); 0 keeps every segment.
+        (default: the network's own, see :func:`default_min_points`); 0 keeps every segment.
     tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer`` overlap
         (file units; default 10 % of the tile) to bound memory, see :mod:`lrgseg.tiling`; None or 0: no tiling.
 

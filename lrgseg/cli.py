@@ -131,7 +131,7 @@ ColumnsOption = Annotated[str | None, typer.Option(
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or messages (errors still shown).")]
 MinPointsOption = Annotated[int | None, typer.Option(
     "--min-points", min=0, help="Segments of at most this many voxel points are merged into their neighbours "
-                                "(default 10; 0 keeps every segment).")]
+                                "(default: the network's own, 10 for default and 40 for rgbd; 0 keeps every segment).")]
 
 
 def _check_inputs(paths: Sequence[Path]) -> None:

@@ -46,6 +46,7 @@ class ModelConfig:
     remove_prior: float = 0.5  #: share of positive remove targets in the training samples
     colour_scale: float = 1.0  #: colour inputs (region-centred) are multiplied by this (see LRGNet._inputs)
     normal_reach: int = 1  #: the voxel block of the normals it is given (see lrgseg.features.voxel_block_normals)
+    min_points: int = 10  #: the fill-in it was chosen with: the default of ``--min-points`` (see lrgseg.baselines)
 
     @property
     def num_features(self) -> int:

@@ -13,6 +13,7 @@ its voxel size (metres), e.g. ``synth:tabletop:0-199@0.005``.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import os
 import time
@@ -42,7 +43,7 @@ class TrainConfig:
     seed: int = 0
     field: str = "instance"
     voxel_size: float = 0.1  #: for sources without ``@VOXEL``
-    augment: bool = True
+    augment: bool | dict = True  #: True: the default augmentation; False: none; a dict: Augmentation fields to change
     workers: int = 2
     encoder_widths: tuple[int, ...] = (64, 64, 64, 128, 512)
     head_widths: tuple[int, ...] = (256, 128)
@@ -57,8 +58,14 @@ class TrainConfig:
     detour_probability: float = 0.0  #: patch-shaped simulation mistakes per step (see lrgseg.simulate.simulate_scan)
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
     #: start from this network (a bundled name such as "rgbd", or a checkpoint file) instead of random
-    #: weights; its shape and input settings replace the config's (see :func:`_start_network`)
+    #: weights; its shape and input settings replace the config's (see :func:`_init_network`)
     init: str | None = None
+    #: settings of the init network to change first, those that keep its weights' shapes
+    #: (e.g. {"colour_scale": 0.3, "normal_reach": 2, "min_points": 40}; see lrgseg.model.ModelConfig)
+    init_settings: dict = dataclasses.field(default_factory=dict)  # (``field`` is the label field here)
+    #: the network written is this share of init's weights plus the rest of the trained ones (WiSE-FT:
+    #: interpolating keeps what the init network did well while adding what fine-tuning learnt)
+    init_share: float = 0.0
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
@@ -108,6 +115,17 @@ def _scans(spec: str, field: str) -> Iterator[tuple[int, object]]:
                                         **{field: cloud.fields[field]})
 
 
+def augmentation(config: TrainConfig) -> Augmentation | None:
+    """The config's ``augment`` as an :class:`Augmentation` (None: off); unknown fields are refused."""
+    if config.augment is False:
+        return None
+    changes = {} if config.augment is True else dict(config.augment)
+    unknown = set(changes) - set(Augmentation.__dataclass_fields__)
+    if unknown:
+        raise LrgsegError(f"augment: unknown augmentation settings {sorted(unknown)}")
+    return Augmentation(**changes)
+
+
 def _simulate_job(args) -> int:
     scene, voxel, index, field_name, augment, settings, seed, shard = args
     rng = np.random.default_rng([seed, index])
@@ -115,7 +133,7 @@ def _simulate_job(args) -> int:
         from .synth import generate_scene
 
         scene = generate_scene(*scene)
-    samples = simulate_cloud(scene, voxel, rng, field=field_name, augmentation=Augmentation() if augment else None,
+    samples = simulate_cloud(scene, voxel, rng, field=field_name, augmentation=augment,
                              settings=settings)
     samples.save(shard)
     return len(samples)
@@ -131,6 +149,7 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
                                   detour_probability=config.detour_probability,
                                   normal_reach=config.normal_reach,
                                   reach=config.reach if config.simulation_reach is None else config.simulation_reach)
+    augment = augmentation(config)
     workers = max(1, config.workers)
     shards: list[Path] = []
     done = total = 0
@@ -154,7 +173,7 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
                 shards.append(shard)
                 if shard.exists():
                     continue
-                job = (scene, voxel, src_index * 1_000_000 + k, config.field, config.augment, settings,
+                job = (scene, voxel, src_index * 1_000_000 + k, config.field, augment, settings,
                        config.seed, shard)
                 pending.add(pool.submit(_simulate_job, job))
                 if len(pending) >= 2 * workers:
@@ -262,13 +281,28 @@ def _init_network(config: TrainConfig):
     priors), so it stays a drop-in for the one it starts from; the config's network fields take its
     values, so the simulation prepares matching features and the saved config tells the truth."""
     if config.init is None:
+        if config.init_settings or config.init_share:
+            raise LrgsegError("init_settings and init_share need an init network")
         return None
-    from .api import load_model
+    if not 0 <= config.init_share < 1:
+        raise LrgsegError(f"init_share {config.init_share}: must be at least 0 and below 1")
+    from .api import model_file
+    from .model import load_checkpoint
 
-    start, _ = load_model(config.init, "cpu")
+    start = load_checkpoint(model_file(config.init), "cpu", overrides=config.init_settings).model
     for name in NETWORK_FIELDS:
-        setattr(config, name, getattr(start.model.config, name))
-    return copy.deepcopy(start.model)
+        setattr(config, name, getattr(start.config, name))
+    return start
+
+
+def _blend(model, init_state: dict | None, share: float):
+    """``model`` with ``share`` of ``init_state`` mixed into its weights (a copy; the model itself when share is 0)."""
+    if init_state is None or not share:
+        return model
+    blended = copy.deepcopy(model)
+    blended.load_state_dict({k: share * init_state[k] + (1 - share) * v if v.is_floating_point() else v
+                             for k, v in model.state_dict().items()})
+    return blended
 
 
 def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
@@ -292,7 +326,9 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     log(f"{len(train_samples)} training samples" + (f", {len(val_samples)} validation" if val_samples else ""))
 
     model = (start if start is not None else _fresh_network(config, train_samples)).to(device)
+    init_state = None
     if start is not None:
+        init_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         log(f"fine-tuning {config.init}")
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     first_epoch = 0
@@ -336,6 +372,7 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
         if average is not None:
             shipped = copy.deepcopy(model)
             shipped.load_state_dict(average)
+        shipped = _blend(shipped, init_state, config.init_share)
         if val_samples is not None:
             record.update({f"val_{k}": v for k, v in _evaluate(shipped, val_samples, device).items()})
         meta = {"epoch": epoch + 1, "train_config": asdict(config), "log": record}

@@ -4,22 +4,42 @@ Floors sit well below the figures measured when the model was bundled (see lrgse
 synthetic table-top seed 101 scored 1.0 on every metric, mOSD test0 ARI .972 / mIoU .865.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
-from lrgseg.api import BUNDLED_MODELS, default_model_path, load_model, segment
+from lrgseg.api import BUNDLED_MODELS, bundled_model_path, default_min_points, default_model_path, load_model, segment
 from lrgseg.metrics import evaluate_scan
 from lrgseg.model import load_checkpoint
 
 pytestmark = pytest.mark.skipif(not default_model_path().is_file(), reason="bundled model not installed")
 
 
-def test_bundled_checkpoint_describes_itself():
-    checkpoint = load_checkpoint(default_model_path())
+@pytest.mark.parametrize("name", sorted(BUNDLED_MODELS))
+def test_bundled_checkpoints_describe_themselves(name):
+    checkpoint = load_checkpoint(bundled_model_path(name))
     config = checkpoint.model.config
     assert config.region_radius > 0 and 0 < config.add_prior < 1 and 0 < config.remove_prior < 1
-    assert checkpoint.meta["train_config"]["sources"][0].startswith("synth:")  # synthetic data only
+    sources = checkpoint.meta["train_config"]["sources"]
+    assert sources and all(s.startswith("synth:") for s in sources)  # synthetic data only
+
+
+@pytest.mark.parametrize(("name", "recipe"), [("default", "recipe.json"), ("rgbd", "recipe-rgbd.json")])
+def test_each_bundled_network_records_the_recipe_shipped_beside_it(name, recipe):
+    """``lrgseg train --config lrgseg/models/RECIPE`` is the run the checkpoint says made it (the network's
+    shape comes from an init network where there is one, so it is not compared)."""
+    import json
+    from dataclasses import asdict
+
+    from lrgseg.train import NETWORK_FIELDS, TrainConfig
+
+    stored = load_checkpoint(bundled_model_path(name)).meta["train_config"]
+    written = asdict(TrainConfig(**json.loads((bundled_model_path(name).parent / recipe).read_text())))
+    skip = {"out", *NETWORK_FIELDS} if written["init"] else {"out"}
+    assert {k: v for k, v in written.items() if k not in skip and k in stored} == \
+        {k: v for k, v in stored.items() if k not in skip and k in written}
 
 
 def test_bundled_model_on_a_held_out_synthetic_tabletop():
@@ -41,13 +61,16 @@ def test_bundled_model_on_a_real_kinect_scan(shared_data):
     assert s["ari"] > 0.8 and s["rcl"] >= 2 / 3
 
 
-def test_rgbd_is_the_bundled_weights_with_rgbd_settings(shared_data):
+def test_rgbd_is_a_fine_tuned_default_that_carries_its_rgbd_settings(shared_data):
     from lrgseg.io import read
 
     default, rgbd = load_model("default", "cpu")[0].model, load_model("rgbd", "cpu")[0].model
-    assert rgbd.config.colour_scale == BUNDLED_MODELS["rgbd"]["colour_scale"] < 1 == default.config.colour_scale
-    assert rgbd.config.normal_reach == BUNDLED_MODELS["rgbd"]["normal_reach"] > 1 == default.config.normal_reach
-    assert all(torch.equal(a, b) for a, b in zip(default.state_dict().values(), rgbd.state_dict().values()))
+    assert (rgbd.config.colour_scale, rgbd.config.normal_reach, rgbd.config.min_points) == (0.3, 2, 40)
+    assert (default.config.colour_scale, default.config.normal_reach, default.config.min_points) == (1.0, 1, 10)
+    same_shape = dataclasses.replace(rgbd.config, colour_scale=1.0, normal_reach=1, min_points=10)
+    assert same_shape == default.config  # same network and priors; only the weights moved
+    assert any(not torch.equal(a, b) for a, b in zip(default.state_dict().values(), rgbd.state_dict().values()))
+    assert default_min_points("lrgnet", "rgbd") == 40 and default_min_points("smoothness", "rgbd") == 10
     cloud = read(shared_data / "mosd" / "test" / "test0.ply")
     labels = segment(cloud, voxel_size=0.005, device="cpu", model="rgbd")
     s = evaluate_scan(cloud.xyz, np.asarray(cloud.fields["instance"]), labels, 0.005)

@@ -130,6 +130,15 @@ def test_illumination_is_smooth_bounded_and_keeps_labels():
     assert np.array_equal(plain.apply(cloud, 0.1, np.random.default_rng(0)).colors, cloud.colors)
 
 
+def test_the_config_changes_augmentation_settings_by_name():
+    from lrgseg.train import augmentation
+
+    assert augmentation(tiny_config([], "x", augment={"colour_dropout": 0.5})) == Augmentation(colour_dropout=0.5)
+    assert augmentation(tiny_config([], "x")) == Augmentation() and augmentation(tiny_config([], "x", augment=False)) is None
+    with pytest.raises(LrgsegError, match="unknown augmentation settings"):
+        augmentation(tiny_config([], "x", augment={"hue": 1}))
+
+
 def test_parse_source():
     assert parse_source("synth:room:0-3@0.1", 0.5) == ("synth:room:0-3", 0.1)
     assert parse_source("scans/*.laz", 0.3) == ("scans/*.laz", 0.3)
@@ -210,6 +219,17 @@ def test_fine_tuning_starts_from_a_network_and_keeps_its_settings(tmp_path):
     assert (saved.init, saved.encoder_widths, saved.normal_reach, saved.reach) == (str(base_path), [16, 16, 32], 2, 2)
     with pytest.raises(LrgsegError, match="model file not found"):
         train(tiny_config(source, tmp_path / "bad", init=str(tmp_path / "missing.pt")), **quiet)
+    # init_settings change the start's input settings; init_share blends its weights back in (WiSE-FT)
+    blended_path = train(tiny_config(source, tmp_path / "blend", init=str(base_path), learning_rate=1e-2,
+                                     init_share=0.25, init_settings={"colour_scale": 0.5, "min_points": 25}), **quiet)
+    plain_path = train(tiny_config(source, tmp_path / "plain", init=str(base_path), learning_rate=1e-2,
+                                   init_settings={"colour_scale": 0.5, "min_points": 25}), **quiet)
+    blended, plain = load_checkpoint(blended_path).model, load_checkpoint(plain_path).model
+    assert (blended.config.colour_scale, blended.config.min_points) == (0.5, 25)
+    for k, v in blended.state_dict().items():
+        assert torch.allclose(v, 0.25 * base.state_dict()[k] + 0.75 * plain.state_dict()[k], atol=1e-6)
+    with pytest.raises(LrgsegError, match="need an init network"):
+        train(tiny_config(source, tmp_path / "bad", init_share=0.5), **quiet)
 
 
 def test_average_epochs_ships_the_mean_of_the_last_epochs_weights(tmp_path):
