@@ -542,6 +542,8 @@ def train(
     field: str | None = typer.Option(None, help="Instance field of the labelled scans."),
     workers: int | None = typer.Option(None, min=1, help="Processes for the simulation."),
     resume: bool = typer.Option(False, help="Continue the run in --out from its last epoch."),
+    init: str | None = typer.Option(None, "--init", help="Fine-tune this network ('default', 'rgbd' or a .pt) "
+                                    "instead of starting from random weights."),
 ) -> None:
     """Train the network on labelled scans (region-growing simulation, then fitting)."""
     from lrgseg.train import TrainConfig
@@ -551,7 +553,7 @@ def train(
     overrides = {"sources": sources or None, "out": str(out) if out else None, "validation": validation or None,
                  "epochs": epochs, "batch_size": batch_size, "learning_rate": learning_rate,
                  "anneal_epochs": anneal_epochs, "device": device, "voxel_size": voxel_size, "field": field,
-                 "workers": workers}
+                 "workers": workers, "init": init}
     base.update({k: v for k, v in overrides.items() if v is not None})
     if not base.get("sources"):
         raise LrgsegError("no training sources: give SOURCES or --config")

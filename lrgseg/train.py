@@ -62,7 +62,7 @@ class TrainConfig:
     init: str | None = None
     #: settings of the init network to change first, those that keep its weights' shapes
     #: (e.g. {"colour_scale": 0.3, "normal_reach": 2, "min_points": 40}; see lrgseg.model.ModelConfig)
-    init_settings: dict = dataclasses.field(default_factory=dict)  # (``field`` is the label field here)
+    init_settings: dict = dataclasses.field(default_factory=dict)  # (the name ``field`` is the label setting here)
     #: the network written is this share of init's weights plus the rest of the trained ones (WiSE-FT:
     #: interpolating keeps what the init network did well while adding what fine-tuning learnt)
     init_share: float = 0.0
@@ -287,8 +287,11 @@ def _init_network(config: TrainConfig):
     if not 0 <= config.init_share < 1:
         raise LrgsegError(f"init_share {config.init_share}: must be at least 0 and below 1")
     from .api import model_file
-    from .model import load_checkpoint
+    from .model import ModelConfig, load_checkpoint
 
+    unknown = set(config.init_settings) - set(ModelConfig.__dataclass_fields__)
+    if unknown:
+        raise LrgsegError(f"init_settings: unknown network settings {sorted(unknown)}")
     start = load_checkpoint(model_file(config.init), "cpu", overrides=config.init_settings).model
     for name in NETWORK_FIELDS:
         setattr(config, name, getattr(start.config, name))

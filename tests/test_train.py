@@ -196,6 +196,9 @@ def test_train_command_options_override_the_config_file(tmp_path, capsys):
     assert (saved.epochs, saved.anneal_epochs, saved.learning_rate) == (1, 1, 0.002)
     assert saved.encoder_widths == [16, 16, 32]  # the rest comes from the file
     load_checkpoint(tmp_path / "run" / "model.pt")
+    code, out, _ = run(capsys, "train", "--config", tmp_path / "tiny.json", "--out", tmp_path / "tuned",
+                       "--epochs", "1", "--init", tmp_path / "run" / "model.pt")
+    assert code == 0 and TrainConfig.load(tmp_path / "tuned" / "config.json").init == str(tmp_path / "run" / "model.pt")
 
 
 def test_fine_tuning_starts_from_a_network_and_keeps_its_settings(tmp_path):
@@ -230,6 +233,8 @@ def test_fine_tuning_starts_from_a_network_and_keeps_its_settings(tmp_path):
         assert torch.allclose(v, 0.25 * base.state_dict()[k] + 0.75 * plain.state_dict()[k], atol=1e-6)
     with pytest.raises(LrgsegError, match="need an init network"):
         train(tiny_config(source, tmp_path / "bad", init_share=0.5), **quiet)
+    with pytest.raises(LrgsegError, match=r"unknown network settings \['colour'\]"):
+        train(tiny_config(source, tmp_path / "bad", init=str(base_path), init_settings={"colour": 1}), **quiet)
 
 
 def test_average_epochs_ships_the_mean_of_the_last_epochs_weights(tmp_path):
