@@ -73,13 +73,17 @@ class TrainConfig:
             data = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise LrgsegError(f"{path}: cannot read training config ({exc})") from None
-        unknown = set(data) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise LrgsegError(f"{path}: unknown training config keys {sorted(unknown)}")
+        if unknown := _unknown(data, cls):
+            raise LrgsegError(f"{path}: unknown training config keys {unknown}")
         return cls(**data)
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(asdict(self), indent=2) + "\n")
+
+
+def _unknown(keys, cls) -> list[str]:
+    """The names in ``keys`` that are not fields of the dataclass ``cls``, sorted (for an error message)."""
+    return sorted(set(keys) - set(cls.__dataclass_fields__))
 
 
 def parse_source(source: str, default_voxel: float) -> tuple[str, float]:
@@ -120,9 +124,8 @@ def augmentation(config: TrainConfig) -> Augmentation | None:
     if config.augment is False:
         return None
     changes = {} if config.augment is True else dict(config.augment)
-    unknown = set(changes) - set(Augmentation.__dataclass_fields__)
-    if unknown:
-        raise LrgsegError(f"augment: unknown augmentation settings {sorted(unknown)}")
+    if unknown := _unknown(changes, Augmentation):
+        raise LrgsegError(f"augment: unknown augmentation settings {unknown}")
     return Augmentation(**changes)
 
 
@@ -267,11 +270,8 @@ def _fresh_network(config: TrainConfig, samples: Samples):
     """A randomly initialised network shaped by the config, with the samples' class priors."""
     from .model import LRGNet, ModelConfig
 
-    return LRGNet(ModelConfig(encoder_widths=tuple(config.encoder_widths), head_widths=tuple(config.head_widths),
-                              inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
-                              region_radius=config.region_radius, reach=config.reach,
-                              plane_distance=config.plane_distance, normal_reach=config.normal_reach,
-                              add_prior=_prior(samples.add), remove_prior=_prior(samples.remove)))
+    return LRGNet(ModelConfig.from_dict({**{name: getattr(config, name) for name in NETWORK_FIELDS},
+                                         "add_prior": _prior(samples.add), "remove_prior": _prior(samples.remove)}))
 
 
 def _init_network(config: TrainConfig):
@@ -289,9 +289,8 @@ def _init_network(config: TrainConfig):
     from .api import model_file
     from .model import ModelConfig, load_checkpoint
 
-    unknown = set(config.init_settings) - set(ModelConfig.__dataclass_fields__)
-    if unknown:
-        raise LrgsegError(f"init_settings: unknown network settings {sorted(unknown)}")
+    if unknown := _unknown(config.init_settings, ModelConfig):
+        raise LrgsegError(f"init_settings: unknown network settings {unknown}")
     start = load_checkpoint(model_file(config.init), "cpu", overrides=config.init_settings).model
     for name in NETWORK_FIELDS:
         setattr(config, name, getattr(start.config, name))
@@ -299,8 +298,8 @@ def _init_network(config: TrainConfig):
 
 
 def _blend(model, init_state: dict | None, share: float):
-    """``model`` with ``share`` of ``init_state`` mixed into its weights (a copy; the model itself when share is 0)."""
-    if init_state is None or not share:
+    """``model`` with ``share`` of ``init_state`` mixed into its weights (a copy; the model itself without a state)."""
+    if init_state is None:
         return model
     blended = copy.deepcopy(model)
     blended.load_state_dict({k: share * init_state[k] + (1 - share) * v if v.is_floating_point() else v
@@ -329,9 +328,10 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     log(f"{len(train_samples)} training samples" + (f", {len(val_samples)} validation" if val_samples else ""))
 
     model = (start if start is not None else _fresh_network(config, train_samples)).to(device)
-    init_state = None
+    init_state = None  #: the start's weights, kept only when they are blended into what is written
     if start is not None:
-        init_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        if config.init_share:
+            init_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         log(f"fine-tuning {config.init}")
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     first_epoch = 0
