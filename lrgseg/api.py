@@ -113,12 +113,18 @@ def truth_values(cloud: PointCloud, field: str | None) -> np.ndarray | None:
     return np.asarray(cloud.fields[field])
 
 
+def _network_setting(name: str, otherwise: int, method: str, model: str | Path | None, device: str) -> int:
+    """The setting ``name`` the network carries (:class:`lrgseg.model.ModelConfig`) for ``lrgnet``,
+    ``otherwise`` for the other methods."""
+    if method != "lrgnet":
+        return otherwise
+    return getattr(load_model(model, device)[0].model.config, name)
+
+
 def normal_reach(method: str = "lrgnet", model: str | Path | None = None, device: str = "auto") -> int:
     """The voxel block the normals must be estimated over for ``method``: the network's own setting
     for ``lrgnet``, the reference's 3x3x3 (1) otherwise."""
-    if method != "lrgnet":
-        return 1
-    return load_model(model, device)[0].model.config.normal_reach
+    return _network_setting("normal_reach", 1, method, model, device)
 
 
 def default_min_points(method: str = "lrgnet", model: str | Path | None = None, device: str = "auto") -> int:
@@ -126,9 +132,13 @@ def default_min_points(method: str = "lrgnet", model: str | Path | None = None, 
     :data:`lrgseg.baselines.MIN_SEGMENT` otherwise."""
     from .baselines import MIN_SEGMENT
 
-    if method != "lrgnet":
-        return MIN_SEGMENT
-    return load_model(model, device)[0].model.config.min_points
+    return _network_setting("min_points", MIN_SEGMENT, method, model, device)
+
+
+def default_join_min_points(method: str = "lrgnet", model: str | Path | None = None, device: str = "auto") -> int:
+    """The default size from which touching segments may be joined after growing: the network's own
+    for ``lrgnet`` (0 for ``default``), 0 (never) otherwise."""
+    return _network_setting("join_min_points", 0, method, model, device)
 
 
 def prepare(cloud: PointCloud, voxel_size: float | None = None, *,
@@ -172,31 +182,38 @@ def make_policy(scan: Scan, *, method: str = "lrgnet", device: str = "auto", mod
 
 def segment_scan_labels(scan: Scan, *, method: str = "lrgnet", search: str = "greedy", device: str = "auto",
                         seed: int = 0, model: str | Path | None = None, truth: np.ndarray | None = None,
-                        progress=None, min_points: int | None = None) -> np.ndarray:
+                        progress=None, min_points: int | None = None,
+                        join_min_points: int | None = None) -> np.ndarray:
     """Labels per kept voxel point of a scan prepared with :func:`normal_reach` (-1 only where nothing
     could be assigned)."""
     from .baselines import METHODS, fill_unlabelled, run_baseline
 
     min_points = default_min_points(method, model, device) if min_points is None else int(min_points)
-    if min_points < 0:
-        raise LrgsegError(f"min_points {min_points}: must be 0 or more")
+    join_min_points = (default_join_min_points(method, model, device) if join_min_points is None
+                       else int(join_min_points))
+    for name, value in (("min_points", min_points), ("join_min_points", join_min_points)):
+        if value < 0:
+            raise LrgsegError(f"{name} {value}: must be 0 or more")
     if method in METHODS:
         return run_baseline(method, scan, min_size=min_points)
     from .engine import GrowContext
-    from .search import STRATEGIES, segment_scan
+    from .search import STRATEGIES, join_split_regions, segment_scan
 
     if search not in STRATEGIES:
         raise LrgsegError(f"unknown search strategy {search!r}; choose from {', '.join(STRATEGIES)}")
     policy = make_policy(scan, method=method, device=device, model=model, truth=truth)
-    labels, _ = segment_scan(GrowContext(scan, reach=policy.reach), policy, strategy=search, seed=seed,
-                             progress=progress)
+    ctx = GrowContext(scan, reach=policy.reach)
+    labels, _ = segment_scan(ctx, policy, strategy=search, seed=seed, progress=progress)
+    if join_min_points:
+        labels = join_split_regions(ctx, policy, labels, join_min_points, rng=np.random.default_rng(seed))
     return fill_unlabelled(scan, labels, min_size=min_points)
 
 
 def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str = "greedy", device: str = "auto",
             seed: int = 0, model: str | Path | None = None, method: str = "lrgnet", progress: bool = False,
             truth_field: str | None = None, tile_size: float | None = None,
-            tile_buffer: float | None = None, min_points: int | None = None) -> np.ndarray:
+            tile_buffer: float | None = None, min_points: int | None = None,
+            join_min_points: int | None = None) -> np.ndarray:
     """Instance labels for every point of ``cloud``.
 
     Parameters
@@ -213,6 +230,9 @@ def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str =
     progress : show a progress bar on stderr.
     min_points : segments of at most this many voxel points are dissolved into their neighbours
         (default: the network's own, see :func:`default_min_points`); 0 keeps every segment.
+    join_min_points : after growing, touching segments of at least this many voxel points that the
+        network would grow into each other are joined (default: the network's own, see
+        :func:`default_join_min_points`; 0 never joins; see :func:`lrgseg.search.join_split_regions`).
     tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer`` overlap
         (file units; default 10 % of the tile) to bound memory, see :mod:`lrgseg.tiling`; None or 0: no tiling.
 
@@ -225,7 +245,7 @@ def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str =
 
         return segment_tiled(cloud, tile_size, tile_buffer=tile_buffer, voxel_size=voxel_size, search=search,
                              device=device, seed=seed, model=model, method=method, progress=progress,
-                             truth_field=truth_field, min_points=min_points)
+                             truth_field=truth_field, min_points=min_points, join_min_points=join_min_points)
     scan, finite, _ = prepare(cloud, voxel_size, normal_reach=normal_reach(method, model, device))
     truth = truth_values(cloud, truth_field)
     if truth is not None:
@@ -244,7 +264,8 @@ def segment(cloud: PointCloud, *, voxel_size: float | None = None, search: str =
 
     try:
         voxel_labels = segment_scan_labels(scan, method=method, search=search, device=device, seed=seed,
-                                           model=model, truth=truth, progress=report, min_points=min_points)
+                                           model=model, truth=truth, progress=report, min_points=min_points,
+                                           join_min_points=join_min_points)
     finally:
         if bar is not None:
             bar.stop()

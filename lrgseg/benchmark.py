@@ -109,6 +109,7 @@ def benchmark(
     seed: int = 0,
     model: str | Path | None = None,
     min_points: int | None = None,
+    join_min_points: int | None = None,
     score_voxel_size: float | None = None,
     segment: Callable | None = None,
     isolate: bool = True,
@@ -138,7 +139,8 @@ def benchmark(
         xyz = cloud.local_xyz()
         sizes.append(voxel_size if voxel_size is not None else suggest_voxel_size(xyz[cloud.finite_mask()]))
         truths.append((xyz, np.asarray(cloud.fields[gt_field])))
-    options = {"device": device, "seed": seed, "model": model, "min_points": min_points}
+    options = {"device": device, "seed": seed, "model": model, "min_points": min_points,
+               "join_min_points": join_min_points}
     if segment is not None:
         options = {}  # a custom segmenter gets only the documented core arguments
     rows: list[dict[str, object]] = []

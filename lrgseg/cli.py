@@ -132,6 +132,10 @@ QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress ba
 MinPointsOption = Annotated[int | None, typer.Option(
     "--min-points", min=0, help="Segments of at most this many voxel points are merged into their neighbours "
                                 "(default: the network's own, 10 for default and 40 for rgbd; 0 keeps every segment).")]
+JoinMinPointsOption = Annotated[int | None, typer.Option(
+    "--join-min-points", min=0, help="After growing, join touching segments of at least this many voxel points "
+                                     "that the network would grow into each other (default: the network's own, "
+                                     "0 (never) for default and 2000 for rgbd).")]
 
 
 def _check_inputs(paths: Sequence[Path]) -> None:
@@ -350,6 +354,7 @@ def segment(
         "--tile-buffer", help="Overlap around each tile (file units, below half the tile; default 10 % of "
                               "--tile-size); make it larger than the objects to be kept whole.")] = None,
     min_points: MinPointsOption = None,
+    join_min_points: JoinMinPointsOption = None,
     quiet: QuietOption = False,
     columns: ColumnsOption = None,
 ) -> None:
@@ -388,7 +393,7 @@ def segment(
                 stderr.print("lrgseg: hint: for clouds this large, --tile-size (e.g. 50 m) bounds the memory")
         labels = api.segment(cloud, voxel_size=voxel_size, search=search.value, device=device.value, seed=seed,
                              model=model, method=method, progress=not quiet, min_points=min_points,
-                             **tile_options)
+                             join_min_points=join_min_points, **tile_options)
         lio.write(cloud, dst, labels=labels, field=field, replace_field=force)
         if not quiet:
             count = len(set(labels[labels >= 0].tolist())) if len(labels) else 0
@@ -495,6 +500,7 @@ def bench(
                                                                  "as JSON.")] = None,
     csv_out: Annotated[Path | None, typer.Option("--csv", help="Also write every row as CSV.")] = None,
     min_points: MinPointsOption = None,
+    join_min_points: JoinMinPointsOption = None,
     quiet: QuietOption = False,
 ) -> None:
     """Run several methods on the same labelled scans and print one table: every score, seconds per scan
@@ -518,7 +524,8 @@ def bench(
     _check_report_outputs(json_out, csv_out)
     log = None if quiet else (lambda line: stderr.print(f"lrgseg: {line}"))
     rows = benchmark(inputs, names, voxel_size, gt_field=gt_field, searches=searches, device=device.value,
-                     seed=seed, model=model, min_points=min_points, score_voxel_size=score_voxel_size, log=log)
+                     seed=seed, model=model, min_points=min_points, join_min_points=join_min_points,
+                     score_voxel_size=score_voxel_size, log=log)
     print_table(rows, f"{len({r['scan'] for r in rows if r['scan'] != 'mean'})} scan(s), {gt_field}")
     _write_reports(rows, json_out, csv_out)
 

@@ -47,6 +47,9 @@ class ModelConfig:
     colour_scale: float = 1.0  #: colour inputs (region-centred) are multiplied by this (see LRGNet._inputs)
     normal_reach: int = 1  #: the voxel block of the normals it is given (see lrgseg.features.voxel_block_normals)
     min_points: int = 10  #: the fill-in it was chosen with: the default of ``--min-points`` (see lrgseg.baselines)
+    #: touching segments of at least this many points that it would grow into each other are joined after
+    #: growing (0: never): the default of ``--join-min-points`` (see lrgseg.search.join_split_regions)
+    join_min_points: int = 0
 
     @property
     def num_features(self) -> int:

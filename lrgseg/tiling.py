@@ -277,6 +277,7 @@ def segment_tiled(
     progress: bool = False,
     truth_field: str | None = None,
     min_points: int | None = None,
+    join_min_points: int | None = None,
     workers: int = 1,
     min_iou: float = MIN_IOU,
 ) -> np.ndarray:
@@ -312,7 +313,7 @@ def segment_tiled(
         raise InputError(f"{name}: {exc}") from None
 
     options = {"method": method, "search": search, "device": device, "seed": seed, "model": model,
-               "min_points": min_points}
+               "min_points": min_points, "join_min_points": join_min_points}
     nodes, first, pairs = _label_tiles(grid, cloud, truth, voxel_size, options, workers, progress, min_iou)
     del grid  # the tile ids and sort order are no longer needed
     return _merge(nodes, first, pairs)

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from lrgseg.api import BUNDLED_MODELS, bundled_model_path, default_min_points, default_model_path, load_model, segment
+from lrgseg.api import (BUNDLED_MODELS, bundled_model_path, default_join_min_points, default_min_points,
+                        default_model_path, load_model, segment)
 from lrgseg.metrics import evaluate_scan
 from lrgseg.model import load_checkpoint
 
@@ -65,12 +66,15 @@ def test_rgbd_is_a_fine_tuned_default_that_carries_its_rgbd_settings(shared_data
     from lrgseg.io import read
 
     default, rgbd = load_model("default", "cpu")[0].model, load_model("rgbd", "cpu")[0].model
-    assert (rgbd.config.colour_scale, rgbd.config.normal_reach, rgbd.config.min_points) == (0.3, 2, 40)
-    assert (default.config.colour_scale, default.config.normal_reach, default.config.min_points) == (1.0, 1, 10)
-    same_shape = dataclasses.replace(rgbd.config, colour_scale=1.0, normal_reach=1, min_points=10)
+    settings = ("colour_scale", "normal_reach", "min_points", "join_min_points")
+    assert [getattr(rgbd.config, name) for name in settings] == [0.3, 2, 40, 2000]
+    assert [getattr(default.config, name) for name in settings] == [1.0, 1, 10, 0]
+    same_shape = dataclasses.replace(rgbd.config, colour_scale=1.0, normal_reach=1, min_points=10, join_min_points=0)
     assert same_shape == default.config  # same network and priors; only the weights moved
     assert any(not torch.equal(a, b) for a, b in zip(default.state_dict().values(), rgbd.state_dict().values()))
     assert default_min_points("lrgnet", "rgbd") == 40 and default_min_points("smoothness", "rgbd") == 10
+    assert default_join_min_points("lrgnet", "rgbd") == 2000 and default_join_min_points("lrgnet") == 0
+    assert default_join_min_points("smoothness", "rgbd") == 0
     cloud = read(shared_data / "mosd" / "test" / "test0.ply")
     labels = segment(cloud, voxel_size=0.005, device="cpu", model="rgbd")
     s = evaluate_scan(cloud.xyz, np.asarray(cloud.fields["instance"]), labels, 0.005)

@@ -38,11 +38,18 @@ def test_default_output_and_api_arguments(tmp_path: Path, capsys, fake_segment: 
                        "--seed", "7", "--quiet")
     assert code == 0 and err == ""
     assert fake_segment == [{"voxel_size": 0.05, "search": "beam-ml", "device": "cpu", "seed": 7, "model": None,
-                             "method": "lrgnet", "progress": False, "min_points": None}]
+                             "method": "lrgnet", "progress": False, "min_points": None,
+                             "join_min_points": None}]
     x = io.read(src).xyz[:, 0]
     out = laspy.read(tmp_path / "tile.lrgseg.laz")
     assert np.array_equal(np.asarray(out["instance"]), (x > x.mean()).astype(np.int32))
     assert sha256(src) == before
+
+
+def test_fill_in_and_join_sizes_reach_the_api(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
+    src = make_las(tmp_path / "tile.laz", point_format=7)
+    code, _, _ = run(capsys, "segment", src, "--min-points", "25", "--join-min-points", "0", "--quiet")
+    assert code == 0 and (fake_segment[0]["min_points"], fake_segment[0]["join_min_points"]) == (25, 0)
 
 
 def test_a_bundled_network_by_name(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:

@@ -84,6 +84,58 @@ def _policy(scan, seed=0):
     return NetworkPolicy(LRGNet(TINY), torch.device("cpu"), scan.features)
 
 
+def _split_floor(cloud, scan, truth):
+    """The ground truth with the floor (instance 0) cut in two at x = 1 (label 3 for the far half)."""
+    labels = truth.copy()
+    labels[(truth == 0) & (cloud.xyz[scan.grid.kept, 0] >= 1.0)] = 3
+    return labels
+
+
+def test_join_split_regions_joins_the_parts_of_one_instance_only():
+    """With oracle decisions, the two floor halves are joined and the boxes on it stay apart."""
+    from lrgseg.search import OraclePolicy, join_split_regions
+
+    cloud = boxes_on_floor()
+    scan = prepare_scan(cloud, 0.05)
+    truth = cloud.fields["instance"][scan.grid.kept]
+    split = _split_floor(cloud, scan, truth)
+    joined = join_split_regions(GrowContext(scan), OraclePolicy(truth), split, 50, rng=np.random.default_rng(0))
+    assert len(np.unique(joined)) == 3
+    assert all(len(np.unique(joined[truth == k])) == 1 for k in range(3))
+    # Too small to be tested: nothing is joined.
+    big = int(np.bincount(split).max()) + 1
+    unchanged = join_split_regions(GrowContext(scan), OraclePolicy(truth), split, big, rng=np.random.default_rng(0))
+    assert np.array_equal(unchanged, split)
+
+
+def test_join_split_regions_keeps_unlabelled_points_and_reads_edges_in_chunks():
+    from lrgseg.search import OraclePolicy, _touching_borders, join_split_regions
+
+    cloud = boxes_on_floor()
+    scan = prepare_scan(cloud, 0.05)
+    truth = cloud.fields["instance"][scan.grid.kept]
+    split = _split_floor(cloud, scan, truth)
+    split[:5] = -1
+    joined = join_split_regions(GrowContext(scan), OraclePolicy(truth), split, 50, rng=np.random.default_rng(0))
+    assert np.array_equal(joined < 0, split < 0)
+    big = split >= 0
+    whole = _touching_borders(GrowContext(scan), split, big, 1)
+    chunked = _touching_borders(GrowContext(scan), split, big, 1, chunk=97)
+    assert whole.keys() == chunked.keys() and (0, 3) in whole and (0, 1) in whole
+    assert all(np.array_equal(whole[k], chunked[k]) for k in whole)
+    assert all(np.all(split[points] == b) for (a, b), points in whole.items())
+
+
+def test_segment_joins_with_the_given_size():
+    """``join_min_points`` reaches the join through the API; the oracle's regions need no join."""
+    cloud = boxes_on_floor()
+    plain = segment(cloud, voxel_size=0.05, method="oracle", truth_field="instance")
+    joined = segment(cloud, voxel_size=0.05, method="oracle", truth_field="instance", join_min_points=50)
+    assert np.array_equal(plain, joined)
+    with pytest.raises(LrgsegError, match="join_min_points -1"):
+        segment(cloud, voxel_size=0.05, method="oracle", truth_field="instance", join_min_points=-1)
+
+
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_strategies_run_and_are_reproducible(strategy):
     scan = prepare_scan(boxes_on_floor(), 0.1)
