@@ -210,9 +210,11 @@ def join_split_regions(ctx: GrowContext, policy, labels: np.ndarray, min_points:
     pair of such segments that touch along at least ``min_border`` points (in the growing graph),
     the policy is shown one segment as the region and the other's border points as its frontier,
     as if the first had been grown with the second still free; the pair is joined when the mean add
-    probability exceeds 0.5 in both directions.  Only large segments are tested: on small ones the
-    test is unreliable (measured with ``rgbd`` on 137 development scans, pairs whose smaller side
-    has under 500 points: 64 joins of parts of one instance against 37 of two instances).
+    probability exceeds 0.5 in both directions.  Only large segments are tested because the test is
+    reliable only there: measured with ``rgbd`` on 145 development scans (mOSD learn and generated
+    table-tops), the pairs that pass it are 2 parts of one instance against 0 pairs of two instances
+    when both segments have at least 2000 points, 3 against 11 between 500 and 2000, and 76 against
+    30 below 500.
     """
     labels = np.asarray(labels)
     valid = labels >= 0
