@@ -23,8 +23,9 @@ from .features import Scan, prepare_scan, suggest_voxel_size
 #: ``default`` serves rooms, outdoor scans and synthetic data. ``rgbd`` is for RGB-D camera scans
 #: (Kinect, RealSense): ``default`` fine-tuned on plain and cluttered synthetic table-tops, with colour
 #: differences scaled by 0.3 (their colour varies more within an object than the training scenes'
-#: does), normals over 5x5x5 voxels (their depth noise is about a 5 mm voxel) and segments of up to
-#: 40 voxel points filled in. Each file carries these settings.
+#: does), normals over 5x5x5 voxels (their depth noise is about a 5 mm voxel), segments of up to
+#: 40 voxel points filled in and touching segments of at least 2000 joined where it would grow them
+#: into each other. Each file carries these settings.
 BUNDLED_MODELS = {"default": "lrgnet-default.pt", "rgbd": "lrgnet-rgbd.pt"}
 
 
