@@ -204,9 +204,9 @@ def join_split_regions(ctx: GrowContext, policy, labels: np.ndarray, min_points:
     """Join touching segments of at least ``min_points`` points that the policy would grow into
     each other, both ways; returns the new labels (same numbering scheme, -1 kept).
 
-    Greedy growing sometimes ends one large surface in two parts: a table region that took a flat
-    object, or that reached a narrow passage between objects, stops with frontier add
-    probabilities below 0.5, and the rest of the table grows later as its own region.  For each
+    Greedy growing sometimes ends one large surface in two parts: on mOSD learn34 a region seeded on
+    a flat object flows onto the table and stops there with add probabilities of .17-.27 on 400
+    frontier table points, and the rest of the table grows later as its own region.  For each
     pair of such segments that touch along at least ``min_border`` points (in the growing graph),
     the policy is shown one segment as the region and the other's border points as its frontier,
     as if the first had been grown with the second still free; the pair is joined when the mean add
