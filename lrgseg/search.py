@@ -226,7 +226,7 @@ def join_split_regions(ctx: GrowContext, policy, labels: np.ndarray, min_points:
     borders = _touching_borders(ctx, labels, big, min_border)
     if not borders:
         return labels
-    order = np.argsort(labels, kind="stable")
+    order = np.argsort(labels, kind="stable")  # stable: each segment's points stay sorted, as Region wants
     starts = np.searchsorted(labels[order], np.arange(len(sizes) + 1))
     pairs = list(borders)
     means = {}
@@ -234,7 +234,7 @@ def join_split_regions(ctx: GrowContext, policy, labels: np.ndarray, min_points:
         chunk = pairs[i:i + batch]
         regions = []
         for a, b in chunk:
-            members = np.sort(order[starts[a]:starts[a + 1]])
+            members = order[starts[a]:starts[a + 1]]
             regions.append(Region(members=members, frontier=borders[(a, b)], rejected=members[:0], recent=[]))
         for pair, decision in zip(chunk, policy(ctx, regions, rng)):
             means[pair] = float(decision.p_add.mean())
