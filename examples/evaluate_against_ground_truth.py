@@ -19,42 +19,16 @@ import argparse
 import sys
 from pathlib import Path
 
-from lrgseg import io
-from lrgseg.api import segment
+from lrgseg import Segmenter
 from lrgseg.errors import LrgsegError
-from lrgseg.features import suggest_voxel_size
-from lrgseg.metrics import (
-    METRICS,
-    evaluate_scan,
-    mean_row,
-    pair_files,
-    print_table,
-    table,
-    write_csv,
-    write_json,
-)
+from lrgseg.evaluation.benchmark import benchmark
+from lrgseg.evaluation.report import pair_files, print_table, table, write_csv, write_json
+from lrgseg.evaluation.scores import METRICS
 
 
-def score_scans(
-    paths: list[Path],
-    *,
-    gt_field: str,
-    voxel_size: float | None = None,
-    search: str = "greedy",
-    method: str = "lrgnet",
-    seed: int = 0,
-) -> list[dict[str, object]]:
-    """One score row per scan, then the mean row; segments and scores each scan on the same voxel size."""
-    rows = []
-    for path in paths:
-        cloud = io.read(path)
-        if gt_field not in cloud.fields:
-            raise LrgsegError(f"{path}: no field {gt_field!r} (fields: {', '.join(cloud.fields)})")
-        xyz = cloud.local_xyz()
-        size = voxel_size if voxel_size is not None else suggest_voxel_size(xyz[cloud.finite_mask()])
-        pred = segment(cloud, voxel_size=size, search=search, method=method, seed=seed)
-        rows.append({"scan": path.stem, **evaluate_scan(xyz, cloud.fields[gt_field], pred, size)})
-    return rows + [mean_row(rows)]
+def score_scans(paths: list[Path], segmenter: Segmenter, *, gt_field: str) -> list[dict[str, object]]:
+    """One score row per scan, then the mean row; each scan is segmented and scored on the same voxels."""
+    return benchmark(paths, {"lrgseg": segmenter}, gt_field=gt_field, isolate=False)
 
 
 def main() -> int:
@@ -72,14 +46,8 @@ def main() -> int:
     args = parser.parse_args()
     try:
         paths = [gt for item in args.inputs for gt, _ in pair_files(item)]
-        rows = score_scans(
-            paths,
-            gt_field=args.gt_field,
-            voxel_size=args.voxel_size,
-            search=args.search,
-            method=args.method,
-            seed=args.seed,
-        )
+        segmenter = Segmenter(voxel_size=args.voxel_size, search=args.search, method=args.method, seed=args.seed)
+        rows = score_scans(paths, segmenter, gt_field=args.gt_field)
     except LrgsegError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

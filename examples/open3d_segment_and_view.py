@@ -4,10 +4,10 @@
         --labels-out sample.instances.ply
 
 The cloud is read with Open3D's tensor reader (any format Open3D reads: PLY, PCD, XYZ, PTS, ...),
-segmented with :func:`lrgseg.open3d_filter.segment_point_cloud` (labels as an Int32 tensor, ``-1`` =
+segmented with :func:`lrgseg.integrations.open3d.segment_point_cloud` (labels as an Int32 tensor, ``-1`` =
 no instance, like ``cluster_dbscan``) and, with ``--labels-out``, written by Open3D itself with an
 ``instance`` attribute. The picture comes from Open3D's offscreen renderer when the machine has one
-(EGL or Vulkan), else from ``lrgseg.preview`` (matplotlib: a top and an oblique view, the ground
+(EGL or Vulkan), else from ``lrgseg.evaluation.preview`` (matplotlib: a top and an oblique view, the ground
 truth beside them with ``--gt-field``), so it also works on servers without any display or GPU.
 """
 
@@ -21,8 +21,8 @@ import numpy as np
 import open3d as o3d
 
 from lrgseg.errors import LrgsegError
-from lrgseg.open3d_filter import add_instance_attribute, colorize_instances, segment_point_cloud
-from lrgseg.preview import render_preview
+from lrgseg.evaluation.preview import render_preview, up_rotation
+from lrgseg.integrations.open3d import add_instance_attribute, colorize_instances, segment_point_cloud
 
 
 def render_open3d(pcd: o3d.t.geometry.PointCloud, path: Path, size: tuple[int, int]) -> None:
@@ -37,7 +37,14 @@ def render_open3d(pcd: o3d.t.geometry.PointCloud, path: Path, size: tuple[int, i
     legacy = pcd.to_legacy()
     renderer.scene.add_geometry("cloud", legacy, material)
     bounds = legacy.get_axis_aligned_bounding_box()
-    renderer.setup_camera(60.0, bounds, bounds.get_center())
+    center = bounds.get_center()
+    extent = float(np.linalg.norm(bounds.get_extent()))
+    up = up_rotation(np.asarray(legacy.points)).T @ [0.0, 0.0, 1.0]  # the scene's up, camera frames too
+    front = -center - (-center @ up) * up  # towards the sensor (the origin), along the ground
+    if np.linalg.norm(front) < 1e-6 * extent:
+        front = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    eye = center + extent * (0.8 * up + front / np.linalg.norm(front))  # an oblique view from above
+    renderer.setup_camera(60.0, center.astype(np.float32), eye.astype(np.float32), up.astype(np.float32))
     o3d.io.write_image(str(path), renderer.render_to_image())
 
 
@@ -77,9 +84,7 @@ def main() -> int:
         )
         return 2
     try:
-        labels = segment_point_cloud(
-            pcd, voxel_size=args.voxel_size, search=args.search, method=args.method, seed=args.seed
-        )
+        labels = segment_point_cloud(pcd, args.voxel_size, search=args.search, method=args.method, seed=args.seed)
     except LrgsegError as exc:
         print(f"error: {args.input}: {exc}", file=sys.stderr)
         return 2

@@ -16,8 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lrgseg import io
-from lrgseg.api import segment
+from lrgseg import Segmenter, io
 from lrgseg.errors import LrgsegError
 
 
@@ -32,7 +31,10 @@ def segment_folder(
     seed: int = 0,
     force: bool = False,
 ) -> list[tuple[Path, int, int, float]]:
-    """Segment ``folder/*.las|*.laz`` into ``out_dir``; one (output, points, instances, seconds) per tile."""
+    """Segment ``folder/*.las|*.laz`` into ``out_dir``; one (output, points, instances, seconds) per tile.
+
+    One :class:`~lrgseg.Segmenter` serves every tile, so the network is loaded once."""
+    segmenter = Segmenter(voxel_size=voxel_size, search=search, method=method, seed=seed)
     tiles = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".las", ".laz"))
     if not tiles:
         raise LrgsegError(f"{folder}: no .las or .laz files")
@@ -44,7 +46,7 @@ def segment_folder(
             raise LrgsegError(f"{target}: exists (use --force to replace it)")
         start = time.perf_counter()
         cloud = io.read(tile)
-        labels = segment(cloud, voxel_size=voxel_size, search=search, method=method, seed=seed)
+        labels = segmenter.segment(cloud)
         io.write(cloud, target, labels=labels, field=field)
         instances = len(np.unique(labels[labels >= 0]))
         done.append((target, len(cloud), instances, time.perf_counter() - start))

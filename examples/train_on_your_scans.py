@@ -3,7 +3,7 @@
 Your scans need one instance id per point in a field (``instance`` by default; ``-1`` = unlabelled),
 in any format lrgseg reads. Training simulates region growing on them (which points a correct
 region would add or remove at every step) and fits the network on those steps; see
-``lrgseg.train``. A run folder gets ``config.json`` (reproduces the run), ``log.jsonl`` (one line per
+``lrgseg.training.train``. A run folder gets ``config.json`` (reproduces the run), ``log.jsonl`` (one line per
 epoch) and ``model.pt``.
 
     python examples/train_on_your_scans.py my_scans/ --field instance --voxel-size 0.05 \
@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from lrgseg import io
-from lrgseg.api import segment
+from lrgseg import segment
 from lrgseg.errors import LrgsegError
-from lrgseg.train import TrainConfig, train
+from lrgseg.training.train import TrainConfig, train
 
 
 def main() -> int:

@@ -8,6 +8,10 @@ The API reads like the libraries it sits beside::
     lrgseg.write(cloud, "scan.lrgseg.laz", labels=labels)
     lrgseg.evaluate(cloud.fields["gt"], labels, xyz=cloud.xyz, voxel_size=0.1)
 
+    segmenter = lrgseg.Segmenter(model="rgbd", voxel_size=0.005)   # load the network once ...
+    for path in paths:                                              # ... and reuse it
+        labels = segmenter.segment(lrgseg.read(path))
+
 Heavy modules (torch, the network) load only when a function needs them.
 """
 
@@ -15,22 +19,22 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-__version__ = "0.1.0"
-__all__ = ["PointCloud", "__version__", "evaluate", "read", "segment", "write"]
+__version__ = "0.2.0"
+__all__ = ["PointCloud", "SegmentOptions", "Segmenter", "__version__", "evaluate", "read", "segment", "write"]
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .api import evaluate, segment
-    from .cloud import PointCloud
-    from .io import read, write
+    from lrgseg.cloud import PointCloud
+    from lrgseg.evaluation.scores import evaluate
+    from lrgseg.io import read, write
+    from lrgseg.pipeline import SegmentOptions, Segmenter, segment
 
-_LAZY = {"PointCloud": ("cloud", "PointCloud"), "read": ("io", "read"), "write": ("io", "write"),
-         "segment": ("api", "segment"), "evaluate": ("api", "evaluate")}
+_LAZY = {"PointCloud": "lrgseg.cloud", "read": "lrgseg.io", "write": "lrgseg.io", "segment": "lrgseg.pipeline",
+         "Segmenter": "lrgseg.pipeline", "SegmentOptions": "lrgseg.pipeline", "evaluate": "lrgseg.evaluation.scores"}
 
 
 def __getattr__(name: str):
     if name in _LAZY:
         from importlib import import_module
 
-        module, attr = _LAZY[name]
-        return getattr(import_module(f".{module}", __name__), attr)
+        return getattr(import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'lrgseg' has no attribute {name!r}")

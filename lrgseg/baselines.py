@@ -1,4 +1,4 @@
-"""Classical segmentation baselines (the paper's Table 1), on a prepared :class:`~lrgseg.features.Scan`.
+"""Classical segmentation baselines (the paper's Table 1), on a prepared :class:`~lrgseg.core.features.Scan`.
 
 Every method works on the kept voxel points; the edge-based ones on their 26-voxel adjacency
 (``scan.neighbors``), as the reference does.  Each returns a raw segmentation; :func:`run_baseline`
@@ -40,53 +40,9 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .errors import LrgsegError
-from .features import Scan
-
-MIN_SEGMENT = 10  #: segments with at most this many points are dropped and filled in
-
-
-# ---------------------------------------------------------------------------------------------
-# Clean-up shared with LRGNet
-
-
-def drop_small_segments(labels: np.ndarray, min_size: int = MIN_SEGMENT) -> np.ndarray:
-    """Segments of at most ``min_size`` points become ``-1``; the rest are renumbered 0..K-1 in
-    order of their first point."""
-    labels = np.asarray(labels, dtype=np.int64)
-    out = np.full(labels.shape, -1, dtype=np.int64)
-    valid = labels >= 0
-    if not valid.any():
-        return out
-    ids, first, inverse, counts = np.unique(
-        labels[valid], return_index=True, return_inverse=True, return_counts=True
-    )
-    big = counts > min_size
-    order = np.argsort(np.where(big, first, np.iinfo(np.int64).max), kind="stable")
-    new_id = np.full(len(ids), -1, dtype=np.int64)
-    new_id[order[: int(big.sum())]] = np.arange(int(big.sum()))
-    out[valid] = new_id[inverse.ravel()]
-    return out
-
-
-def fill_unlabelled(scan: Scan, labels: np.ndarray, min_size: int = MIN_SEGMENT) -> np.ndarray:
-    """Drop segments of at most ``min_size`` points, then give every unlabelled point the label of
-    its nearest labelled point in feature space (``scan.features``: position in voxel units,
-    colour, normal, curvature), as the reference does for LRGNet.
-
-    Returns int32 labels 0..K-1.  When no segment is bigger than ``min_size`` (a scan of scattered
-    points) the segments are kept as they are rather than leaving the whole scan without instances.
-    """
-    out = drop_small_segments(labels, min_size)
-    if not (out >= 0).any():
-        out = drop_small_segments(labels, 0)
-    missing = out < 0
-    if missing.any() and not missing.all():
-        tree = cKDTree(scan.features[~missing])
-        _, nearest = tree.query(scan.features[missing], k=1)
-        out[missing] = out[~missing][nearest]
-    return out.astype(np.int32)
-
+from lrgseg.errors import LrgsegError
+from lrgseg.core.features import Scan
+from lrgseg.grow.postprocess import MIN_SEGMENT, drop_small_segments, fill_unlabelled
 
 # ---------------------------------------------------------------------------------------------
 # Edge-based methods
@@ -397,7 +353,7 @@ def run_baseline(
     raw = METHODS[name](scan, **params)
     if fill:
         return fill_unlabelled(scan, raw, min_size)
-    return drop_small_segments(raw, min_size).astype(np.int32)
+    return drop_small_segments(raw, min_size)
 
 
 __all__ = [

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from lrgseg.errors import InputError
+
 
 @dataclass
 class PointCloud:
@@ -62,6 +64,13 @@ class PointCloud:
     def local_xyz(self) -> np.ndarray:
         """Coordinates relative to :attr:`origin`, still float64 (cast to float32 only after this)."""
         return self.xyz - self.origin
+
+    def require_field(self, name: str) -> np.ndarray:
+        """The per-point field ``name``; a clear error naming the fields there are when it is absent."""
+        if name not in self.fields:
+            where = f"{self.path.name}: " if self.path is not None else ""
+            raise InputError(f"{where}no field {name!r} (fields: {', '.join(self.fields) or 'none'})")
+        return np.asarray(self.fields[name])
 
     def finite_mask(self) -> np.ndarray:
         """True for points whose three coordinates are finite."""

@@ -16,8 +16,8 @@ Design
   long walls) are still stitched when both tiles cut them the same way in the shared band, which
   is the common case for connected surfaces.
 * **Same machinery, same grid.** Each tile's points (with colour and intensity) become a
-  sub-cloud that is thinned, featurised (:func:`~lrgseg.features.prepare_scan`) and labelled by
-  :func:`~lrgseg.api.segment_scan_labels`, exactly as :func:`~lrgseg.api.segment` does for the
+  sub-cloud that is thinned, featurised (:meth:`lrgseg.pipeline.Segmenter.prepare`) and labelled by
+  :meth:`lrgseg.pipeline.Segmenter.segment_scan`, exactly as the untiled path does for the
   whole cloud.  The sub-cloud keeps the whole cloud's origin, so every tile is voxelised on the
   untiled grid (its own floored minimum would shift the voxels); the voxel size is fixed once for
   all tiles (``None``: suggested from the most populated tile).
@@ -40,16 +40,6 @@ Design
   whose segments depend on the seed order (region growing from each tile's own seeds can cut a
   surface into different fragments in two tiles, which IoU then cannot match).
 
-Measured (990,060-point synthetic outdoor scene, 4 copies of ``generate_scene("outdoor", 0)`` over
-123 m, voxel 0.3 m, 2 shared cores, peak RSS above the loaded cloud): DBSCAN untiled 210 MB
-3.4 s, 50 m tiles 83 MB 5.5 s, 25 m tiles 59 MB 5.6 s; smoothness 410 MB 4.4 s, 126 MB 6.0 s,
-70 MB 7.8 s.  From half the points to all of them, untiled memory doubles (DBSCAN 107 -> 210 MB,
-about 210 bytes a point) while tiled memory grows by about 17 MB (66 -> 83, 42 -> 59 MB: the
-per-point arrays and transients).  ARI against the untiled labels: DBSCAN 0.9998 (50 m), 0.9985
-(25 m); smoothness 0.996 (50 m), but 0.57 with 25 m tiles and their default 2.5 m buffer, where
-the untiled run's one segment spanning 77 % of the scene is connected through paths that leave
-the buffer (0.996 again with a 5 m buffer).  The time overhead is the buffer's extra points
-(1.44 times at 10 %) and per-tile set-up.
 
 Tiling is opt-in (``tile_size`` None: the whole cloud at once): a good tile size depends on the
 units and the objects, which lrgseg cannot guess; the CLI hints at ``--tile-size`` above
@@ -60,59 +50,22 @@ here: the cloud is in memory as read.
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
-from pathlib import Path
-
 import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
-from . import api
-from .cloud import PointCloud
-from .errors import InputError, LrgsegError
-from .features import prepare_scan
-from .voxel import pack_keys, voxel_keys
-
-DEFAULT_BUFFER_FRACTION = 0.1  #: default ``tile_buffer`` as a fraction of ``tile_size``
+from lrgseg.cloud import PointCloud
+from lrgseg.core.voxel import pack_keys, voxel_keys
+from lrgseg.errors import InputError, LrgsegError
+from lrgseg.pipeline import Segmenter, finite_points, progress_bar
 MIN_TILE_VOXELS = 10  #: a tile must be at least this many voxels wide
 MIN_IOU = 0.5  #: instances of neighbouring tiles are one when their IoU in the shared band exceeds this
 #: the CLI suggests ``--tile-size`` for clouds with more points than this (untiled, at about
 #: 200-400 bytes a point, that is a few GB)
 SUGGEST_TILING_POINTS = 10_000_000
-
-
-def check_tiling(
-    tile_size: float | None, tile_buffer: float | None, names: tuple[str, str] = ("tile_size", "tile_buffer")
-) -> tuple[float, float] | None:
-    """Validate the tiling options; ``None`` when tiling is off (``tile_size`` None or 0), else
-    ``(tile_size, tile_buffer)`` with the default buffer filled in.  ``names`` label the messages."""
-    size_name, buffer_name = names
-    if tile_size is not None and not (math.isfinite(tile_size) and tile_size >= 0):
-        raise LrgsegError(f"{size_name} {tile_size}: must be a positive number of file units (0: no tiling)")
-    if not tile_size:
-        if tile_buffer is not None:
-            raise LrgsegError(f"{buffer_name} needs {size_name}")
-        return None
-    if tile_buffer is None:
-        tile_buffer = DEFAULT_BUFFER_FRACTION * tile_size
-    if not (math.isfinite(tile_buffer) and 0 <= tile_buffer < tile_size / 2):
-        raise LrgsegError(
-            f"{buffer_name} {tile_buffer}: must be at least 0 and below half of "
-            f"{size_name} ({tile_size / 2:g})"
-        )
-    return float(tile_size), float(tile_buffer)
-
-
-class _TileCloud(PointCloud):
-    """A tile's points in the whole cloud's local frame: the origin is fixed at zero so that each
-    tile is voxelised on the untiled cloud's grid."""
-
-    @property
-    def origin(self) -> np.ndarray:
-        return np.zeros(3)
 
 
 def _label_tile(
@@ -121,15 +74,18 @@ def _label_tile(
     intensity: np.ndarray | None,
     truth: np.ndarray | None,
     voxel_size: float,
-    options: dict,
+    segmenter: Segmenter,
 ) -> np.ndarray:
-    """Labels (tile-local ids, -1 none) of one tile's points; runs in a worker process too."""
-    reach = api.normal_reach(options["method"], options["model"], options["device"])
-    scan = prepare_scan(_TileCloud(xyz=xyz, colors=colors, intensity=intensity), voxel_size, normal_reach=reach)
+    """Labels (tile-local ids, -1 none) of one tile's points; runs in a worker process too.
+
+    ``xyz`` is relative to the whole cloud's origin, and the tile is voxelised on that origin, so
+    every tile shares the untiled cloud's grid."""
+    tile = PointCloud(xyz=xyz, colors=colors, intensity=intensity)
+    scan = segmenter.prepare(tile, voxel_size=voxel_size, origin=np.zeros(3)).scan
     if len(scan) < 2:
         return np.full(len(xyz), -1, np.int32)
     kept_truth = None if truth is None else truth[scan.grid.kept]
-    voxel_labels = api.segment_scan_labels(scan, truth=kept_truth, **options)
+    voxel_labels = segmenter.segment_scan(scan, truth=kept_truth)
     return scan.grid.expand(voxel_labels).astype(np.int32)
 
 
@@ -264,57 +220,46 @@ def _run_tiles(tiles: list[int], job, workers: int) -> Iterator[tuple[int, tuple
 
 
 def segment_tiled(
+    segmenter: Segmenter,
     cloud: PointCloud,
-    tile_size: float,
     *,
-    tile_buffer: float | None = None,
-    voxel_size: float | None = None,
-    search: str = "greedy",
-    device: str = "auto",
-    seed: int = 0,
-    model: str | Path | None = None,
-    method: str = "lrgnet",
-    progress: bool = False,
     truth_field: str | None = None,
-    min_points: int | None = None,
-    join_min_points: int | None = None,
+    progress: bool = False,
     workers: int = 1,
     min_iou: float = MIN_IOU,
 ) -> np.ndarray:
-    """Instance labels for every point of ``cloud``, segmented tile by tile (see the module docstring).
+    """Instance labels for every point of ``cloud``, segmented tile by tile (see the module docstring)
+    with the segmenter's ``tile_size`` and ``tile_buffer``.
 
-    Parameters are those of :func:`lrgseg.api.segment`, plus ``tile_size`` and ``tile_buffer`` (file
-    units; buffer default 10 % of the tile), ``workers`` (processes; 1 runs in this process) and
-    ``min_iou`` (the stitching threshold).  Returns (N,) int32: -1 for non-finite points (and
-    points no segment took), instances 0..K-1 otherwise.
+    ``workers`` processes label tiles (1: in this process); ``min_iou`` is the stitching threshold.
+    Returns (N,) int32: -1 for non-finite points (and points no segment took), instances 0..K-1.
     """
-    checked = check_tiling(tile_size, tile_buffer)
-    if checked is None:
-        raise LrgsegError(f"tile_size {tile_size}: must be a positive number of file units")
-    tile_size, buffer = checked
+    options = segmenter.options
+    if not options.tiled:
+        raise LrgsegError("segment_tiled needs a tile_size", param="tile_size")
+    tile_size, buffer = options.tile_size, options.tile_buffer
     if workers < 1:
-        raise LrgsegError(f"workers {workers}: must be at least 1")
-    name, finite = api.finite_points(cloud)
-    truth = api.truth_values(cloud, truth_field)
+        raise LrgsegError(f"workers {workers}: must be at least 1", param="workers")
+    name, finite = finite_points(cloud)
+    truth = None if truth_field is None else cloud.require_field(truth_field)
     bounds = _finite_bounds(cloud.xyz, finite)
     origin = np.floor(bounds[0])  # = cloud.origin, without its copy of every finite point
     # The margin makes the border band a safe superset whatever the floating-point rounding.
     grid = _Grid(cloud.xyz, origin, finite, bounds, tile_size, buffer, margin=1e-6 * tile_size)
     del finite
-    voxel_size = api.resolve_voxel_size(name, voxel_size, functools.partial(_densest_tile_xyz, grid))
+    voxel_size = segmenter.voxel_size_for(name, functools.partial(_densest_tile_xyz, grid))
     if tile_size < MIN_TILE_VOXELS * voxel_size:
         raise LrgsegError(
             f"tile size {tile_size:g} is under {MIN_TILE_VOXELS} voxels of {voxel_size:g}; "
-            "use a larger tile size"
+            "use a larger tile size",
+            param="tile_size",
         )
     try:  # the whole cloud's key range, checked once instead of failing on some tile
         pack_keys(voxel_keys(bounds - origin, voxel_size))
     except ValueError as exc:
         raise InputError(f"{name}: {exc}") from None
 
-    options = {"method": method, "search": search, "device": device, "seed": seed, "model": model,
-               "min_points": min_points, "join_min_points": join_min_points}
-    nodes, first, pairs = _label_tiles(grid, cloud, truth, voxel_size, options, workers, progress, min_iou)
+    nodes, first, pairs = _label_tiles(grid, cloud, truth, voxel_size, segmenter, workers, progress, min_iou)
     del grid  # the tile ids and sort order are no longer needed
     return _merge(nodes, first, pairs)
 
@@ -330,7 +275,7 @@ def _label_tiles(
     cloud: PointCloud,
     truth: np.ndarray | None,
     voxel_size: float,
-    options: dict,
+    segmenter: Segmenter,
     workers: int,
     progress: bool,
     min_iou: float,
@@ -346,7 +291,7 @@ def _label_tiles(
             None if cloud.intensity is None else cloud.intensity[ext],
             None if truth is None else truth[ext],
             voxel_size,
-            options,
+            segmenter,
         )
         return (ext, border), args
 
@@ -357,15 +302,8 @@ def _label_tiles(
     done: set[int] = set()
     n_nodes = 0
     tiles = sorted(grid.spans)
-    bar = None
-    if progress:
-        from rich.progress import Progress
-
-        bar = Progress(transient=True, console=api._stderr_console())
-        task = bar.add_task(f"{len(tiles)} tiles", total=len(tiles))
-        bar.start()
-    try:
-        for tile, (ext, border), labels in _run_tiles(tiles, job, workers):
+    with progress_bar(len(tiles), f"{len(tiles)} tiles", enabled=progress) as report:
+        for k, (tile, (ext, border), labels) in enumerate(_run_tiles(tiles, job, workers)):
             count = int(labels.max()) + 1 if len(labels) else 0
             node = np.where(labels >= 0, labels + n_nodes, -1).astype(np.int32)
             core = grid.tile_of[ext] == tile
@@ -386,17 +324,14 @@ def _label_tiles(
             for t in [tile, *grid.neighbours(tile)]:
                 if t in borders and done.issuperset(grid.neighbours(t)):
                     del borders[t]
-            if bar is not None:
-                bar.update(task, advance=1)
-    finally:
-        if bar is not None:
-            bar.stop()
+            if report is not None:
+                report(k + 1)
     return nodes, np.concatenate([np.zeros(0, np.int64), *firsts]), np.concatenate(edges)
 
 
 def _merge(nodes: np.ndarray, first: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     """Final labels: connected components of the node graph, numbered 0..K-1 by first point (as
-    :func:`lrgseg.api.compact_labels` numbers them), computed per node rather than per point."""
+    :func:`lrgseg.grow.postprocess.renumber_by_first_point` numbers points), computed per node rather than per point."""
     n = len(first)
     graph = sparse.coo_matrix((np.ones(len(pairs), bool), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     component = connected_components(graph, directed=False)[1]
@@ -409,10 +344,8 @@ def _merge(nodes: np.ndarray, first: np.ndarray, pairs: np.ndarray) -> np.ndarra
 
 
 __all__ = [
-    "DEFAULT_BUFFER_FRACTION",
     "MIN_IOU",
     "SUGGEST_TILING_POINTS",
-    "check_tiling",
     "overlap_pairs",
     "segment_tiled",
 ]

@@ -11,8 +11,8 @@ import pytest
 from lrgseg import baselines as bl
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
-from lrgseg.features import prepare_scan
-from lrgseg.metrics import scores
+from lrgseg.core.features import prepare_scan
+from lrgseg.evaluation.scores import scores
 
 STEP = 0.02  # point spacing and voxel size
 
@@ -187,7 +187,7 @@ def test_fill_false_leaves_small_segments_unlabelled():
 def test_min_points_dissolves_small_segments():
     from test_engine import boxes_on_floor
 
-    from lrgseg.api import segment
+    from lrgseg.pipeline import segment
 
     cloud = boxes_on_floor()
     counts = {m: len(np.unique(segment(cloud, voxel_size=0.05, method="normal", min_points=m))) for m in (0, 10, 400)}
@@ -237,8 +237,9 @@ def test_registry_parameters_and_errors(planes_and_box):
     assert len(np.unique(bl.run_baseline("feature", grey))) > 1  # colour test skipped without colour
 
 
-def test_api_segment_runs_a_baseline():
-    api = pytest.importorskip("lrgseg.api")
+def test_segment_runs_a_baseline():
+    from lrgseg.pipeline import segment
+
     rng = np.random.default_rng(4)
     xyz = np.concatenate(
         [
@@ -246,5 +247,5 @@ def test_api_segment_runs_a_baseline():
             plane([1.0, 0, 0], [1, 0, 0], [0, 1, 0], 0.4, 0.4, rng),
         ]
     )
-    labels = api.segment(PointCloud.from_arrays(xyz), voxel_size=STEP, method="dbscan")
+    labels = segment(PointCloud.from_arrays(xyz), voxel_size=STEP, method="dbscan")
     assert labels.dtype == np.int32 and sorted(np.unique(labels)) == [0, 1]

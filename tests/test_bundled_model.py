@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from lrgseg.api import (BUNDLED_MODELS, bundled_model_path, default_join_min_points, default_min_points,
-                        default_model_path, load_model, segment)
-from lrgseg.metrics import evaluate_scan
-from lrgseg.model import load_checkpoint
+from lrgseg.pipeline import Segmenter, segment
+from lrgseg.grow.models import BUNDLED_MODELS, bundled_model_path, load_model
+from lrgseg.evaluation.scores import evaluate_scan
+from lrgseg.grow.network import load_checkpoint
 
-pytestmark = pytest.mark.skipif(not default_model_path().is_file(), reason="bundled model not installed")
+pytestmark = pytest.mark.skipif(not bundled_model_path("default").is_file(), reason="bundled model not installed")
 
 
 @pytest.mark.parametrize("name", sorted(BUNDLED_MODELS))
@@ -34,7 +34,7 @@ def test_each_bundled_network_records_the_recipe_shipped_beside_it(name, recipe)
     import json
     from dataclasses import asdict
 
-    from lrgseg.train import NETWORK_FIELDS, TrainConfig
+    from lrgseg.training.train import NETWORK_FIELDS, TrainConfig
 
     stored = load_checkpoint(bundled_model_path(name)).meta["train_config"]
     written = asdict(TrainConfig(**json.loads((bundled_model_path(name).parent / recipe).read_text())))
@@ -72,9 +72,9 @@ def test_rgbd_is_a_fine_tuned_default_that_carries_its_rgbd_settings(shared_data
     same_shape = dataclasses.replace(rgbd.config, colour_scale=1.0, normal_reach=1, min_points=10, join_min_points=0)
     assert same_shape == default.config  # same network and priors; only the weights moved
     assert any(not torch.equal(a, b) for a, b in zip(default.state_dict().values(), rgbd.state_dict().values()))
-    assert default_min_points("lrgnet", "rgbd") == 40 and default_min_points("smoothness", "rgbd") == 10
-    assert default_join_min_points("lrgnet", "rgbd") == 2000 and default_join_min_points("lrgnet") == 0
-    assert default_join_min_points("smoothness", "rgbd") == 0
+    assert Segmenter(model="rgbd").min_points == 40 and Segmenter(method="smoothness", model="rgbd").min_points == 10
+    assert Segmenter(model="rgbd").join_min_points == 2000 and Segmenter().join_min_points == 0
+    assert Segmenter(method="smoothness", model="rgbd").join_min_points == 0
     cloud = read(shared_data / "mosd" / "test" / "test0.ply")
     labels = segment(cloud, voxel_size=0.005, device="cpu", model="rgbd")
     s = evaluate_scan(cloud.xyz, np.asarray(cloud.fields["instance"]), labels, 0.005)

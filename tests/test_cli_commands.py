@@ -106,7 +106,7 @@ def test_unexpected_error_exit_1_and_debug(tmp_path: Path, capsys, monkeypatch: 
     def boom(*args, **kwargs):
         raise ZeroDivisionError("oops")
 
-    monkeypatch.setattr(cli.lio, "read", boom)
+    monkeypatch.setattr("lrgseg.io.read", boom)
     code, _, err = run(capsys, "info", src)
     line = one_error_line(err)
     assert code == 1 and "unexpected ZeroDivisionError: oops" in line and "LRGSEG_DEBUG=1" in line
@@ -137,9 +137,9 @@ def _bad_inputs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
 @pytest.mark.parametrize("command", ["convert", "segment", "info"])
 def test_bad_input_one_line_exit_2_nothing_written(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch,
                                                    case: str, command: str) -> None:
-    from lrgseg import api
+    from lrgseg.pipeline import Segmenter
 
-    monkeypatch.setattr(api, "segment", lambda cloud, **kw: np.zeros(len(cloud), np.int32))
+    monkeypatch.setattr(Segmenter, "segment", lambda self, cloud, *a, **kw: np.zeros(len(cloud), np.int32))
     bad, words = _bad_inputs(tmp_path)[case]
     before = sha256(bad) if bad.exists() else None
     listing = sorted(p.name for p in tmp_path.iterdir())

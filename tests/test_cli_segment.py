@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from pathlib import Path
 
@@ -11,23 +12,25 @@ import plyfile
 import pytest
 from conftest import make_las, make_ply, one_error_line, run, sha256
 
-from lrgseg import api, cli, io
+from lrgseg import cli, io
+from lrgseg.grow.models import bundled_model_path
+from lrgseg.pipeline import Segmenter
 
 
 @pytest.fixture
 def fake_segment(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
-    """Replace ``lrgseg.api.segment`` by a split at the mean x; returns the keyword arguments of each call."""
+    """Replace ``Segmenter.segment`` by a split at the mean x; returns each call's options and progress flag."""
     calls: list[dict] = []
 
-    def segment(cloud, **kwargs):
-        calls.append(kwargs)
+    def segment(self, cloud, colors=None, *, truth_field=None, progress=False):
+        calls.append({**dataclasses.asdict(self.options), "progress": progress})
         if not cloud.finite_mask().all():
             warnings.warn(f"{cloud.path.name}: non-finite points labelled -1", stacklevel=2)
         labels = (cloud.xyz[:, 0] > np.nanmean(cloud.xyz[:, 0])).astype(np.int32)
         labels[~cloud.finite_mask()] = -1
         return labels
 
-    monkeypatch.setattr(api, "segment", segment)
+    monkeypatch.setattr(Segmenter, "segment", segment)
     return calls
 
 
@@ -39,7 +42,7 @@ def test_default_output_and_api_arguments(tmp_path: Path, capsys, fake_segment: 
     assert code == 0 and err == ""
     assert fake_segment == [{"voxel_size": 0.05, "search": "beam-ml", "device": "cpu", "seed": 7, "model": None,
                              "method": "lrgnet", "progress": False, "min_points": None,
-                             "join_min_points": None}]
+                             "join_min_points": None, "tile_size": None, "tile_buffer": None}]
     x = io.read(src).xyz[:, 0]
     out = laspy.read(tmp_path / "tile.lrgseg.laz")
     assert np.array_equal(np.asarray(out["instance"]), (x > x.mean()).astype(np.int32))
@@ -123,16 +126,17 @@ def test_refusals_leave_everything_untouched(tmp_path: Path, capsys, fake_segmen
 
 
 @pytest.mark.parametrize(("option", "message"), [
-    (["--search", "sideways"], "Invalid value for '--search'"),
-    (["--device", "tpu"], "Invalid value for '--device'"),
+    (["--search", "sideways"], "--search 'sideways': unknown; choose from greedy"),
+    (["--device", "tpu"], "unknown device 'tpu'"),
     (["--voxel-size", "0"], "--voxel-size 0.0: must be a positive"),
     (["--voxel-size", "nan"], "must be a positive"),
-    (["--seed", "-3"], "--seed -3: must be >= 0"),
+    (["--seed", "-3"], "--seed -3: must be a whole number, 0 or more"),
     (["--field", "my field"], "--field 'my field'"),
     (["--columns", "xyzq"], "unknown letter 'q'"),
-    (["--model", "missing.pt"], "--model missing.pt: no such file"),
+    (["--model", "missing.pt"], "--model 'missing.pt': no such file"),
+    (["--model", "Default"], "--model 'Default': no such file (bundled: default, rgbd)"),
     (["--method", "magic"], "--method 'magic': unknown"),
-    (["--min-points", "-1"], "Invalid value for '--min-points'"),
+    (["--min-points", "-1"], "--min-points -1: must be a whole number, 0 or more"),
 ])
 def test_options_are_checked_before_reading(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch,
                                             fake_segment: list[dict], option: list[str], message: str) -> None:
@@ -141,7 +145,7 @@ def test_options_are_checked_before_reading(tmp_path: Path, capsys, monkeypatch:
     def no_read(*args, **kwargs):
         raise AssertionError("a file was read before the options were checked")
 
-    monkeypatch.setattr(cli.lio, "read", no_read)
+    monkeypatch.setattr("lrgseg.io.read", no_read)
     code, _, err = run(capsys, "segment", src, *option)
     assert code == 2 and message in one_error_line(err)
     assert not (tmp_path / "scan.lrgseg.ply").exists()
@@ -178,9 +182,9 @@ def test_missing_input_stops_before_any_work(tmp_path: Path, capsys, fake_segmen
 
 
 def test_real_segment_run(tmp_path: Path, capsys) -> None:
-    """End to end through the real ``lrgseg.api.segment``: the bundled network if present, else a baseline."""
+    """End to end through the real ``Segmenter.segment``: the bundled network if present, else a baseline."""
     baselines = pytest.importorskip("lrgseg.baselines")
-    method = "lrgnet" if api.default_model_path().is_file() else next(iter(baselines.METHODS))
+    method = "lrgnet" if bundled_model_path("default").is_file() else next(iter(baselines.METHODS))
     src = make_ply(tmp_path / "boxes.ply", n=1500, double=False, faces=False)
     code, _, err = run(capsys, "segment", src, "--device", "cpu", "--method", method, "-q")
     assert code == 0, err

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from plyfile import PlyData, PlyElement
 
-from lrgseg.datasets import (
+from lrgseg.training.datasets import (
     S3DIS_CLASSES,
     iter_scans,
     read_kitti_sequence,
@@ -283,7 +283,7 @@ def test_read_labelled_field_and_errors(tmp_path: Path, io_read) -> None:
     assert cloud.fields["instance"].dtype == np.int32
     np.testing.assert_array_equal(cloud.fields["instance"], [3, 3, -1, 10007])
     assert cloud.fields["ClusterID"].dtype == np.int16  # the file's own field is left as read
-    with pytest.raises(InputError, match="no 'instance' field"):
+    with pytest.raises(InputError, match="no field 'instance'"):
         read_labelled(path)
     floats = tmp_path / "floats.ply"
     _write_labelled_ply(floats, np.array([0.0, 1.5], np.float32), "instance")

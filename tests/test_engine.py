@@ -6,14 +6,15 @@ import numpy as np
 import pytest
 import torch
 
-from lrgseg.api import compact_labels, segment
+from lrgseg.grow.postprocess import renumber_by_first_point
+from lrgseg.pipeline import Segmenter, segment
 from lrgseg.cloud import PointCloud
-from lrgseg.engine import GrowContext, csr_neighbours
+from lrgseg.grow.engine import GrowContext, csr_neighbours
 from lrgseg.errors import LrgsegError
-from lrgseg.features import prepare_scan
-from lrgseg.metrics import evaluate_scan
-from lrgseg.model import LRGNet, ModelConfig, load_checkpoint, save_checkpoint
-from lrgseg.search import STRATEGIES, NetworkPolicy, segment_scan
+from lrgseg.core.features import prepare_scan
+from lrgseg.evaluation.scores import evaluate_scan
+from lrgseg.grow.network import LRGNet, ModelConfig, load_checkpoint, save_checkpoint
+from lrgseg.grow.search import STRATEGIES, NetworkPolicy, segment_scan
 
 TINY = ModelConfig(encoder_widths=(16, 16, 32), head_widths=(16,), inlier_points=32, neighbor_points=32)
 
@@ -66,8 +67,8 @@ def test_oracle_with_noise_on_synthetic_room():
 
 def test_reach_two_bridges_a_one_voxel_gap():
     """A floor cut by a one-voxel-wide empty stripe: the 26-adjacency sees two pieces, reach 2 one."""
-    from lrgseg.search import OraclePolicy
-    from lrgseg.voxel import cube_offsets
+    from lrgseg.grow.search import OraclePolicy
+    from lrgseg.core.voxel import cube_offsets
 
     assert len(cube_offsets(1)) == 26 and len(cube_offsets(2)) == 124
     g = np.arange(40) * 0.05
@@ -93,7 +94,8 @@ def _split_floor(cloud, scan, truth):
 
 def test_join_split_regions_joins_the_parts_of_one_instance_only():
     """With oracle decisions, the two floor halves are joined and the boxes on it stay apart."""
-    from lrgseg.search import OraclePolicy, join_split_regions
+    from lrgseg.grow.postprocess import join_split_regions
+    from lrgseg.grow.search import OraclePolicy
 
     cloud = boxes_on_floor()
     scan = prepare_scan(cloud, 0.05)
@@ -109,7 +111,8 @@ def test_join_split_regions_joins_the_parts_of_one_instance_only():
 
 
 def test_join_split_regions_keeps_unlabelled_points_and_reads_edges_in_chunks():
-    from lrgseg.search import OraclePolicy, _touching_borders, join_split_regions
+    from lrgseg.grow.postprocess import _touching_borders, join_split_regions
+    from lrgseg.grow.search import OraclePolicy
 
     cloud = boxes_on_floor()
     scan = prepare_scan(cloud, 0.05)
@@ -234,23 +237,22 @@ def test_colour_scale_is_the_same_network_on_lower_contrast_colour(tmp_path):
 def test_scans_are_prepared_with_the_networks_normal_block(tmp_path):
     """A network stored with ``normal_reach`` 2 gets 5x5x5-voxel normals from ``segment``, and a scan
     prepared otherwise is refused rather than silently fed normals it was not made for."""
-    from lrgseg.api import make_policy, normal_reach, segment_scan_labels
-
     path = tmp_path / "m.pt"
     save_checkpoint(LRGNet(dataclasses.replace(TINY, normal_reach=2)), path)
-    assert normal_reach("lrgnet", path, "cpu") == 2 and normal_reach("smoothness", path, "cpu") == 1
+    segmenter = Segmenter(model=path, device="cpu", voxel_size=0.1)
+    assert segmenter.normal_reach == 2 and Segmenter(method="smoothness", model=path).normal_reach == 1
     cloud = boxes_on_floor()
-    with pytest.raises(LrgsegError, match="expects 5\\^3; prepare it with normal_reach=2"):
-        make_policy(prepare_scan(cloud, 0.1), model=path, device="cpu")
-    scan = prepare_scan(cloud, 0.1, normal_reach=2)
+    with pytest.raises(LrgsegError, match="expects 5\\^3; prepare it with Segmenter.prepare"):
+        segmenter.policy(prepare_scan(cloud, 0.1))
+    scan = segmenter.prepare(cloud).scan
     assert scan.normal_reach == 2 and not np.allclose(np.abs(scan.normals), np.abs(prepare_scan(cloud, 0.1).normals))
-    expected = scan.grid.expand(segment_scan_labels(scan, model=path, device="cpu"))
-    assert np.array_equal(segment(cloud, voxel_size=0.1, model=path, device="cpu"), compact_labels(expected))
+    expected = scan.grid.expand(segmenter.segment_scan(scan))
+    assert np.array_equal(segment(cloud, voxel_size=0.1, model=path, device="cpu"), renumber_by_first_point(expected))
 
 
 def test_plane_distance_is_the_height_above_the_inliers_plane():
     """Inliers on a tilted plane: a point on it reads 0, a point 3 voxels off it reads 3 / PLANE_CLIP."""
-    from lrgseg.model import PLANE_CLIP
+    from lrgseg.grow.network import PLANE_CLIP
 
     model = LRGNet(dataclasses.replace(TINY, plane_distance=True))
     rng = np.random.default_rng(0)
@@ -267,8 +269,8 @@ def test_plane_distance_is_the_height_above_the_inliers_plane():
     assert torch.allclose(column, torch.tensor([0.0, 3 / PLANE_CLIP]), atol=1e-4)
 
 
-def test_compact_labels_keeps_minus_one():
-    assert compact_labels(np.array([5, -1, 5, 2, 9, 2])).tolist() == [0, -1, 0, 1, 2, 1]
+def test_renumber_by_first_point_keeps_minus_one():
+    assert renumber_by_first_point(np.array([5, -1, 5, 2, 9, 2])).tolist() == [0, -1, 0, 1, 2, 1]
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
@@ -283,7 +285,7 @@ def test_cuda_gives_the_cpu_labels():
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="CUDA is present")
 def test_cuda_requested_without_cuda_is_one_clear_error():
-    from lrgseg.api import resolve_device
+    from lrgseg.grow.models import resolve_device
 
     with pytest.raises(LrgsegError, match="no CUDA device"):
         resolve_device("cuda")

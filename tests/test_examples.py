@@ -75,6 +75,22 @@ def test_segment_las_folder(tmp_path):
     assert again.returncode == 2 and "exists" in again.stderr
 
 
+def test_open3d_renderer_path(small_sample, tmp_path):
+    """Where Open3D's offscreen renderer starts (EGL or Vulkan, as .ci/run installs), the picture comes
+    from it; elsewhere the example says so in one line and exits 1."""
+    pytest.importorskip("open3d")
+    png = tmp_path / "open3d.png"
+    proc = run("open3d_segment_and_view.py", small_sample, "-o", png, *FAST, "--renderer", "open3d",
+               "--size", 320, 240)
+    if proc.returncode == 1 and "offscreen rendering failed" in proc.stderr:
+        pytest.skip(f"no Open3D renderer here: {proc.stderr.strip().splitlines()[-1]}")
+    assert proc.returncode == 0, proc.stderr
+    import matplotlib.image
+
+    image = matplotlib.image.imread(png)
+    assert image.shape[:2] == (240, 320) and np.ptp(image[..., :3]) > 0.3
+
+
 def test_open3d_segment_and_view(small_sample, tmp_path):
     o3d = pytest.importorskip("open3d")
     png, labelled = tmp_path / "view.png", tmp_path / "labelled.ply"

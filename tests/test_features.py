@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 
 from lrgseg.cloud import PointCloud
-from lrgseg.features import (
+from lrgseg.core.features import (
     FEATURE_COLUMNS,
     knn_normals,
     prepare_scan,
     suggest_voxel_size,
     voxel_block_normals,
 )
-from lrgseg.voxel import voxel_thin
+from lrgseg.core.voxel import voxel_thin
 
 
 def _plane(rng, n=20000):

@@ -13,12 +13,15 @@ from sklearn.metrics import adjusted_mutual_info_score, adjusted_rand_score, nor
 from sklearn.metrics.cluster._expected_mutual_info_fast import expected_mutual_information
 from test_engine import TINY
 
-from lrgseg import benchmark, io
-from lrgseg import metrics as ev
+from lrgseg import io
+from lrgseg.evaluation import benchmark
+from lrgseg.evaluation import report
+from lrgseg.evaluation import scores as ev
+from lrgseg.pipeline import Segmenter
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError
-from lrgseg.model import LRGNet, save_checkpoint
-from lrgseg.voxel import voxel_thin
+from lrgseg.grow.network import LRGNet, save_checkpoint
+from lrgseg.core.voxel import voxel_thin
 
 
 def _sklearn(gt, pred):
@@ -191,26 +194,26 @@ def test_evaluate_files_folders_and_outputs(tmp_path):
         _write_ply(gt_dir / f"scan{k}.ply", xyz, instance=gt)
         pred = gt if k == 0 else np.zeros_like(gt)
         _write_ply(pred_dir / f"scan{k}.lrgseg.ply", xyz, instance=pred.astype(np.int32))
-    pairs = ev.pair_files(gt_dir, pred_dir)
+    pairs = report.pair_files(gt_dir, pred_dir)
     assert [(g.name, p.name) for g, p in pairs] == [
         ("scan0.ply", "scan0.lrgseg.ply"),
         ("scan1.ply", "scan1.lrgseg.ply"),
     ]
-    rows = ev.evaluate_files(pairs, voxel_size=0.05)
+    rows = report.evaluate_files(pairs, voxel_size=0.05)
     assert [r["scan"] for r in rows] == ["scan0", "scan1", "mean"]
     assert rows[0]["nmi"] == 1.0 and rows[1]["nmi"] == 0.0 and rows[2]["nmi"] == 0.5
-    ev.write_json(rows, tmp_path / "s.json")
-    ev.write_csv(rows, tmp_path / "s.csv")
+    report.write_json(rows, tmp_path / "s.json")
+    report.write_csv(rows, tmp_path / "s.csv")
     assert json.loads((tmp_path / "s.json").read_text())[2]["scan"] == "mean"
     assert (tmp_path / "s.csv").read_text().splitlines()[0].startswith("scan,voxel_size,nmi")
     # A file alone must hold both fields; a missing field names the file.
     with pytest.raises(InputError, match=r"scan0\.ply: no field 'cluster'"):
-        ev.evaluate_files(ev.pair_files(gt_dir / "scan0.ply"), pred_field="cluster", voxel_size=0.05)
+        report.evaluate_files(report.pair_files(gt_dir / "scan0.ply"), pred_field="cluster", voxel_size=0.05)
     other = tmp_path / "other"
     other.mkdir()
     _write_ply(other / "unrelated.ply", rng.random((10, 3)), instance=np.zeros(10, np.int32))
     with pytest.raises(InputError, match="no prediction for scan0.ply"):
-        ev.pair_files(gt_dir, other)
+        report.pair_files(gt_dir, other)
 
 
 def test_one_million_points_timing(capsys):
@@ -299,21 +302,22 @@ def test_cli_evaluate_two_files_and_errors(tmp_path, capsys):
 
 def test_benchmark_harness_and_cli(tmp_path, capsys):
     paths = _labelled_files(tmp_path / "scans")
-    rows = benchmark.benchmark(tmp_path / "scans", ["dbscan", "smoothness"], 0.02)
+    rows = benchmark.benchmark(tmp_path / "scans", benchmark.segmenters_for(["dbscan", "smoothness"], voxel_size=0.02))
     summary = benchmark.summary_rows(rows)
     assert [r["method"] for r in summary] == ["dbscan", "smoothness"] and summary[0]["model"] is None
     assert [r["scan"] for r in rows if r["method"] == "dbscan"] == ["scan0", "scan1", "mean"]
     assert summary[0]["nmi"] == 1.0  # two separated planes: dbscan finds both in both scans
     assert summary[0]["seconds"] > 0 and summary[0]["peak_mib"] > 10 and summary[0]["extra_mib"] >= 0
-    custom = benchmark.benchmark(paths[:1], ["whole"], 0.02, segment=_one_instance, isolate=False)
+    whole = {"whole": OneInstance(method="dbscan", voxel_size=0.02)}
+    custom = benchmark.benchmark(paths[:1], whole, isolate=False)
     assert custom[-1]["nmi"] == 0.0 and np.isnan(custom[-1]["peak_mib"])
     network = tmp_path / "tiny.pt"
     save_checkpoint(LRGNet(TINY), network)
-    learned = benchmark.benchmark(paths[:1], ["lrgnet"], 0.02, model=network, device="cpu", isolate=False)
+    learned = benchmark.benchmark(paths[:1], benchmark.segmenters_for(["lrgnet"], voxel_size=0.02, model=network,
+                                                                     device="cpu"), isolate=False)
     assert [r["model"] for r in learned] == [str(network)] * 2  # which network ran is on every row
     # A protocol voxel of its own: growing on 2 cm voxels, scoring on one point per 5 cm voxel.
-    coarse = benchmark.benchmark(paths[:1], ["whole"], 0.02, segment=_one_instance, isolate=False,
-                                 score_voxel_size=0.05)[0]
+    coarse = benchmark.benchmark(paths[:1], whole, isolate=False, score_voxel_size=0.05)[0]
     xyz = io.read(paths[0]).local_xyz()
     assert coarse["voxel_size"] == 0.02 and coarse["score_voxel_size"] == 0.05
     assert coarse["points"] == len(voxel_thin(xyz - np.floor(xyz.min(0) / 0.05) * 0.05, 0.05).kept) < custom[0]["points"]
@@ -333,11 +337,13 @@ def test_benchmark_harness_and_cli(tmp_path, capsys):
     assert "dbscan" in out and "s/scan" in out
     assert len(json.loads((tmp_path / "b.json").read_text())) == 3
     code, _, err = run(capsys, "bench", tmp_path / "scans", "--methods", "watershed")
-    assert code == 2 and "unknown method 'watershed'" in one_error_line(err)
+    assert code == 2 and "--method 'watershed': unknown" in one_error_line(err)
     code, _, err = run(capsys, "bench", tmp_path / "scans", "--methods", "dbscan", "--score-voxel-size", "0")
     assert code == 2 and "--score-voxel-size 0.0: must be a positive number" in one_error_line(err)
 
 
-def _one_instance(cloud, *, voxel_size, method, search):
+class OneInstance(Segmenter):
     """A stand-in segmenter for the harness: everything is one instance."""
-    return np.zeros(len(cloud), np.int32)
+
+    def segment(self, cloud, *args, **kwargs):
+        return np.zeros(len(cloud), np.int32)

@@ -11,17 +11,17 @@ import pytest
 o3d = pytest.importorskip("open3d")
 
 from lrgseg import io as lio
-from lrgseg.api import default_model_path
+from lrgseg.grow.models import bundled_model_path
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
-from lrgseg.open3d_filter import (
+from lrgseg.integrations.open3d import (
     add_instance_attribute,
     colorize_instances,
     from_open3d,
     segment_point_cloud,
     to_open3d,
 )
-from lrgseg.preview import GREY
+from lrgseg.evaluation.preview import GREY
 from lrgseg.synth import generate_scene
 
 
@@ -53,7 +53,7 @@ def test_conversion_matches_lrgseg_reader(scan_ply):
 
 @pytest.mark.parametrize("method", ["smoothness", "lrgnet"])
 def test_labels_equal_cli(scan_ply, tmp_path, method):
-    if method == "lrgnet" and not default_model_path().is_file():
+    if method == "lrgnet" and not bundled_model_path("default").is_file():
         pytest.skip("the bundled network is not installed")
     out = tmp_path / "cli.ply"
     proc = run_cli(

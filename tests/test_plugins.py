@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import importlib.util
 import json
 import subprocess
@@ -13,7 +15,8 @@ import numpy as np
 import pytest
 
 from lrgseg import io as lio
-from lrgseg.api import default_model_path
+from lrgseg.grow.models import bundled_model_path
+from lrgseg.pipeline import Segmenter
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
 from lrgseg.synth import generate_scene
@@ -92,7 +95,7 @@ def tile_las(tmp_path_factory):
 
 @pytest.mark.parametrize("method", ["smoothness", "lrgnet"])
 def test_stage_follows_pdal_contract_and_matches_cli(tile_las, tmp_path, method):
-    if method == "lrgnet" and not default_model_path().is_file():
+    if method == "lrgnet" and not bundled_model_path("default").is_file():
         pytest.skip("the bundled network is not installed")
     stage = load_stage()
     stage.pdalargs = {"voxel_size": 0.5, "seed": 2, "field": "ClusterID", "method": method}
@@ -129,11 +132,11 @@ def test_stage_options_from_pipeline_strings(monkeypatch):
     stage = load_stage()
     seen = {}
 
-    def fake_segment(cloud, **kwargs):
-        seen.update(kwargs, n=len(cloud), colors=cloud.colors, intensity=cloud.intensity)
+    def fake_segment(self, cloud, *args, **kwargs):
+        seen.update(dataclasses.asdict(self.options), n=len(cloud), colors=cloud.colors, intensity=cloud.intensity)
         return np.arange(len(cloud)) - 1
 
-    monkeypatch.setattr("lrgseg.api.segment", fake_segment)
+    monkeypatch.setattr(Segmenter, "segment", fake_segment)
     stage.pdalargs = {"voxel_size": "0.25", "seed": "7", "search": "beam-np", "field": "Instance"}
     n = 6
     ins = {
@@ -150,7 +153,7 @@ def test_stage_options_from_pipeline_strings(monkeypatch):
     np.testing.assert_allclose(seen["intensity"], 300 / 65535, rtol=1e-6)
 
     stage.pdalargs = {"voxelsize": 0.1}
-    with pytest.raises(LrgsegError, match="unknown pdalargs"):
+    with pytest.raises(LrgsegError, match="unknown option.*'voxelsize'"):
         stage.lrgseg_filter(ins, {})
 
 
@@ -158,9 +161,7 @@ def test_stage_treats_zero_colour_as_no_colour(monkeypatch):
     """Point formats with colour slots are often written with zero colour; the LAS reader ignores it too."""
     stage = load_stage()
     seen = {}
-    monkeypatch.setattr(
-        "lrgseg.api.segment", lambda cloud, **kw: seen.update(c=cloud.colors) or np.zeros(3, int)
-    )
+    monkeypatch.setattr(Segmenter, "segment", lambda self, cloud, *a, **kw: seen.update(c=cloud.colors) or np.zeros(3, int))
     stage.pdalargs = {}
     zeros = np.zeros(3, dtype=np.uint16)
     ins = {

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from matplotlib import image
 
-from lrgseg import preview
+from lrgseg.evaluation import preview
 from lrgseg.errors import OutputError
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 from conftest import one_error_line, run
 
-from lrgseg import api, io
+from lrgseg import io
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
-from lrgseg.metrics import scores
-from lrgseg.tiling import check_tiling, overlap_pairs, segment_tiled
+from lrgseg.evaluation.scores import scores
+from lrgseg.grow.postprocess import renumber_by_first_point
+from lrgseg.pipeline import SegmentOptions, Segmenter, segment
+from lrgseg.tiling import overlap_pairs, segment_tiled
 
 VOXEL = 0.2
 TILE, BUFFER = 7.0, 1.5  # the scene spans 20 m: tile borders at x, y = 7 and 14 from the minimum
@@ -57,14 +59,14 @@ def scene() -> PointCloud:
 @pytest.mark.parametrize("method", ["oracle", "dbscan", "smoothness"])
 def test_tiled_partition_matches_untiled(scene: PointCloud, method: str) -> None:
     truth_field = "instance" if method == "oracle" else None
-    whole = api.segment(scene, voxel_size=VOXEL, method=method, truth_field=truth_field)
-    tiled = api.segment(
+    whole = segment(scene, voxel_size=VOXEL, method=method, truth_field=truth_field)
+    tiled = segment(
         scene, voxel_size=VOXEL, method=method, truth_field=truth_field, tile_size=TILE, tile_buffer=BUFFER
     )
     assert tiled.dtype == np.int32 and tiled.shape == whole.shape
     assert scores(whole, tiled)["ari"] > (0.999 if method == "oracle" else 0.99)
     assert np.array_equal(np.unique(tiled), np.arange(tiled.max() + 1))  # 0..K-1, every point labelled
-    assert np.array_equal(tiled, api.compact_labels(tiled))  # numbered by first point, as untiled
+    assert np.array_equal(tiled, renumber_by_first_point(tiled))  # numbered by first point, as untiled
     if method == "oracle":  # the growing reproduces the truth, so every object has exactly one id
         gt = scene.fields["instance"]
         assert tiled.max() + 1 == gt.max() + 1
@@ -75,15 +77,8 @@ def test_crossing_objects_are_split_without_stitching(scene: PointCloud) -> None
     """The scene really crosses tile borders: with no pair allowed to merge, the crossing objects
     come out in pieces (one per tile they touch), and the others stay whole."""
     gt = scene.fields["instance"]
-    labels = segment_tiled(
-        scene,
-        TILE,
-        tile_buffer=BUFFER,
-        voxel_size=VOXEL,
-        method="oracle",
-        truth_field="instance",
-        min_iou=1.0,
-    )
+    oracle = Segmenter(tile_size=TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="oracle")
+    labels = segment_tiled(oracle, scene, truth_field="instance", min_iou=1.0)
     pieces = [len(np.unique(labels[gt == k])) for k in range(gt.max() + 1)]
     assert pieces[:4] == [9, 3, 3, 4]  # the ground over 3 x 3 tiles; the slab over the corner's 4
     assert set(pieces[4:]) == {1}
@@ -97,15 +92,15 @@ def test_non_finite_points_stay_unlabelled(scene: PointCloud) -> None:
     xyz[np.flatnonzero(bad)[::2], 2] = np.inf
     cloud = PointCloud.from_arrays(xyz, intensity=scene.intensity, instance=scene.fields["instance"])
     with pytest.warns(UserWarning, match="NaN/Inf"):
-        labels = api.segment(cloud, voxel_size=VOXEL, method="oracle", truth_field="instance", tile_size=TILE)
+        labels = segment(cloud, voxel_size=VOXEL, method="oracle", truth_field="instance", tile_size=TILE)
     assert (labels[bad] == -1).all() and (labels[~bad] >= 0).all()
     assert np.array_equal(np.unique(labels[~bad]), np.arange(labels.max() + 1))
     assert scores(scene.fields["instance"][~bad], labels[~bad])["ari"] > 0.999
 
 
 def test_workers_give_the_same_labels(scene: PointCloud) -> None:
-    one = segment_tiled(scene, TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan")
-    pool = segment_tiled(scene, TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan", workers=2)
+    one = segment_tiled(Segmenter(tile_size=TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan"), scene)
+    pool = segment_tiled(Segmenter(tile_size=TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan"), scene, workers=2)
     assert np.array_equal(one, pool)
 
 
@@ -114,7 +109,7 @@ def test_stray_points_in_their_own_tile() -> None:
     rng = np.random.default_rng(0)
     plane = np.c_[rng.uniform(0, 4, (3000, 2)), np.zeros(3000)]
     cloud = PointCloud.from_arrays(np.r_[plane, [[30.0, 30.0, 0.0]]])
-    labels = segment_tiled(cloud, 5.0, voxel_size=0.2, method="dbscan")
+    labels = segment(cloud, tile_size=5.0, voxel_size=0.2, method="dbscan")
     assert labels[-1] == -1 and (labels[:-1] == 0).all()
 
 
@@ -126,18 +121,18 @@ def test_overlap_pairs_takes_iou_above_half() -> None:
     assert overlap_pairs(a[:0], b[:0]).shape == (0, 2)
 
 
-def test_check_tiling() -> None:
-    assert check_tiling(None, None) is None and check_tiling(0, None) is None
-    assert check_tiling(50, None) == (50.0, 5.0)
-    assert check_tiling(50, 0) == (50.0, 0.0)
+def test_tiling_options_are_checked() -> None:
+    assert not SegmentOptions().tiled and not SegmentOptions(tile_size=0).tiled
+    assert SegmentOptions(tile_size=50).tile_buffer == 5.0
+    assert SegmentOptions(tile_size=50, tile_buffer=0).tile_buffer == 0.0
     for size, buffer in [(-1, None), (float("nan"), None), (float("inf"), None), (50, 25), (50, -1), (0, 3)]:
         with pytest.raises(LrgsegError):
-            check_tiling(size, buffer)
+            SegmentOptions(tile_size=size, tile_buffer=buffer)
 
 
 def test_tile_smaller_than_ten_voxels_is_refused(scene: PointCloud) -> None:
     with pytest.raises(LrgsegError, match="10 voxels"):
-        api.segment(scene, voxel_size=VOXEL, method="dbscan", tile_size=1.0)
+        segment(scene, voxel_size=VOXEL, method="dbscan", tile_size=1.0)
 
 
 @pytest.mark.parametrize(
@@ -178,5 +173,5 @@ def test_cli_tiled_segment(tmp_path: Path, capsys, scene: PointCloud) -> None:
     written = io.read(tmp_path / "scene.lrgseg.npz").fields["pred"]
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        expected = segment_tiled(scene, TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan")
+        expected = segment_tiled(Segmenter(tile_size=TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan"), scene)
     assert np.array_equal(written, expected)

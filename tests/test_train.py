@@ -9,16 +9,16 @@ from conftest import run
 from test_engine import boxes_on_floor
 
 from lrgseg.errors import LrgsegError
-from lrgseg.features import prepare_scan
-from lrgseg.model import load_checkpoint
-from lrgseg.simulate import (
+from lrgseg.core.features import prepare_scan
+from lrgseg.grow.network import load_checkpoint
+from lrgseg.training.simulate import (
     Augmentation,
     SimulationSettings,
     illumination_field,
     simulate_cloud,
     simulate_scan,
 )
-from lrgseg.train import TrainConfig, _learning_rate, parse_source, train
+from lrgseg.training.train import TrainConfig, _learning_rate, parse_source, train
 
 SMALL = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per_scene=400)
 
@@ -131,7 +131,7 @@ def test_illumination_is_smooth_bounded_and_keeps_labels():
 
 
 def test_the_config_changes_augmentation_settings_by_name():
-    from lrgseg.train import augmentation
+    from lrgseg.training.train import augmentation
 
     assert augmentation(tiny_config([], "x", augment={"colour_dropout": 0.5})) == Augmentation(colour_dropout=0.5)
     assert augmentation(tiny_config([], "x")) == Augmentation() and augmentation(tiny_config([], "x", augment=False)) is None
@@ -157,7 +157,7 @@ def test_learning_rate_is_constant_then_anneals_to_zero_over_the_last_epochs():
 
 def test_tiny_training_run_gives_a_checkpoint_the_engine_loads(tmp_path):
     from lrgseg import io
-    from lrgseg.api import segment
+    from lrgseg.pipeline import segment
 
     scans = tmp_path / "scans"
     scans.mkdir()
@@ -220,7 +220,7 @@ def test_fine_tuning_starts_from_a_network_and_keeps_its_settings(tmp_path):
     assert any(not torch.equal(base.state_dict()[k], tuned.state_dict()[k]) for k in base.state_dict())
     saved = TrainConfig.load(tmp_path / "tuned" / "config.json")
     assert (saved.init, saved.encoder_widths, saved.normal_reach, saved.reach) == (str(base_path), [16, 16, 32], 2, 2)
-    with pytest.raises(LrgsegError, match="model file not found"):
+    with pytest.raises(LrgsegError, match="no such file"):
         train(tiny_config(source, tmp_path / "bad", init=str(tmp_path / "missing.pt")), **quiet)
     # init_settings change the start's input settings; init_share blends its weights back in (WiSE-FT)
     blended_path = train(tiny_config(source, tmp_path / "blend", init=str(base_path), learning_rate=1e-2,

@@ -22,6 +22,7 @@ from lrgseg.io.common import check_field_name, cloud_name, parse_columns
 
 __all__ = [
     "SUPPORTED_EXTENSIONS",
+    "point_files",
     "check_field_name",
     "check_label_field",
     "describe",
@@ -47,6 +48,15 @@ _KNOWN_UNSUPPORTED = {
     ".pcd": "PCD is not supported; convert it to PLY first (e.g. with Open3D or pcl_pcd2ply)",
     ".e57": "E57 is not supported; export it to LAS or PLY first",
 }
+
+
+def point_files(folder: str | os.PathLike) -> list[Path]:
+    """The point files of a folder (by extension), sorted by name; an error when there are none."""
+    folder = Path(folder)
+    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in SUPPORTED_EXTENSIONS)
+    if not files:
+        raise InputError(f"{folder}: no point files ({', '.join(SUPPORTED_EXTENSIONS)})")
+    return files
 
 
 def format_of(path: str | os.PathLike) -> str:

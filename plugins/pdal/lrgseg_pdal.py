@@ -3,7 +3,8 @@
 PDAL calls ``lrgseg_filter(ins, outs)`` once per point view with ``ins`` = one numpy array per
 dimension (``X``/``Y``/``Z`` float64, ``Red``/``Green``/``Blue``/``Intensity`` uint16, ...). The stage
 reads the options from the ``pdalargs`` global that PDAL injects from the pipeline's ``pdalargs``
-(``voxel_size``, ``search``, ``seed``, ``model``, ``method``, ``device``, ``field``), and writes int32
+(every setting of :class:`lrgseg.SegmentOptions`, e.g. ``voxel_size``, ``model``, ``min_points``,
+``tile_size``, plus ``field``), and writes int32
 labels (``-1`` = no instance) to ``outs[field]``. The dimension must be declared in the same stage with
 ``"add_dimension": "ClusterID=int32"`` and written with ``writers.las`` ``"extra_dims": "ClusterID=int32"``;
 see ``pipeline.json`` and ``README.md`` next to this file.
@@ -19,11 +20,13 @@ import numpy as np
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
 from lrgseg.io.common import normalise_colors, normalise_intensity
+from lrgseg.pipeline import OPTION_NAMES, SegmentOptions, Segmenter
 
 # PDAL replaces this with the stage's "pdalargs" dictionary before calling the function.
 pdalargs: dict = {}
 
-OPTIONS = ("voxel_size", "search", "seed", "model", "method", "device", "field")
+#: the pdalargs the stage takes: every segmentation setting, and the output dimension's name
+OPTIONS = (*OPTION_NAMES, "field")
 
 
 def cloud_from_dimensions(ins: dict[str, np.ndarray]) -> PointCloud:
@@ -43,22 +46,11 @@ def cloud_from_dimensions(ins: dict[str, np.ndarray]) -> PointCloud:
 
 def lrgseg_filter(ins: dict[str, np.ndarray], outs: dict[str, np.ndarray]) -> bool:
     """PDAL entry point: segment the view and put int32 instance labels in ``outs[field]``."""
-    from lrgseg.api import segment
-
     args = dict(pdalargs or {})
-    unknown = sorted(set(args) - set(OPTIONS))
-    if unknown:
-        raise LrgsegError(f"lrgseg PDAL stage: unknown pdalargs {unknown}; known: {', '.join(OPTIONS)}")
-    field = str(args.get("field", "ClusterID"))
-    voxel_size = args.get("voxel_size")
-    labels = segment(
-        cloud_from_dimensions(ins),
-        voxel_size=None if voxel_size is None else float(voxel_size),
-        search=str(args.get("search", "greedy")),
-        device=str(args.get("device", "auto")),
-        seed=int(args.get("seed", 0)),
-        model=args.get("model"),
-        method=str(args.get("method", "lrgnet")),
-    )
-    outs[field] = np.ascontiguousarray(labels, dtype=np.int32)
+    field = str(args.pop("field", "ClusterID"))
+    try:
+        segmenter = Segmenter(SegmentOptions.from_mapping(args, parse_strings=True))
+    except LrgsegError as exc:
+        raise LrgsegError(f"lrgseg PDAL stage: {exc} (or 'field')") from None
+    outs[field] = np.ascontiguousarray(segmenter.segment(cloud_from_dimensions(ins)), dtype=np.int32)
     return True

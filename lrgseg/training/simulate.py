@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .cloud import PointCloud
-from .engine import GrowContext, centre, sample_indices
-from .features import Scan, prepare_scan
+from lrgseg.cloud import PointCloud
+from lrgseg.grow.engine import GrowContext, centre, sample_indices
+from lrgseg.core.features import Scan, prepare_scan
 
 
 @dataclass
@@ -42,8 +42,8 @@ class SimulationSettings:
     detour_probability: float = 0.0  #: chance per step of a patch-shaped mistake (see simulate_scan)
     detour_steps: int = 3  #: a detour follows the other instance for 1 to this many steps
     max_detours: int = 2  #: per region
-    reach: int = 1  #: growing neighbourhood in voxels, as at inference (see lrgseg.engine)
-    normal_reach: int = 1  #: the normals' voxel block, as at inference (see lrgseg.features.voxel_block_normals)
+    reach: int = 1  #: growing neighbourhood in voxels, as at inference (see lrgseg.grow.engine)
+    normal_reach: int = 1  #: the normals' voxel block, as at inference (see lrgseg.core.features.voxel_block_normals)
     max_samples_per_region: int = 40  #: informative steps first, so big regions don't dominate
     plain_fraction: float = 0.25  #: share of a region's kept samples that may be plain growth
     isolated_share: float = 0.5  #: share of scans simulated in isolated mode (see simulate_scan)

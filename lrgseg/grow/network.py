@@ -21,8 +21,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .errors import LrgsegError
-from .features import FEATURE_COLUMNS
+from lrgseg.errors import LrgsegError
+from lrgseg.core.features import FEATURE_COLUMNS
 
 CHECKPOINT_FORMAT = "lrgseg-lrgnet"
 CHECKPOINT_VERSION = 1
@@ -38,17 +38,17 @@ class ModelConfig:
     skip_layer: int = 1  #: index of the encoder layer whose output feeds the heads per point
     inlier_points: int = 256  #: I, points sampled from the region per step
     neighbor_points: int = 256  #: J, points sampled from the frontier per step
-    coordinates: str = "voxel-units"  #: how xyz enters the features (see lrgseg.features)
+    coordinates: str = "voxel-units"  #: how xyz enters the features (see lrgseg.core.features)
     region_radius: float = 0.0  #: > 0: shrink xyz of regions wider than this many voxels (see LRGNet.region_frame)
-    reach: int = 1  #: growing neighbourhood (Chebyshev voxels) this network runs with (see lrgseg.engine)
+    reach: int = 1  #: growing neighbourhood (Chebyshev voxels) this network runs with (see lrgseg.grow.engine)
     plane_distance: bool = False  #: add each point's distance to the inliers' plane as an input (see RegionFrame)
     add_prior: float = 0.5  #: share of positive add targets in the training samples (see score_points)
     remove_prior: float = 0.5  #: share of positive remove targets in the training samples
     colour_scale: float = 1.0  #: colour inputs (region-centred) are multiplied by this (see LRGNet._inputs)
-    normal_reach: int = 1  #: the voxel block of the normals it is given (see lrgseg.features.voxel_block_normals)
+    normal_reach: int = 1  #: the voxel block of the normals it is given (see lrgseg.core.features.voxel_block_normals)
     min_points: int = 10  #: the fill-in it was chosen with: the default of ``--min-points`` (see lrgseg.baselines)
     #: touching segments of at least this many points that it would grow into each other are joined after
-    #: growing (0: never): the default of ``--join-min-points`` (see lrgseg.search.join_split_regions)
+    #: growing (0: never): the default of ``--join-min-points`` (see lrgseg.grow.search.join_split_regions)
     join_min_points: int = 0
 
     @property

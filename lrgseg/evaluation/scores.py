@@ -12,7 +12,7 @@ Label conventions:
 * prediction ``-1`` means "no instance": it is one extra cluster for NMI/AMI/ARI (as the reference
   counts its unlabelled points) and takes no part in matching, PRC or AP.
 
-Protocol (``docs/conventions.md``): NMI with the geometric normaliser, AMI with the max normaliser,
+Protocol (the paper's; ``docs/design.md``): NMI with the geometric normaliser, AMI with the max normaliser,
 ARI; ground-truth instances visited in descending size, a still-unmatched prediction with
 IoU > 0.5 is a match; PRC = matched predictions / predictions, RCL = matched ground truth / ground
 truth, mIoU = mean over ground truth of the best IoU with a still-unmatched prediction.  Per scan on
@@ -30,19 +30,16 @@ surest.  Pass ``confidence`` (a mapping or array indexed by predicted label) to 
 
 from __future__ import annotations
 
-import csv
-import json
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from scipy import sparse
 from scipy.special import gammaln
 
-from .errors import InputError
-from .voxel import voxel_thin
+from lrgseg.errors import InputError
+from lrgseg.core.voxel import voxel_thin
 
 #: Score keys in display order (the ``all_`` variants follow the same order).
 METRICS = ("nmi", "ami", "ari", "prc", "rcl", "miou", "ap", "ap50", "ap25")
@@ -77,7 +74,7 @@ class Contingency:
         return np.asarray(self.matrix.sum(axis=0)).ravel()
 
 
-def _as_labels(values: np.ndarray, what: str) -> np.ndarray:
+def as_labels(values: np.ndarray, what: str) -> np.ndarray:
     """Integer labels as int64 (float label fields are accepted when they hold whole numbers)."""
     values = np.asarray(values).ravel()
     if np.issubdtype(values.dtype, np.integer):
@@ -108,8 +105,8 @@ def _compact(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def contingency(gt: np.ndarray, pred: np.ndarray) -> Contingency:
     """One sparse contingency matrix from label pairs; ground-truth ``-1`` points are dropped."""
-    gt = _as_labels(gt, "ground-truth")
-    pred = _as_labels(pred, "predicted")
+    gt = as_labels(gt, "ground-truth")
+    pred = as_labels(pred, "predicted")
     if gt.shape != pred.shape:
         raise InputError(f"ground truth has {gt.size} labels but the prediction has {pred.size}")
     keep = gt != -1
@@ -240,7 +237,7 @@ def info_scores(c: Contingency) -> dict[str, float]:
 # IoU matching: PRC, RCL, mIoU and AP
 
 
-def _instance_ious(c: Contingency) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def instance_ious(c: Contingency) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Nonzero (gt row, prediction column, IoU) entries over real predictions (``-1`` column left
     out), plus the ground-truth and prediction sizes."""
     coo = c.matrix.tocoo()
@@ -260,7 +257,7 @@ def match_scores(c: Contingency) -> dict[str, float]:
     ones, so an entry (i, j) counts for instance i unless j was matched to an instance visited
     before i.
     """
-    rows, cols, iou, g, _ = _instance_ious(c)
+    rows, cols, iou, g, _ = instance_ious(c)
     n_gt = len(g)
     n_pred = int(np.count_nonzero(c.pred_ids != -1))
     if n_gt == 0:
@@ -291,7 +288,7 @@ def _average_precision(tp: np.ndarray, n_gt: int) -> float:
 
 def ap_scores(c: Contingency, confidence: Mapping[int, float] | np.ndarray | None = None) -> dict[str, float]:
     """Class-agnostic AP (mean over IoU 0.50:0.95), AP50 and AP25; see the module docstring."""
-    rows, cols, iou, g, p = _instance_ious(c)
+    rows, cols, iou, g, p = instance_ious(c)
     n_gt = len(g)
     real = np.flatnonzero(c.pred_ids != -1)
     if n_gt == 0:
@@ -388,197 +385,16 @@ def mean_row(rows: Sequence[Mapping[str, object]], name: str = "mean") -> dict[s
     return out
 
 
-def evaluate_many(
-    scans: Iterable[tuple[str, np.ndarray, np.ndarray, np.ndarray]], voxel_size: float
-) -> list[dict[str, object]]:
-    """Per-scan rows for ``(name, xyz, gt, pred)`` tuples, then the mean row (named ``mean``)."""
-    rows = [{"scan": name, **evaluate_scan(xyz, gt, pred, voxel_size)} for name, xyz, gt, pred in scans]
-    return rows + [mean_row(rows)] if rows else rows
+def evaluate(gt: np.ndarray, pred: np.ndarray, *, xyz: np.ndarray | None = None,
+             voxel_size: float | None = None) -> dict[str, float]:
+    """The paper's scores (NMI, AMI, ARI, PRC, RCL, mIoU) and class-agnostic AP/AP50/AP25.
 
-
-# ---------------------------------------------------------------------------------------------
-# Files
-
-
-def cloud_files(folder: Path) -> list[Path]:
-    """The point-cloud files of a folder (by extension), sorted by name."""
-    from .io import SUPPORTED_EXTENSIONS
-
-    files = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in SUPPORTED_EXTENSIONS)
-    if not files:
-        raise InputError(f"{folder}: no point-cloud files ({', '.join(SUPPORTED_EXTENSIONS)})")
-    return files
-
-
-def scan_name(path: Path) -> str:
-    """File name without the format suffix and without segment's ``.lrgseg`` tag."""
-    return path.stem.removesuffix(".lrgseg")
-
-
-def pair_files(gt_or_file: Path, pred: Path | None = None) -> list[tuple[Path, Path | None]]:
-    """Resolve the ``evaluate GT_OR_FILE [PRED]`` arguments into (ground truth, prediction) pairs.
-
-    A file alone holds both fields; a folder alone means all its cloud files.  A second file is the
-    prediction of the first (same points, same order); a second folder holds predictions matched by
-    name, ``NAME.EXT`` or segment's ``NAME.lrgseg.EXT``.
+    With ``xyz`` and ``voxel_size`` the protocol's figures are computed on one point per voxel and
+    the all-point figures are added with an ``all_`` prefix; otherwise on the labels as given.
     """
-    gt_or_file, pred = Path(gt_or_file), (None if pred is None else Path(pred))
-    for path in (gt_or_file, pred):
-        if path is not None and not path.exists():
-            raise InputError(f"{path}: no such file or folder")
-    gts = cloud_files(gt_or_file) if gt_or_file.is_dir() else [gt_or_file]
-    if pred is None:
-        return [(g, None) for g in gts]
-    if not pred.is_dir():
-        if len(gts) != 1:
-            raise InputError(f"{pred}: a folder of ground truth needs a folder of predictions")
-        return [(gts[0], pred)]
-    by_name: dict[str, Path] = {}
-    for p in cloud_files(pred):
-        by_name.setdefault(scan_name(p), p)
-    pairs = []
-    for g in gts:
-        if scan_name(g) not in by_name:
-            raise InputError(f"{pred}: no prediction for {g.name}")
-        pairs.append((g, by_name[scan_name(g)]))
-    return pairs
-
-
-def _field(cloud, name: str, path: Path) -> np.ndarray:
-    if name not in cloud.fields:
-        raise InputError(f"{path}: no field {name!r} (fields: {', '.join(cloud.fields)})")
-    return _as_labels(cloud.fields[name], f"{path}: field {name!r}")
-
-
-def _read(path: Path):
-    from . import io  # imported lazily: the readers pull in laspy and plyfile
-
-    return io.read(path)
-
-
-def evaluate_files(
-    pairs: Sequence[tuple[Path, Path | None]],
-    *,
-    gt_field: str = "instance",
-    pred_field: str = "instance",
-    voxel_size: float | None = None,
-    previews: Sequence[Path] | None = None,
-) -> list[dict[str, object]]:
-    """Per-scan rows and the mean row for (ground truth, prediction or None) file pairs.
-
-    ``voxel_size=None`` picks one per scan with the segmenter's own heuristic
-    (:func:`lrgseg.features.suggest_voxel_size`), so a file scores on the voxels it was grown on.
-    ``previews`` (one PNG path per pair) draws each prediction beside its ground truth.
-    """
-    from .features import suggest_voxel_size
-
-    rows = []
-    for gt_path, pred_path in pairs:
-        cloud = _read(gt_path)
-        gt = _field(cloud, gt_field, gt_path)
-        if pred_path is None:
-            pred = _field(cloud, pred_field, gt_path)
-        else:
-            pred = _field(_read(pred_path), pred_field, pred_path)
-            if len(pred) != len(gt):
-                raise InputError(f"{pred_path}: {len(pred)} points, but {gt_path} has {len(gt)}")
-        xyz = cloud.local_xyz()
-        size = voxel_size if voxel_size is not None else suggest_voxel_size(xyz[cloud.finite_mask()])
-        rows.append({"scan": scan_name(gt_path), **evaluate_scan(xyz, gt, pred, size)})
-        if previews is not None:
-            from .preview import render_preview
-
-            render_preview(
-                cloud.xyz,
-                pred,
-                previews[len(rows) - 1],
-                gt=gt,
-                title=f"{gt_path.name}: NMI "
-                f"{rows[-1]['nmi']:.3f}  mIoU {rows[-1]['miou']:.3f}  (prediction | ground truth)",
-            )
-    return rows + [mean_row(rows)] if rows else rows
-
-
-# ---------------------------------------------------------------------------------------------
-# Output
-
-
-def _cell(value: object, column: str) -> str:
-    if not isinstance(value, float):
-        return str(value)
-    if math.isnan(value):
-        return "-"
-    if column.endswith("mib"):
-        return f"{value:.0f}"
-    if column == "seconds" or abs(value) > 1:
-        return f"{value:.2f}"
-    return f"{value:.3f}".replace("0.", ".", 1)  # scores in [0, 1]: .924
-
-
-def _header(column: str) -> str:
-    """Two-line headers keep the columns narrow: ``all_nmi`` -> ``all`` over ``NMI``."""
-    prefix, _, name = column.rpartition("_") if column.startswith("all_") else ("", "", column)
-    pretty = {"seconds": "s/scan", "peak_mib": "peak\nMiB", "miou": "mIoU"}.get(name, name.upper())
-    return f"{prefix}\n{pretty}" if prefix else (pretty if "\n" in pretty else f"\n{pretty}")
-
-
-def table(
-    rows: Sequence[Mapping[str, object]],
-    title: str | None = None,
-    *,
-    label: str = "scan",
-    columns: Sequence[str] | None = None,
-):
-    """A compact rich table: one row per scan (or method), the mean row set apart and bold.
-
-    The default columns are the protocol's scores on voxel points, then the same on all points.
-    """
-    from rich import box
-    from rich.table import Table
-
-    if columns is None:
-        columns = [*METRICS, *(f"all_{m}" for m in METRICS)]
-    tab = Table(title=title, header_style="bold", box=box.SIMPLE_HEAD, collapse_padding=True, pad_edge=False)
-    tab.add_column(f"\n{label}", no_wrap=True)
-    for col in columns:
-        tab.add_column(_header(col), justify="right", no_wrap=True)
-    for row in rows:
-        is_mean = row.get(label) == "mean"
-        if is_mean:
-            tab.add_section()
-        tab.add_row(
-            str(row.get(label, "")),
-            *(_cell(row.get(c, ""), c) for c in columns),
-            style="bold" if is_mean else None,
-        )
-    return tab
-
-
-def print_table(tab, console=None) -> None:
-    """Print a table whole: on a terminal at its width, elsewhere (pipes, logs) never squeezed."""
-    from rich.console import Console
-
-    console = console or Console()
-    if not console.is_terminal:
-        console = Console(file=console.file, width=max(console.width, 200))
-    console.print(tab)
-
-
-def write_json(rows: Sequence[Mapping[str, object]], path: Path) -> None:
-    """Rows as a JSON list (NaN written as null, so that any JSON reader takes it)."""
-    clean = [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()} for r in rows]
-    Path(path).write_text(json.dumps(clean, indent=2) + "\n")
-
-
-def write_csv(rows: Sequence[Mapping[str, object]], path: Path) -> None:
-    """Rows as CSV with a header of every column that appears in any row."""
-    fields: list[str] = []
-    for row in rows:
-        fields += [k for k in row if k not in fields]
-    with open(path, "w", newline="") as stream:
-        writer = csv.DictWriter(stream, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
+    if xyz is not None and voxel_size is not None:
+        return evaluate_scan(xyz, gt, pred, voxel_size)
+    return scores(gt, pred)
 
 
 __all__ = [
@@ -586,19 +402,13 @@ __all__ = [
     "METRICS",
     "Contingency",
     "ap_scores",
-    "cloud_files",
+    "as_labels",
     "contingency",
-    "evaluate_files",
-    "evaluate_many",
+    "evaluate",
     "evaluate_scan",
     "info_scores",
+    "instance_ious",
     "match_scores",
     "mean_row",
-    "pair_files",
-    "print_table",
-    "scan_name",
     "scores",
-    "table",
-    "write_csv",
-    "write_json",
 ]

@@ -5,7 +5,7 @@ config, a JSON-lines log (one line per epoch: loss, add/remove accuracy, validat
 samples/s) and two checkpoints per epoch into its output folder: ``model.pt`` (the engine's
 format) and ``state.pt`` (optimizer and epoch, for ``--resume``).
 
-Sources are strings: a path, folder or glob of labelled scans (anything :func:`lrgseg.datasets.iter_scans`
+Sources are strings: a path, folder or glob of labelled scans (anything :func:`lrgseg.training.datasets.iter_scans`
 reads), or ``synth:KIND:FIRST-LAST`` for the project's generator; each may end in ``@VOXEL`` to set
 its voxel size (metres), e.g. ``synth:tabletop:0-199@0.005``.
 """
@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .cloud import PointCloud
-from .errors import LrgsegError
-from .simulate import Augmentation, Samples, SimulationSettings, simulate_cloud
+from lrgseg.cloud import PointCloud
+from lrgseg.errors import LrgsegError
+from lrgseg.training.simulate import Augmentation, Samples, SimulationSettings, simulate_cloud
 
 
 @dataclass
@@ -49,19 +49,19 @@ class TrainConfig:
     head_widths: tuple[int, ...] = (256, 128)
     inlier_points: int = 256
     neighbor_points: int = 256
-    region_radius: float = 16.0  #: see lrgseg.model.LRGNet.region_frame (0: off)
-    reach: int = 2  #: growing neighbourhood in voxels the model runs with (stored in it; see lrgseg.engine)
+    region_radius: float = 16.0  #: see lrgseg.grow.network.LRGNet.region_frame (0: off)
+    reach: int = 2  #: growing neighbourhood in voxels the model runs with (stored in it; see lrgseg.grow.engine)
     simulation_reach: int | None = None  #: the neighbourhood the simulation grows with (None: ``reach``)
-    plane_distance: bool = True  #: the plane-distance input (see lrgseg.model.RegionFrame)
-    normal_reach: int = 1  #: the normals' voxel block (see lrgseg.features.voxel_block_normals)
+    plane_distance: bool = True  #: the plane-distance input (see lrgseg.grow.network.RegionFrame)
+    normal_reach: int = 1  #: the normals' voxel block (see lrgseg.core.features.voxel_block_normals)
     max_samples_per_scene: int = 4000
-    detour_probability: float = 0.0  #: patch-shaped simulation mistakes per step (see lrgseg.simulate.simulate_scan)
+    detour_probability: float = 0.0  #: patch-shaped simulation mistakes per step (see lrgseg.training.simulate.simulate_scan)
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
     #: start from this network (a bundled name such as "rgbd", or a checkpoint file) instead of random
     #: weights; its shape and input settings replace the config's (see :func:`_init_network`)
     init: str | None = None
     #: settings of the init network to change first, those that keep its weights' shapes
-    #: (e.g. {"colour_scale": 0.3, "normal_reach": 2, "min_points": 40}; see lrgseg.model.ModelConfig)
+    #: (e.g. {"colour_scale": 0.3, "normal_reach": 2, "min_points": 40}; see lrgseg.grow.network.ModelConfig)
     init_settings: dict = dataclasses.field(default_factory=dict)  # (the name ``field`` is the label setting here)
     #: the network written is this share of init's weights plus the rest of the trained ones (WiSE-FT:
     #: interpolating keeps what the init network did well while adding what fine-tuning learnt)
@@ -96,7 +96,7 @@ def parse_source(source: str, default_voxel: float) -> tuple[str, float]:
 
 def _synth_spec(spec: str) -> tuple[str, range]:
     """``synth:KIND:FIRST-LAST`` -> (KIND, seeds)."""
-    from .synth import seed_range
+    from lrgseg.synth import seed_range
 
     try:
         _, kind, span = spec.split(":")
@@ -112,7 +112,7 @@ def _scans(spec: str, field: str) -> Iterator[tuple[int, object]]:
         kind, seeds = _synth_spec(spec)
         yield from enumerate((kind, s) for s in seeds)
         return
-    from .datasets import iter_scans
+    from lrgseg.training.datasets import iter_scans
 
     for k, (_, cloud) in enumerate(iter_scans(spec, field=field)):
         yield k, PointCloud.from_arrays(cloud.xyz, colors=cloud.colors, intensity=cloud.intensity,
@@ -133,7 +133,7 @@ def _simulate_job(args) -> int:
     scene, voxel, index, field_name, augment, settings, seed, shard = args
     rng = np.random.default_rng([seed, index])
     if isinstance(scene, tuple):
-        from .synth import generate_scene
+        from lrgseg.synth import generate_scene
 
         scene = generate_scene(*scene)
     samples = simulate_cloud(scene, voxel, rng, field=field_name, augmentation=augment,
@@ -210,7 +210,7 @@ def _evaluate(model, samples: Samples, device, batch: int = 256) -> dict:
     """Loss and balanced accuracies of the add/remove heads on recorded samples."""
     import torch
 
-    from .model import step_loss
+    from lrgseg.grow.network import step_loss
 
     model.eval()
     loss_sum, n = 0.0, 0
@@ -268,7 +268,7 @@ NETWORK_FIELDS = ("encoder_widths", "head_widths", "inlier_points", "neighbor_po
 
 def _fresh_network(config: TrainConfig, samples: Samples):
     """A randomly initialised network shaped by the config, with the samples' class priors."""
-    from .model import LRGNet, ModelConfig
+    from lrgseg.grow.network import LRGNet, ModelConfig
 
     return LRGNet(ModelConfig.from_dict({**{name: getattr(config, name) for name in NETWORK_FIELDS},
                                          "add_prior": _prior(samples.add), "remove_prior": _prior(samples.remove)}))
@@ -286,8 +286,8 @@ def _init_network(config: TrainConfig):
         return None
     if not 0 <= config.init_share < 1:
         raise LrgsegError(f"init_share {config.init_share}: must be at least 0 and below 1")
-    from .api import model_file
-    from .model import ModelConfig, load_checkpoint
+    from lrgseg.grow.models import model_file
+    from lrgseg.grow.network import ModelConfig, load_checkpoint
 
     if unknown := _unknown(config.init_settings, ModelConfig):
         raise LrgsegError(f"init_settings: unknown network settings {unknown}")
@@ -311,8 +311,8 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     """Run the whole recipe; returns the path of the final ``model.pt``."""
     import torch
 
-    from .api import resolve_device
-    from .model import save_checkpoint, step_loss
+    from lrgseg.grow.models import resolve_device
+    from lrgseg.grow.network import save_checkpoint, step_loss
 
     if not 1 <= config.average_epochs <= config.epochs:
         raise LrgsegError(f"average_epochs {config.average_epochs}: must be 1 to epochs ({config.epochs})")

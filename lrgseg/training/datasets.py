@@ -29,9 +29,11 @@ import numpy as np
 from plyfile import PlyData
 from scipy.sparse.csgraph import connected_components
 
-from .cloud import PointCloud
-from .errors import InputError
-from .voxel import voxel_thin
+from lrgseg.cloud import PointCloud
+from lrgseg.errors import InputError
+from lrgseg.core.voxel import voxel_thin
+from lrgseg.grow.postprocess import renumber_by_first_point
+from lrgseg.io import SUPPORTED_EXTENSIONS, point_files, read
 
 #: S3DIS classes in the order of the dataset's own class list; ``semantic`` is the index in this tuple.
 S3DIS_CLASSES = ("ceiling", "floor", "wall", "beam", "column", "window", "door",
@@ -308,7 +310,7 @@ def _kitti_scan(seq: Path, index: int) -> tuple[np.ndarray, np.ndarray]:
 def _stuff_instances(xyz: np.ndarray, semantic: np.ndarray, voxel: float, min_voxels: int) -> np.ndarray:
     """Split points into connected same-class 26-neighbour voxel components; small ones get -1.
 
-    One vectorised adjacency (sorted-key look-ups, :func:`lrgseg.voxel.adjacency`) and one
+    One vectorised adjacency (sorted-key look-ups, :func:`lrgseg.core.voxel.adjacency`) and one
     ``connected_components`` per class; classes are few, so the loop never runs over points.
     """
     labels = np.full(len(xyz), -1, np.int64)
@@ -323,17 +325,6 @@ def _stuff_instances(xyz: np.ndarray, semantic: np.ndarray, voxel: float, min_vo
         next_id += int(big.sum())
         labels[idx] = grid.expand(ids[comp])
     return labels
-
-
-def _by_first_appearance(labels: np.ndarray) -> np.ndarray:
-    """Renumber non-negative labels ``0..K-1`` in order of their first point; -1 stays -1."""
-    out = np.full(len(labels), -1, np.int32)
-    valid = labels >= 0
-    _, first, inverse = np.unique(labels[valid], return_index=True, return_inverse=True)
-    rank = np.empty(len(first), np.int32)
-    rank[np.argsort(first)] = np.arange(len(first), dtype=np.int32)
-    out[valid] = rank[inverse.ravel()]
-    return out
 
 
 def read_kitti_sequence(
@@ -408,7 +399,7 @@ def read_kitti_sequence(
         intensity=np.clip(remission, 0.0, 1.0),
         remission=remission,
         semantic=semantic.astype(np.int32),
-        instance=_by_first_appearance(instance),
+        instance=renumber_by_first_point(instance),
     )
     cloud.path = seq
     return cloud
@@ -425,13 +416,8 @@ def read_labelled(path: str | Path, field: str = "instance", *, columns: str | N
     name differs, replacing an ``instance`` field of the file in memory only. ``columns`` names the
     columns of text and ``.npy`` tables as for :func:`lrgseg.io.read` (e.g. ``"x,y,z,r,g,b,instance"``).
     """
-    from .io import read  # imported late: the I/O package is heavier and not needed by the other readers
-
     cloud = read(path, columns=columns)
-    if field not in cloud.fields:
-        raise InputError(f"{path}: no '{field}' field to take instances from "
-                         f"(fields: {', '.join(cloud.fields) or 'none'})")
-    values = np.asarray(cloud.fields[field])
+    values = cloud.require_field(field)
     if values.dtype.kind == "f":
         if not np.all(np.isfinite(values) & (values == np.round(values))):
             raise InputError(f"{path}: field '{field}' has non-integer values, not instance ids")
@@ -528,13 +514,12 @@ def iter_scans(
                 yield from _kitti_windows(seq, kitti_scans, kitti_step or kitti_scans)
             return
 
-    from .io import SUPPORTED_EXTENSIONS
-
-    files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in SUPPORTED_EXTENSIONS)
-    if not files:
+    try:
+        files = point_files(path)
+    except InputError:
         raise InputError(
             f"{path}: no labelled scans found (looked for S3DIS Annotations/, ScanNet *{_SCANNET_PLY}, "
             f"SemanticKITTI velodyne/, or files ending in {' '.join(SUPPORTED_EXTENSIONS)})"
-        )
+        ) from None
     for f in files:
         yield f.name, read_labelled(f, field, columns=columns)

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import OutputError
+from lrgseg.errors import OutputError
+from lrgseg.evaluation.scores import contingency, instance_ious
 
 MAX_POINTS = 200_000
 GREY = (0.72, 0.72, 0.72)
@@ -59,16 +60,11 @@ def _colours(labels: np.ndarray, slot_of: dict[int, int] | None = None) -> np.nd
 
 def _matched_slots(gt: np.ndarray, pred: np.ndarray) -> tuple[dict[int, int], dict[int, int]]:
     """Palette slots: ground truth by descending size; a matched prediction shares its instance's slot."""
-    from .metrics import contingency
-
     c = contingency(gt, pred)
-    sizes = c.gt_sizes
-    gt_slot = {int(c.gt_ids[r]): s for s, r in enumerate(np.argsort(-sizes, kind="stable"))}
-    coo = c.matrix.tocoo()
-    inter = coo.data.astype(np.float64)
-    iou = inter / (sizes[coo.row] + c.pred_sizes[coo.col] - inter)
-    hit = (iou > 0.5) & (c.pred_ids[coo.col] >= 0)
-    pred_slot = {int(c.pred_ids[j]): gt_slot[int(c.gt_ids[i])] for i, j in zip(coo.row[hit], coo.col[hit])}
+    gt_slot = {int(c.gt_ids[r]): s for s, r in enumerate(np.argsort(-c.gt_sizes, kind="stable"))}
+    rows, cols, iou, _, _ = instance_ious(c)
+    hit = iou > 0.5
+    pred_slot = {int(c.pred_ids[j]): gt_slot[int(c.gt_ids[i])] for i, j in zip(rows[hit], cols[hit])}
     return gt_slot, pred_slot
 
 

@@ -12,9 +12,6 @@ Strategies:
   the highest summed step log-likelihood (ml; the reference's accumulator bug is not reproduced);
 * ``beam-np`` / ``beam-ml``: a beam of ``beam_width`` regions, each expanded by ``beam_width``
   stochastic candidates per step (all in one forward pass), best ``beam_width`` kept.
-
-After growing, :func:`join_split_regions` lets the same policy join large touching segments that it
-would grow into each other (a surface that growing ended in two parts).
 """
 
 from __future__ import annotations
@@ -23,13 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
-from .engine import GrowContext, Region, centre, csr_neighbours, sample_indices
-from .model import LRGNet
+from lrgseg.grow.engine import GrowContext, Region, centre, sample_indices
+from lrgseg.grow.network import LRGNet
 
-STRATEGIES = ("greedy", "restart-np", "restart-ml", "beam-np", "beam-ml")
+from lrgseg.grow import STRATEGIES
 _EPS = 1e-6
 
 
@@ -197,73 +192,3 @@ def segment_scan(ctx: GrowContext, policy, *, strategy: str = "greedy", seed: in
         if progress is not None:
             progress(int(ctx.visited.sum()))
     return labels, regions
-
-
-def join_split_regions(ctx: GrowContext, policy, labels: np.ndarray, min_points: int, *,
-                       rng: np.random.Generator, min_border: int = 10, batch: int = 64) -> np.ndarray:
-    """Join touching segments of at least ``min_points`` points that the policy would grow into
-    each other, both ways; returns the new labels (same numbering scheme, -1 kept).
-
-    Greedy growing sometimes ends one large surface in two parts: on mOSD learn34 a region seeded on
-    a flat object flows onto the table and stops there with add probabilities of .17-.27 on 400
-    frontier table points, and the rest of the table grows later as its own region.  For each
-    pair of such segments that touch along at least ``min_border`` points (in the growing graph),
-    the policy is shown one segment as the region and the other's border points as its frontier,
-    as if the first had been grown with the second still free; the pair is joined when the mean add
-    probability exceeds 0.5 in both directions.  Only large segments are tested because the test is
-    reliable only there: measured with ``rgbd`` on 145 development scans (mOSD learn and generated
-    table-tops), the pairs that pass it are 2 parts of one instance against 0 pairs of two instances
-    when both segments have at least 2000 points, 3 against 11 between 500 and 2000, and 76 against
-    30 below 500.
-    """
-    labels = np.asarray(labels)
-    valid = labels >= 0
-    if not valid.any() or min_points <= 0:
-        return labels
-    sizes = np.bincount(labels[valid])
-    big = np.zeros(len(labels), dtype=bool)
-    big[valid] = sizes[labels[valid]] >= min_points
-    borders = _touching_borders(ctx, labels, big, min_border)
-    if not borders:
-        return labels
-    order = np.argsort(labels, kind="stable")  # stable: each segment's points stay sorted, as Region wants
-    starts = np.searchsorted(labels[order], np.arange(len(sizes) + 1))
-    pairs = list(borders)
-    means = {}
-    for i in range(0, len(pairs), batch):
-        chunk = pairs[i:i + batch]
-        regions = []
-        for a, b in chunk:
-            members = order[starts[a]:starts[a + 1]]
-            regions.append(Region(members=members, frontier=borders[(a, b)], rejected=members[:0], recent=[]))
-        for pair, decision in zip(chunk, policy(ctx, regions, rng)):
-            means[pair] = float(decision.p_add.mean())
-    joined = np.array([(a, b) for (a, b) in pairs if a < b and min(means[(a, b)], means.get((b, a), 0.0)) > 0.5])
-    if len(joined) == 0:
-        return labels
-    graph = coo_matrix((np.ones(len(joined)), (joined[:, 0], joined[:, 1])), shape=(len(sizes), len(sizes)))
-    _, component = connected_components(graph, directed=False)
-    out = labels.copy()
-    out[valid] = component[labels[valid]]
-    return out
-
-
-def _touching_borders(ctx: GrowContext, labels: np.ndarray, big: np.ndarray, min_border: int,
-                      chunk: int = 1 << 16) -> dict[tuple[int, int], np.ndarray]:
-    """For each ordered pair (a, b) of touching large segments: the sorted points of b adjacent to
-    a, when there are at least ``min_border`` of them.  Edges are visited in chunks of points, so
-    memory stays bounded on scans of millions of points."""
-    n_labels = int(labels.max()) + 1
-    found = [np.zeros((0, 2), dtype=np.int64)]
-    points = np.nonzero(big)[0]
-    for lo in range(0, len(points), chunk):
-        rows = points[lo:lo + chunk]
-        degree = ctx.indptr[rows + 1] - ctx.indptr[rows]
-        cols = csr_neighbours(ctx.indptr, ctx.indices, rows)
-        la, lb = np.repeat(labels[rows], degree), labels[cols]
-        cross = big[cols] & (la != lb)
-        found.append(np.stack([la[cross].astype(np.int64) * n_labels + lb[cross], cols[cross]], axis=1))
-    edges = np.unique(np.concatenate(found), axis=0)  # sorted by pair, then point
-    pair_keys, first = np.unique(edges[:, 0], return_index=True)
-    return {divmod(int(key), n_labels): border for key, border in zip(pair_keys, np.split(edges[:, 1], first[1:]))
-            if len(border) >= min_border}

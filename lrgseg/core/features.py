@@ -24,8 +24,8 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from .cloud import PointCloud
-from .voxel import VoxelGrid, cube_offsets, pack_keys, voxel_keys, voxel_thin
+from lrgseg.cloud import PointCloud
+from lrgseg.core.voxel import VoxelGrid, cube_offsets, pack_keys, voxel_keys, voxel_thin
 
 #: Names of the feature columns, in order.
 FEATURE_COLUMNS = ("x", "y", "z", "r", "g", "b", "nx", "ny", "nz", "curvature")
@@ -154,18 +154,19 @@ class Scan:
     @functools.cached_property
     def neighbors(self) -> sparse.csr_matrix:
         """(M, M) 26-voxel adjacency, built on first use: networks growing with a wider reach
-        (lrgseg.engine) never need it, the classical baselines do."""
+        (lrgseg.grow.engine) never need it, the classical baselines do."""
         return self.grid.neighbours()
 
 
 def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarray | None = None,
-                 normal_reach: int = 1) -> Scan:
+                 normal_reach: int = 1, origin: np.ndarray | None = None) -> Scan:
     """Thin ``cloud`` to one point per voxel and compute everything growing needs.
 
     ``points_mask`` restricts the work to some points (e.g. the finite ones); the grid's ``inverse``
-    then indexes the masked points.  ``normal_reach``: see :func:`voxel_block_normals`.
+    then indexes the masked points.  ``normal_reach``: see :func:`voxel_block_normals`.  ``origin``
+    (default: the cloud's own) fixes the voxel grid, so that tiles of one cloud share its grid.
     """
-    xyz = cloud.local_xyz()
+    xyz = cloud.xyz - (cloud.origin if origin is None else origin)
     colors = colour_channels(cloud)
     if points_mask is not None:
         xyz = xyz[points_mask]

@@ -3,7 +3,7 @@
 Every step costs O(size of the region and its frontier), never O(points in the scan):
 
 * the neighbourhood graph is built once per scan: the 26-voxel adjacency of
-  :class:`lrgseg.features.Scan`, or with ``reach`` r > 1 every voxel within Chebyshev distance r.
+  :class:`lrgseg.core.features.Scan`, or with ``reach`` r > 1 every voxel within Chebyshev distance r.
   A reach of 2 bridges the one-voxel gaps that real sensors leave in a surface (occlusion shadows,
   Kinect depth-quantisation stripes, LiDAR scan lines): measured on mOSD test at 5 mm, the table of
   test32 is 121 components of the 26-adjacency and one of the reach-2 graph.  The reference bridges
@@ -11,7 +11,7 @@ Every step costs O(size of the region and its frontier), never O(points in the s
 * a region is a sorted index array; its frontier (neighbours not in the region, not in a finished
   region, not rejected by this region) is maintained incrementally from the points added each step;
 * the add decision is taken for **every** frontier point, not only the J sampled ones: the sampled
-  sets only form the global feature (:meth:`lrgseg.model.LRGNet.score_points`).  The reference can
+  sets only form the global feature (:meth:`lrgseg.grow.network.LRGNet.score_points`).  The reference can
   add at most J points a step, so a large wall takes hundreds of steps; here a region grows by its
   whole frontier ring per step (steps ~ region radius in voxels);
 * removal is decided for the points added in the last ``remove_window`` steps (older members have
@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .features import Scan
-from .voxel import adjacency, cube_offsets
+from lrgseg.core.features import Scan
+from lrgseg.core.voxel import adjacency, cube_offsets
 
 
 def csr_neighbours(indptr: np.ndarray, indices: np.ndarray, rows: np.ndarray) -> np.ndarray:

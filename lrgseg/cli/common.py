@@ -1,0 +1,253 @@
+"""What every ``lrgseg`` subcommand shares: the app, the error contract, shared options and output checks.
+
+Exit status: 0 success, 2 bad usage or bad input (one line ``lrgseg: error: ...`` on stderr, no
+traceback), 1 anything else (one line and a hint to rerun with ``--debug`` or ``LRGSEG_DEBUG=1``).
+Every option is checked before any file is read, so a typo never costs a long run.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import re
+import sys
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+from rich.console import Console
+
+from lrgseg import __version__
+from lrgseg import io as lio
+from lrgseg.errors import InputError, LrgsegError, OutputError
+from lrgseg.grow import STRATEGIES
+from lrgseg.pipeline import ALL_METHODS, OPTION_NAMES
+
+try:  # typer >= 0.22 vendors click; older versions use the click package
+    from typer._click import exceptions as click_exceptions
+except ImportError:  # pragma: no cover - depends on the installed typer
+    from click import exceptions as click_exceptions
+
+app = typer.Typer(
+    name="lrgseg",
+    help="Class-agnostic instance segmentation of point clouds by learned region growing (LRGNet).",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    rich_markup_mode="markdown",
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+stderr = Console(stderr=True, highlight=False, soft_wrap=True, markup=False)
+_DEBUG = {"on": False}
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _debug() -> bool:
+    return _DEBUG["on"] or os.environ.get("LRGSEG_DEBUG", "") not in ("", "0")
+
+
+def error_line(message: str) -> None:
+    """Print ``lrgseg: error: <message>`` as one plain line on stderr."""
+    print(f"lrgseg: error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"lrgseg: warning: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+
+
+def guarded(command: F) -> F:
+    """Decorate a command so ``LrgsegError`` exits 2 and anything unexpected exits 1, each with one line.
+
+    Warnings are shown as ``lrgseg: warning: ...`` lines. Use it under ``@app.command()`` for every
+    subcommand: ``@app.command()`` / ``@guarded`` / ``def evaluate(...)``.
+    """
+
+    @functools.wraps(command)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            warnings.showwarning = _show_warning
+            try:
+                return command(*args, **kwargs)
+            except (typer.Exit, typer.Abort, click_exceptions.ClickException):
+                raise
+            except LrgsegError as exc:
+                error_line(flag_message(exc))
+                raise typer.Exit(2) from None
+            except KeyboardInterrupt:
+                error_line("interrupted")
+                raise typer.Exit(130) from None
+            except Exception as exc:
+                if _debug():
+                    raise
+                error_line(f"unexpected {type(exc).__name__}: {exc} "
+                           "(rerun with 'lrgseg --debug ...' or LRGSEG_DEBUG=1 for the traceback)")
+                raise typer.Exit(1) from None
+
+    return run  # type: ignore[return-value]
+
+
+def flag_message(exc: LrgsegError) -> str:
+    """The library's message in command-line words: a leading parameter name becomes its flag
+    (``voxel_size -1`` -> ``--voxel-size -1``)."""
+    message = str(exc)
+    if exc.param and message.startswith(exc.param):
+        message = "--" + exc.param.replace("_", "-") + message[len(exc.param):]
+    for name in OPTION_NAMES:  # identifiers with an underscore cannot be ordinary words
+        if "_" in name:
+            message = re.sub(rf"(?<![-\w]){name}\b", "--" + name.replace("_", "-"), message)
+    return message
+
+
+def for_each(paths: Sequence[Path], work: Callable[[int, Path], None]) -> None:
+    """Run ``work`` on every path; a bad file prints its line and the rest go on; exit 2 if any failed."""
+    failed = 0
+    for k, path in enumerate(paths):
+        try:
+            work(k, path)
+        except LrgsegError as exc:
+            error_line(flag_message(exc))
+            failed += 1
+    if failed:
+        raise typer.Exit(2)
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"lrgseg {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    debug: Annotated[bool, typer.Option("--debug", help="Show the full traceback of unexpected errors.")] = False,
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    _DEBUG["on"] = debug
+    if not _debug():  # laspy logs read errors itself; the one-line error we print says it all
+        logging.getLogger("laspy").addHandler(logging.NullHandler())
+        logging.getLogger("laspy").propagate = False
+
+
+# --- shared options and checks ------------------------------------------------------------------
+
+ColumnsOption = Annotated[str | None, typer.Option(
+    "--columns", help="Column names of .npy/.txt tables: letters x y z r g b i and _ (kept as is), e.g. xyzrgb, "
+                      "or comma-separated names.")]
+QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or messages (errors still shown).")]
+MinPointsOption = Annotated[int | None, typer.Option(
+    "--min-points", help="Segments of at most this many voxel points are merged into their neighbours "
+                         "(default: the network's own, see 'lrgseg models'; 0 keeps every segment).")]
+JoinMinPointsOption = Annotated[int | None, typer.Option(
+    "--join-min-points", help="After growing, join touching segments of at least this many voxel points "
+                              "that the network would grow into each other (default: the network's own, "
+                              "see 'lrgseg models'; 0 never).")]
+VoxelSizeOption = Annotated[float | None, typer.Option(
+    "--voxel-size", help="Voxel size in file units (default: chosen from the cloud's point spacing).")]
+SearchOption = Annotated[str, typer.Option(
+    "--search", help=f"Region search strategy: {', '.join(STRATEGIES)}.")]
+DeviceOption = Annotated[str, typer.Option("--device", help="Where the network runs: auto, cpu, cuda or cuda:N.")]
+SeedOption = Annotated[int, typer.Option(
+    "--seed", help="Random seed (same input, seed and device give the same labels).")]
+ModelOption = Annotated[str | None, typer.Option(
+    "--model", help="Network: a bundled one by name (see 'lrgseg models') or a .pt written by 'lrgseg train'.")]
+MethodOption = Annotated[str, typer.Option(
+    "--method", help=f"Segmentation method: {', '.join(m for m in ALL_METHODS if m != 'oracle')}.")]
+
+
+def check_inputs(paths: Sequence[Path]) -> None:
+    for path in paths:
+        lio.format_of(path)
+        if not path.exists():
+            raise InputError(f"{path}: no such file")
+        if path.is_dir():
+            raise InputError(f"{path}: is a folder, not a point file")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()
+
+
+def check_output(src: Path, dst: Path, force: bool) -> None:
+    lio.format_of(dst)
+    if _same_file(src, dst):
+        raise OutputError(f"{dst}: is the input file; lrgseg never overwrites its input")
+    if dst.is_dir():
+        raise OutputError(f"{dst}: is a folder")
+    if dst.exists() and not force:
+        raise OutputError(f"{dst}: already exists (use --force to replace it)")
+    if not dst.parent.is_dir():
+        raise OutputError(f"{dst}: output folder {dst.parent} does not exist")
+    if not os.access(dst.parent, os.W_OK):
+        raise OutputError(f"{dst}: output folder {dst.parent} is not writable")
+
+
+def default_output(src: Path) -> Path:
+    """``NAME.lrgseg.EXT`` beside the input (``.copc`` dropped: the output is plain LAZ)."""
+    stem = src.stem[:-5] if src.stem.lower().endswith(".copc") else src.stem
+    return src.with_name(f"{stem}.lrgseg{src.suffix}")
+
+
+def plan_outputs(inputs: Sequence[Path], output: Path | None) -> tuple[list[Path], Path | None]:
+    """Where each input's labelled file goes, and the output folder when ``-o`` names one."""
+    if output is None:
+        return [default_output(src) for src in inputs], None
+    # a folder: an existing one, several inputs, or a new name without extension (`-o results/`)
+    as_dir = output.is_dir() or len(inputs) > 1 or (not output.exists() and not output.suffix)
+    if not as_dir:
+        return [output], None
+    if output.exists() and not output.is_dir():
+        raise OutputError(f"{output}: -o must be a folder when several inputs are given")
+    outs = [output / src.name for src in inputs]
+    seen: dict[Path, Path] = {}
+    for src, dst in zip(inputs, outs):
+        if dst in seen:
+            raise OutputError(f"{seen[dst]} and {src} would both be written to {dst}")
+        seen[dst] = src
+    return outs, output
+
+
+def check_report_outputs(*paths: Path | None) -> None:
+    for path in paths:
+        if path is not None and not path.parent.is_dir():
+            raise OutputError(f"{path}: output folder {path.parent} does not exist")
+        if path is not None and path.is_dir():
+            raise OutputError(f"{path}: is a folder")
+
+
+def write_reports(rows: list, json_out: Path | None, csv_out: Path | None) -> None:
+    from lrgseg.evaluation.report import write_csv, write_json
+
+    if json_out is not None:
+        write_json(rows, json_out)
+    if csv_out is not None:
+        write_csv(rows, csv_out)
+
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console-script entry point: run the app and turn usage errors into one ``lrgseg: error:`` line."""
+    try:
+        code = app(args=list(argv) if argv is not None else None, prog_name="lrgseg", standalone_mode=False)
+    except click_exceptions.NoArgsIsHelpError as exc:
+        print(exc.ctx.get_help() if exc.ctx else str(exc))
+        code = 2
+    except click_exceptions.UsageError as exc:
+        command = exc.ctx.command_path if exc.ctx else "lrgseg"
+        error_line(f"{exc.format_message().replace('Value error, ', '')} (see '{command} --help')")
+        code = 2
+    except click_exceptions.ClickException as exc:
+        error_line(exc.format_message())
+        code = exc.exit_code
+    except typer.Abort:
+        error_line("aborted")
+        code = 130
+    sys.exit(code if isinstance(code, int) else 0)
+

@@ -1,0 +1,119 @@
+"""``lrgseg evaluate`` (score labels against ground truth) and ``lrgseg bench`` (several methods side by side)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from lrgseg.cli.common import (
+    DeviceOption,
+    JoinMinPointsOption,
+    MinPointsOption,
+    ModelOption,
+    QuietOption,
+    SeedOption,
+    VoxelSizeOption,
+    app,
+    check_report_outputs,
+    guarded,
+    stderr,
+    write_reports,
+)
+from lrgseg.errors import LrgsegError, OutputError
+from lrgseg.evaluation import report
+from lrgseg.grow import STRATEGIES
+from lrgseg.pipeline import ALL_METHODS, check_length
+
+
+@app.command()
+@guarded
+def evaluate(
+    gt_or_file: Annotated[Path, typer.Argument(
+        help="A labelled file holding both fields, a ground-truth file, or a folder of them.")],
+    pred: Annotated[Path | None, typer.Argument(
+        help="Predictions: a file with the same points in the same order, or a folder whose files match the "
+             "ground truth by name (NAME.EXT or segment's NAME.lrgseg.EXT).")] = None,
+    gt_field: Annotated[str, typer.Option("--gt-field", help="Ground-truth instance field (-1 = ignored).")] = "instance",
+    pred_field: Annotated[str, typer.Option("--pred-field",
+                                            help="Predicted instance field (-1 = no instance).")] = "instance",
+    voxel_size: Annotated[float | None, typer.Option(
+        "--voxel-size", help="Voxel size of the protocol's one-point-per-voxel scores (default: the one segment "
+                             "picks for the cloud).")] = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="Also write the rows (per scan, mean) as JSON.")] = None,
+    csv_out: Annotated[Path | None, typer.Option("--csv", help="Also write the rows as CSV.")] = None,
+    preview: Annotated[Path | None, typer.Option(
+        "--preview", help="PNG of the prediction beside the ground truth; a folder (NAME.png each) for several "
+                          "scans.")] = None,
+) -> None:
+    """Score instance labels against ground truth with the paper's protocol.
+
+    NMI (geometric), AMI (max), ARI, PRC, RCL and mIoU (greedy IoU > 0.5 matching, ground truth by
+    descending size) and class-agnostic AP/AP50/AP25, on one point per voxel and (all_*) on every point;
+    the mean row weights every scan equally.
+    """
+    check_length(voxel_size, "voxel_size")
+    if pred is None and gt_field == pred_field:
+        raise LrgsegError(f"ground truth and prediction would both be field {gt_field!r}: give PRED, or name the "
+                          "fields with --gt-field / --pred-field")
+    check_report_outputs(json_out, csv_out)
+    pairs = report.pair_files(gt_or_file, pred)
+    previews = None
+    if preview is not None:  # NAME.png for one scan, else a folder (created if new)
+        if len(pairs) == 1 and preview.suffix.lower() == ".png":
+            check_report_outputs(preview)
+            previews = [preview]
+        else:
+            if not preview.is_dir():
+                if preview.exists() or preview.suffix or not preview.parent.is_dir():
+                    raise OutputError(f"{preview}: --preview must be a .png file for one scan or a folder")
+                preview.mkdir()
+            previews = [preview / f"{report.scan_name(g)}.png" for g, _ in pairs]
+    rows = report.evaluate_files(pairs, gt_field=gt_field, pred_field=pred_field, voxel_size=voxel_size,
+                             previews=previews)
+    report.print_table(report.table(rows, f"{len(pairs)} scan(s): {gt_field} vs {pred_field}"))
+    write_reports(rows, json_out, csv_out)
+
+
+
+@app.command()
+@guarded
+def bench(
+    inputs: Annotated[list[Path], typer.Argument(help="Labelled scans: files and/or folders.")],
+    methods: Annotated[str, typer.Option(
+        "--methods", help=f"Comma-separated: any of {', '.join(m for m in ALL_METHODS if m != 'oracle')}."
+    )] = "lrgnet,smoothness",
+    search: Annotated[str, typer.Option(
+        "--search", help=f"Comma-separated search strategies for lrgnet ({', '.join(STRATEGIES)}).")] = "greedy",
+    gt_field: Annotated[str, typer.Option("--gt-field", help="Ground-truth instance field.")] = "instance",
+    voxel_size: VoxelSizeOption = None,
+    score_voxel_size: Annotated[float | None, typer.Option(
+        "--score-voxel-size", help="Score on one point per voxel of this size, e.g. a dataset's protocol "
+                                   "voxel (default: --voxel-size).")] = None,
+    device: DeviceOption = "auto",
+    seed: SeedOption = 0,
+    model: ModelOption = None,
+    json_out: Annotated[Path | None, typer.Option("--json", help="Also write every row (per scan, per method) "
+                                                                 "as JSON.")] = None,
+    csv_out: Annotated[Path | None, typer.Option("--csv", help="Also write every row as CSV.")] = None,
+    min_points: MinPointsOption = None,
+    join_min_points: JoinMinPointsOption = None,
+    quiet: QuietOption = False,
+) -> None:
+    """Run several methods on the same labelled scans and print one table: every score, seconds per scan
+    and peak memory (each method in its own worker process)."""
+    from lrgseg.evaluation.benchmark import benchmark, print_table, segmenters_for
+
+    names = [m.strip() for m in methods.split(",") if m.strip()]
+    searches = [s.strip() for s in search.split(",") if s.strip()]
+    if not names or not searches:
+        raise LrgsegError("give at least one method and one search strategy")
+    check_length(score_voxel_size, "score_voxel_size")
+    segmenters = segmenters_for(names, searches, device=device, seed=seed, model=model, voxel_size=voxel_size,
+                                min_points=min_points, join_min_points=join_min_points)
+    check_report_outputs(json_out, csv_out)
+    log = None if quiet else (lambda line: stderr.print(f"lrgseg: {line}"))
+    rows = benchmark(inputs, segmenters, gt_field=gt_field, score_voxel_size=score_voxel_size, log=log)
+    print_table(rows, f"{len({r['scan'] for r in rows if r['scan'] != 'mean'})} scan(s), {gt_field}")
+    write_reports(rows, json_out, csv_out)

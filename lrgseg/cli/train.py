@@ -1,0 +1,78 @@
+"""``lrgseg train`` (fit the network on labelled scans) and ``lrgseg synth`` (write generated scenes)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import typer
+
+from lrgseg import io as lio
+from lrgseg.cli.common import app, guarded
+from lrgseg.errors import LrgsegError, OutputError
+
+
+@app.command()
+@guarded
+def train(
+    sources: list[str] = typer.Argument(None, help="Labelled scans: files, folders, globs, dataset roots or "
+                                        "synth:KIND:FIRST-LAST; each may end in @VOXEL (metres)."),
+    config: Path | None = typer.Option(None, "--config", help="JSON config (see lrgseg.training.train.TrainConfig); "
+                                          "command-line options override it."),
+    out: Path | None = typer.Option(None, "--out", help="Run folder (config, log, checkpoints)."),
+    validation: list[str] | None = typer.Option(None, "--val", help="Validation sources (repeatable)."),
+    epochs: int | None = typer.Option(None, min=1),
+    batch_size: int | None = typer.Option(None, "--batch", min=1),
+    learning_rate: float | None = typer.Option(None, "--lr"),
+    anneal_epochs: int | None = typer.Option(None, min=0, help="Lower --lr to 0 along a half cosine over the "
+                                             "last N epochs."),
+    device: str | None = typer.Option(None, help="auto | cpu | cuda"),
+    voxel_size: float | None = typer.Option(None, help="Voxel size for sources without @VOXEL."),
+    field: str | None = typer.Option(None, help="Instance field of the labelled scans."),
+    workers: int | None = typer.Option(None, min=1, help="Processes for the simulation."),
+    resume: bool = typer.Option(False, help="Continue the run in --out from its last epoch."),
+    init: str | None = typer.Option(None, "--init", help="Fine-tune this network ('default', 'rgbd' or a .pt) "
+                                    "instead of starting from random weights."),
+) -> None:
+    """Train the network on labelled scans (region-growing simulation, then fitting)."""
+    from lrgseg.training.train import TrainConfig
+    from lrgseg.training.train import train as run_training
+
+    base = TrainConfig.load(config).__dict__ if config else {"sources": []}
+    overrides = {"sources": sources or None, "out": str(out) if out else None, "validation": validation or None,
+                 "epochs": epochs, "batch_size": batch_size, "learning_rate": learning_rate,
+                 "anneal_epochs": anneal_epochs, "device": device, "voxel_size": voxel_size, "field": field,
+                 "workers": workers, "init": init}
+    base.update({k: v for k, v in overrides.items() if v is not None})
+    if not base.get("sources"):
+        raise LrgsegError("no training sources: give SOURCES or --config")
+    cfg = TrainConfig(**base)
+    path = run_training(cfg, resume=resume, log=lambda line: print(line, file=sys.stderr, flush=True))
+    print(path)
+
+
+@app.command()
+@guarded
+def synth(
+    kind: str = typer.Argument(..., help="tabletop | clutter | room | outdoor"),
+    out_dir: Path = typer.Argument(..., help="Folder for the scenes."),
+    seeds: str = typer.Option("0", help="Seed or range FIRST-LAST."),
+    fmt: str = typer.Option("ply", "--format", help="ply | las | laz | npz | txt"),
+    force: bool = typer.Option(False, help="Replace existing files."),
+) -> None:
+    """Write labelled synthetic scenes (fields instance and semantic) from the project's generator."""
+    from lrgseg.synth import SCENE_KINDS, generate_scene, seed_range
+
+    if kind not in SCENE_KINDS:
+        raise LrgsegError(f"unknown scene kind {kind!r}; choose from {', '.join(SCENE_KINDS)}")
+    try:
+        span = seed_range(seeds)
+    except ValueError:
+        raise LrgsegError(f"--seeds {seeds!r}: expected N or FIRST-LAST") from None
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for s in span:
+        target = out_dir / f"{kind}_{s:04d}.{fmt}"
+        if target.exists() and not force:
+            raise OutputError(f"{target}: exists (use --force to replace it)")
+        lio.write(generate_scene(kind, s), target)
+        print(target)

@@ -1,0 +1,181 @@
+"""Scoring files: pairing ground truth with predictions, the evaluation driver, tables and reports.
+
+The maths is :mod:`lrgseg.evaluation.scores`; this module reads files and writes what people read.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from lrgseg.core.features import suggest_voxel_size
+from lrgseg.errors import InputError
+from lrgseg.evaluation.preview import render_preview
+from lrgseg.evaluation.scores import METRICS, as_labels, evaluate_scan, mean_row
+from lrgseg.io import point_files, read
+
+def scan_name(path: Path) -> str:
+    """File name without the format suffix and without segment's ``.lrgseg`` tag."""
+    return path.stem.removesuffix(".lrgseg")
+
+
+def pair_files(gt_or_file: Path, pred: Path | None = None) -> list[tuple[Path, Path | None]]:
+    """Resolve the ``evaluate GT_OR_FILE [PRED]`` arguments into (ground truth, prediction) pairs.
+
+    A file alone holds both fields; a folder alone means all its cloud files.  A second file is the
+    prediction of the first (same points, same order); a second folder holds predictions matched by
+    name, ``NAME.EXT`` or segment's ``NAME.lrgseg.EXT``.
+    """
+    gt_or_file, pred = Path(gt_or_file), (None if pred is None else Path(pred))
+    for path in (gt_or_file, pred):
+        if path is not None and not path.exists():
+            raise InputError(f"{path}: no such file or folder")
+    gts = point_files(gt_or_file) if gt_or_file.is_dir() else [gt_or_file]
+    if pred is None:
+        return [(g, None) for g in gts]
+    if not pred.is_dir():
+        if len(gts) != 1:
+            raise InputError(f"{pred}: a folder of ground truth needs a folder of predictions")
+        return [(gts[0], pred)]
+    by_name: dict[str, Path] = {}
+    for p in point_files(pred):
+        by_name.setdefault(scan_name(p), p)
+    pairs = []
+    for g in gts:
+        if scan_name(g) not in by_name:
+            raise InputError(f"{pred}: no prediction for {g.name}")
+        pairs.append((g, by_name[scan_name(g)]))
+    return pairs
+
+
+def _field(cloud, name: str, path: Path) -> np.ndarray:
+    return as_labels(cloud.require_field(name), f"{path}: field {name!r}")
+
+
+def evaluate_files(
+    pairs: Sequence[tuple[Path, Path | None]],
+    *,
+    gt_field: str = "instance",
+    pred_field: str = "instance",
+    voxel_size: float | None = None,
+    previews: Sequence[Path] | None = None,
+) -> list[dict[str, object]]:
+    """Per-scan rows and the mean row for (ground truth, prediction or None) file pairs.
+
+    ``voxel_size=None`` picks one per scan with the segmenter's own heuristic
+    (:func:`lrgseg.core.features.suggest_voxel_size`), so a file scores on the voxels it was grown on.
+    ``previews`` (one PNG path per pair) draws each prediction beside its ground truth.
+    """
+    rows = []
+    for gt_path, pred_path in pairs:
+        cloud = read(gt_path)
+        gt = _field(cloud, gt_field, gt_path)
+        if pred_path is None:
+            pred = _field(cloud, pred_field, gt_path)
+        else:
+            pred = _field(read(pred_path), pred_field, pred_path)
+            if len(pred) != len(gt):
+                raise InputError(f"{pred_path}: {len(pred)} points, but {gt_path} has {len(gt)}")
+        xyz = cloud.local_xyz()
+        size = voxel_size if voxel_size is not None else suggest_voxel_size(xyz[cloud.finite_mask()])
+        rows.append({"scan": scan_name(gt_path), **evaluate_scan(xyz, gt, pred, size)})
+        if previews is not None:
+            render_preview(
+                cloud.xyz,
+                pred,
+                previews[len(rows) - 1],
+                gt=gt,
+                title=f"{gt_path.name}: NMI "
+                f"{rows[-1]['nmi']:.3f}  mIoU {rows[-1]['miou']:.3f}  (prediction | ground truth)",
+            )
+    return rows + [mean_row(rows)] if rows else rows
+
+
+# ---------------------------------------------------------------------------------------------
+# Output
+
+
+def _cell(value: object, column: str) -> str:
+    if not isinstance(value, float):
+        return str(value)
+    if math.isnan(value):
+        return "-"
+    if column.endswith("mib"):
+        return f"{value:.0f}"
+    if column == "seconds" or abs(value) > 1:
+        return f"{value:.2f}"
+    return f"{value:.3f}".replace("0.", ".", 1)  # scores in [0, 1]: .924
+
+
+def _header(column: str) -> str:
+    """Two-line headers keep the columns narrow: ``all_nmi`` -> ``all`` over ``NMI``."""
+    prefix, _, name = column.rpartition("_") if column.startswith("all_") else ("", "", column)
+    pretty = {"seconds": "s/scan", "peak_mib": "peak\nMiB", "miou": "mIoU"}.get(name, name.upper())
+    return f"{prefix}\n{pretty}" if prefix else (pretty if "\n" in pretty else f"\n{pretty}")
+
+
+def table(
+    rows: Sequence[Mapping[str, object]],
+    title: str | None = None,
+    *,
+    label: str = "scan",
+    columns: Sequence[str] | None = None,
+):
+    """A compact rich table: one row per scan (or method), the mean row set apart and bold.
+
+    The default columns are the protocol's scores on voxel points, then the same on all points.
+    """
+    from rich import box
+    from rich.table import Table
+
+    if columns is None:
+        columns = [*METRICS, *(f"all_{m}" for m in METRICS)]
+    tab = Table(title=title, header_style="bold", box=box.SIMPLE_HEAD, collapse_padding=True, pad_edge=False)
+    tab.add_column(f"\n{label}", no_wrap=True)
+    for col in columns:
+        tab.add_column(_header(col), justify="right", no_wrap=True)
+    for row in rows:
+        is_mean = row.get(label) == "mean"
+        if is_mean:
+            tab.add_section()
+        tab.add_row(
+            str(row.get(label, "")),
+            *(_cell(row.get(c, ""), c) for c in columns),
+            style="bold" if is_mean else None,
+        )
+    return tab
+
+
+def print_table(tab, console=None) -> None:
+    """Print a table whole: on a terminal at its width, elsewhere (pipes, logs) never squeezed."""
+    from rich.console import Console
+
+    console = console or Console()
+    if not console.is_terminal:
+        console = Console(file=console.file, width=max(console.width, 200))
+    console.print(tab)
+
+
+def write_json(rows: Sequence[Mapping[str, object]], path: Path) -> None:
+    """Rows as a JSON list (NaN written as null, so that any JSON reader takes it)."""
+    clean = [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()} for r in rows]
+    Path(path).write_text(json.dumps(clean, indent=2) + "\n")
+
+
+def write_csv(rows: Sequence[Mapping[str, object]], path: Path) -> None:
+    """Rows as CSV with a header of every column that appears in any row."""
+    fields: list[str] = []
+    for row in rows:
+        fields += [k for k in row if k not in fields]
+    with open(path, "w", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+__all__ = ["evaluate_files", "pair_files", "print_table", "scan_name", "table", "write_csv", "write_json"]

@@ -1,0 +1,383 @@
+"""The segmentation pipeline as one object: :class:`SegmentOptions` holds every setting, validated once;
+:class:`Segmenter` loads the network once and runs cloud -> voxels -> features -> growing -> labels.
+
+Every front end (``lrgseg.segment``, the CLI, ``bench``, tiling, Open3D, PDAL, the benchmarks)
+builds a :class:`Segmenter`, so a new setting is one new field here and reaches all of them, and an
+unknown one is refused by name everywhere.  The shape follows scikit-learn's ``DBSCAN`` /
+``dbscan()``: the class holds the parameters, :func:`segment` is the one-line functional form.
+
+>>> import numpy as np, lrgseg
+>>> xyz = np.random.default_rng(0).random((2000, 3))
+>>> labels = lrgseg.Segmenter(method="dbscan", voxel_size=0.05).segment(xyz)
+>>> labels.shape, labels.dtype.name
+((2000,), 'int32')
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from lrgseg.baselines import METHODS, run_baseline
+from lrgseg.cloud import PointCloud
+from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size
+from lrgseg.errors import InputError, LrgsegError
+from lrgseg.grow import STRATEGIES
+from lrgseg.grow.models import check_device, load_model, model_file
+from lrgseg.grow.postprocess import MIN_SEGMENT, fill_unlabelled, join_split_regions, renumber_by_first_point
+
+#: every value ``method`` takes: the network, the ground-truth oracle, and the classical baselines
+ALL_METHODS = ("lrgnet", "oracle", *METHODS)
+DEFAULT_BUFFER_FRACTION = 0.1  #: default ``tile_buffer`` as a fraction of ``tile_size``
+
+
+@dataclass(frozen=True)
+class SegmentOptions:
+    """Every setting of one segmentation, checked when it is made (``LrgsegError`` naming the parameter).
+
+    Parameters
+    ----------
+    method : ``lrgnet`` (the network), ``oracle`` (decisions from a ground-truth field) or a
+        classical baseline (:data:`lrgseg.baselines.METHODS`).
+    model : a bundled network's name (``lrgseg models``; None: ``default``) or a checkpoint file.
+    search : the region search strategy, one of :data:`lrgseg.grow.STRATEGIES`.
+    device : ``auto`` | ``cpu`` | ``cuda`` | ``cuda:N``.
+    seed : makes the stochastic strategies reproducible (greedy ignores it).
+    voxel_size : the cloud is thinned to one point per voxel of this size (file units); None picks
+        1.5 times the median point spacing, rounded to a 1-2-5 step.
+    min_points : segments of at most this many voxel points are dissolved into their neighbours
+        (None: the network's own; 0 keeps every segment).
+    join_min_points : touching segments of at least this many voxel points that the network would
+        grow into each other are joined after growing (None: the network's own; 0 never).
+    tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer``
+        overlap (file units; default 10 % of the tile) to bound memory (None: no tiling).
+    """
+
+    method: str = "lrgnet"
+    model: str | None = None
+    search: str = "greedy"
+    device: str = "auto"
+    seed: int = 0
+    voxel_size: float | None = None
+    min_points: int | None = None
+    join_min_points: int | None = None
+    tile_size: float | None = None
+    tile_buffer: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.method not in ALL_METHODS:
+            raise LrgsegError(f"method {self.method!r}: unknown; choose from {', '.join(ALL_METHODS)}",
+                              param="method")
+        if self.search not in STRATEGIES:
+            raise LrgsegError(f"search {self.search!r}: unknown; choose from {', '.join(STRATEGIES)}",
+                              param="search")
+        if isinstance(self.model, Path):
+            object.__setattr__(self, "model", str(self.model))
+        if self.model is not None and self.method == "lrgnet":
+            model_file(self.model)
+        check_device(str(self.device))
+        _check_int(self.seed, "seed")
+        check_length(self.voxel_size, "voxel_size")
+        for name in ("min_points", "join_min_points"):
+            if getattr(self, name) is not None:
+                _check_int(getattr(self, name), name)
+        check_length(self.tile_size, "tile_size", zero_is_none=True)
+        if self.tile_size:
+            buffer = DEFAULT_BUFFER_FRACTION * self.tile_size if self.tile_buffer is None else self.tile_buffer
+            if not (isinstance(buffer, (int, float)) and math.isfinite(buffer) and 0 <= buffer < self.tile_size / 2):
+                raise LrgsegError(f"tile_buffer {buffer}: must be at least 0 and below half of tile_size "
+                                  f"({self.tile_size / 2:g})", param="tile_buffer")
+            object.__setattr__(self, "tile_buffer", float(buffer))
+        elif self.tile_buffer is not None:
+            raise LrgsegError("tile_buffer needs tile_size", param="tile_buffer")
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[str, Any], *, parse_strings: bool = False) -> SegmentOptions:
+        """Options from a mapping (keyword arguments, PDAL's ``pdalargs``); unknown names are refused by name.
+
+        ``parse_strings`` reads string values as the field's type (``"0.25"`` -> 0.25), as they
+        arrive from pipeline files and command lines."""
+        unknown = sorted(set(options) - set(OPTION_NAMES))
+        if unknown:
+            raise LrgsegError(f"unknown option(s) {', '.join(map(repr, unknown))}; known: {', '.join(OPTION_NAMES)}",
+                              param=unknown[0])
+        if parse_strings:
+            options = {name: _parse(name, value) for name, value in options.items()}
+        return cls(**options)
+
+    def replace(self, **changes: Any) -> SegmentOptions:
+        """A copy with ``changes`` applied (validated again)."""
+        return SegmentOptions.from_mapping({**dataclasses.asdict(self), **changes})
+
+    @property
+    def tiled(self) -> bool:
+        return bool(self.tile_size)
+
+
+#: the names :class:`SegmentOptions` accepts, in order
+OPTION_NAMES = tuple(f.name for f in dataclasses.fields(SegmentOptions))
+
+
+def _parse(name: str, value: Any) -> Any:
+    """``value`` read as the type of option ``name`` when it is a string ("none" / "" read as None)."""
+    if not isinstance(value, str):
+        return value
+    annotation = str(next(f.type for f in dataclasses.fields(SegmentOptions) if f.name == name))
+    if "None" in annotation and value.strip().lower() in ("", "none", "null"):
+        return None
+    kind = float if "float" in annotation else int if "int" in annotation else str
+    try:
+        return kind(value)
+    except ValueError:
+        raise LrgsegError(f"{name} {value!r}: expected a {kind.__name__}", param=name) from None
+
+
+def _check_int(value: object, name: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise LrgsegError(f"{name} {value!r}: must be a whole number, 0 or more", param=name)
+
+
+def check_length(value: object, name: str, *, zero_is_none: bool = False) -> None:
+    """Refuse a length (file units) that is given but not a positive finite number."""
+    if value is None or (zero_is_none and value == 0):
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+            or not math.isfinite(value) or value <= 0:
+        raise LrgsegError(f"{name} {value!r}: must be a positive number of file units", param=name)
+
+
+class Prepared(NamedTuple):
+    """A cloud made ready for growing: the scan of its finite points, which points those are, and the voxel size."""
+
+    scan: Scan
+    finite: np.ndarray
+    voxel_size: float
+
+
+def as_cloud(data: PointCloud | np.ndarray, colors: np.ndarray | None = None) -> PointCloud:
+    """A :class:`PointCloud` from what a script has at hand: a cloud, or (N, 3) coordinates and optional colours."""
+    if isinstance(data, PointCloud):
+        if colors is not None:
+            raise LrgsegError("colors are given twice: the PointCloud carries its own", param="colors")
+        return data
+    xyz = np.asarray(data)
+    if xyz.ndim != 2 or xyz.shape[1] != 3 or not np.issubdtype(xyz.dtype, np.number):
+        raise LrgsegError(f"expected a PointCloud or an (N, 3) array of coordinates, got shape {xyz.shape}",
+                          param="cloud")
+    if colors is not None and np.shape(colors) != xyz.shape:
+        raise LrgsegError(f"colors must have the coordinates' shape {xyz.shape}, got {np.shape(colors)}",
+                          param="colors")
+    return PointCloud.from_arrays(xyz, colors=colors)
+
+
+class Segmenter:
+    """Segments clouds with one set of options; the network is loaded once and reused for every cloud.
+
+    ``Segmenter(options)`` or ``Segmenter(**options)`` (see :class:`SegmentOptions`); both at once apply
+    the keywords on top.  A Segmenter pickles as its options only, so process pools and Dask tasks
+    carry it cheaply and load the network once per worker.
+    """
+
+    def __init__(self, options: SegmentOptions | None = None, /, **overrides: Any):
+        if options is None:
+            options = SegmentOptions.from_mapping(overrides)
+        elif overrides:
+            options = options.replace(**overrides)
+        self.options = options
+
+    def __repr__(self) -> str:
+        changed = {f.name: getattr(self.options, f.name) for f in dataclasses.fields(SegmentOptions)
+                   if getattr(self.options, f.name) != f.default}
+        return f"Segmenter({', '.join(f'{k}={v!r}' for k, v in changed.items())})"
+
+    def __getstate__(self) -> dict:
+        return {"options": self.options}
+
+    def __setstate__(self, state: dict) -> None:
+        self.options = state["options"]
+
+    # --- the network and the settings it carries --------------------------------------------------
+
+    @functools.cached_property
+    def _loaded(self):
+        """(checkpoint, torch.device) for ``lrgnet``; None for the other methods."""
+        if self.options.method != "lrgnet":
+            return None
+        return load_model(self.options.model, self.options.device)
+
+    @property
+    def network(self):
+        """The loaded checkpoint (:class:`lrgseg.grow.network.Checkpoint`), or None for other methods."""
+        return None if self._loaded is None else self._loaded[0]
+
+    def _network_setting(self, name: str, otherwise: int) -> int:
+        return otherwise if self.network is None else int(getattr(self.network.model.config, name))
+
+    @property
+    def normal_reach(self) -> int:
+        """The voxel block normals are estimated over: the network's own, else 3x3x3 (1)."""
+        return self._network_setting("normal_reach", 1)
+
+    @property
+    def min_points(self) -> int:
+        """The fill-in size: the option, else the network's own, else :data:`MIN_SEGMENT`."""
+        if self.options.min_points is not None:
+            return int(self.options.min_points)
+        return self._network_setting("min_points", MIN_SEGMENT)
+
+    @property
+    def join_min_points(self) -> int:
+        """The size from which touching segments may be joined: the option, else the network's own, else 0."""
+        if self.options.join_min_points is not None:
+            return int(self.options.join_min_points)
+        return self._network_setting("join_min_points", 0)
+
+    # --- the pipeline's steps ---------------------------------------------------------------------
+
+    def voxel_size_for(self, name: str, sample_xyz: Callable[[], np.ndarray]) -> float:
+        """The voxel size: the option, or one suggested from ``sample_xyz()`` (called only then)."""
+        if self.options.voxel_size is not None:
+            return float(self.options.voxel_size)
+        try:
+            return suggest_voxel_size(sample_xyz())
+        except ValueError:
+            raise InputError(f"{name}: all points are identical; there is nothing to segment") from None
+
+    def prepare(self, cloud: PointCloud, *, voxel_size: float | None = None,
+                origin: np.ndarray | None = None) -> Prepared:
+        """Validate ``cloud`` and prepare its finite points for growing.
+
+        ``voxel_size`` overrides the option (tiles share the whole cloud's); ``origin`` fixes the voxel
+        grid (tiles share the whole cloud's grid)."""
+        name, finite = finite_points(cloud)
+        if voxel_size is None:
+            voxel_size = self.voxel_size_for(name, lambda: cloud.local_xyz()[finite])
+        try:
+            scan = prepare_scan(cloud, voxel_size, points_mask=finite, normal_reach=self.normal_reach,
+                                origin=origin)
+        except ValueError as exc:  # voxel keys out of range: a voxel far too small for the extent
+            raise InputError(f"{name}: {exc}") from None
+        return Prepared(scan, finite, float(voxel_size))
+
+    def policy(self, scan: Scan, truth: np.ndarray | None = None):
+        """The add/remove decision maker for a prepared scan: the network, or the ground-truth oracle."""
+        from lrgseg.grow.search import NetworkPolicy, OraclePolicy
+
+        if self.options.method == "oracle":
+            if truth is None:
+                raise LrgsegError("method 'oracle' needs a ground-truth field (truth_field)", param="method")
+            return OraclePolicy(truth)
+        checkpoint, device = self._loaded
+        expected = checkpoint.model.config.normal_reach
+        if scan.normal_reach != expected:
+            raise LrgsegError(f"the scan's normals span {2 * scan.normal_reach + 1}^3 voxels but this network "
+                              f"expects {2 * expected + 1}^3; prepare it with Segmenter.prepare")
+        if device.type == "cpu":
+            import torch
+
+            torch.set_num_threads(1)  # per-step tensors are small: one thread is fastest
+        return NetworkPolicy(checkpoint.model, device, scan.features)
+
+    def segment_scan(self, scan: Scan, *, truth: np.ndarray | None = None,
+                     progress: Callable[[int], None] | None = None) -> np.ndarray:
+        """(M,) labels of a prepared scan's kept points: growing (or a baseline), join, fill-in."""
+        if self.options.method in METHODS:
+            return run_baseline(self.options.method, scan, min_size=self.min_points)
+        from lrgseg.grow.engine import GrowContext
+        from lrgseg.grow.search import segment_scan
+
+        policy = self.policy(scan, truth)
+        ctx = GrowContext(scan, reach=policy.reach)
+        labels, _ = segment_scan(ctx, policy, strategy=self.options.search, seed=self.options.seed,
+                                 progress=progress)
+        if self.join_min_points:
+            labels = join_split_regions(ctx, policy, labels, self.join_min_points,
+                                        rng=np.random.default_rng(self.options.seed))
+        return fill_unlabelled(scan, labels, min_size=self.min_points)
+
+    def segment(self, cloud: PointCloud | np.ndarray, colors: np.ndarray | None = None, *,
+                truth_field: str | None = None, progress: bool = False) -> np.ndarray:
+        """Instance labels for every point: (N,) int32, -1 for points with non-finite coordinates
+        (or that no segment took), instances 0..K-1 numbered by first point.
+
+        ``cloud`` is a :class:`PointCloud` or (N, 3) coordinates with optional (N, 3) ``colors``;
+        ``truth_field`` names the ground truth the ``oracle`` method reads."""
+        cloud = as_cloud(cloud, colors)
+        if self.options.tiled:
+            from lrgseg.tiling import segment_tiled
+
+            return segment_tiled(self, cloud, truth_field=truth_field, progress=progress)
+        scan, finite, voxel_size = self.prepare(cloud)
+        if len(scan) < 2:
+            raise InputError(f"{_name(cloud)}: all points fall into one {voxel_size:g} voxel; "
+                             "use a smaller voxel size", param="voxel_size")
+        truth = None if truth_field is None else cloud.require_field(truth_field)[finite][scan.grid.kept]
+        with progress_bar(len(scan), "growing", enabled=progress) as report:
+            voxel_labels = self.segment_scan(scan, truth=truth, progress=report)
+        labels = np.full(len(cloud), -1, dtype=np.int32)
+        labels[finite] = scan.grid.expand(voxel_labels)
+        return renumber_by_first_point(labels)
+
+
+def segment(cloud: PointCloud | np.ndarray, colors: np.ndarray | None = None, *, truth_field: str | None = None,
+            progress: bool = False, **options: Any) -> np.ndarray:
+    """Instance labels for every point of ``cloud``: ``Segmenter(**options).segment(cloud, colors)``.
+
+    ``options`` are those of :class:`SegmentOptions`.  Returns (N,) int32: -1 for no instance,
+    instances 0..K-1 (the convention of Open3D's ``cluster_dbscan``).  Reuse one :class:`Segmenter`
+    for many clouds to load the network once.
+    """
+    return Segmenter(**options).segment(cloud, colors, truth_field=truth_field, progress=progress)
+
+
+def _name(cloud: PointCloud) -> str:
+    return cloud.path.name if cloud.path is not None else "input"
+
+
+def finite_points(cloud: PointCloud) -> tuple[str, np.ndarray]:
+    """The cloud's display name and its finite-coordinate mask; refuses clouds with no usable point
+    and warns about the points that will be labelled -1."""
+    name = _name(cloud)
+    if len(cloud) == 0:
+        raise InputError(f"{name}: the cloud has no points")
+    finite = cloud.finite_mask()
+    dropped = int((~finite).sum())
+    if dropped == len(cloud):
+        raise InputError(f"{name}: no point has finite coordinates")
+    if dropped:
+        warnings.warn(f"{name}: {dropped} point(s) with NaN/Inf coordinates are ignored and labelled -1",
+                      stacklevel=3)
+    return name, finite
+
+
+class progress_bar:
+    """A rich progress bar on stderr as a context manager yielding ``report(done)`` (None when disabled)."""
+
+    def __init__(self, total: int, label: str, *, enabled: bool = True):
+        self.total, self.label, self.enabled, self._bar = total, label, enabled, None
+
+    def __enter__(self) -> Callable[[int], None] | None:
+        if not self.enabled:
+            return None
+        from rich.console import Console
+        from rich.progress import Progress
+
+        self._bar = Progress(transient=True, console=Console(stderr=True))
+        task = self._bar.add_task(self.label, total=self.total)
+        self._bar.start()
+        return lambda done: self._bar.update(task, completed=done)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+__all__ = ["ALL_METHODS", "OPTION_NAMES", "Prepared", "SegmentOptions", "Segmenter", "as_cloud", "check_length", "segment"]
