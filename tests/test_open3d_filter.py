@@ -22,6 +22,7 @@ from lrgseg.integrations.open3d import (
     to_open3d,
 )
 from lrgseg.evaluation.preview import GREY
+from lrgseg.pipeline import Segmenter
 from lrgseg.synth import generate_scene
 
 
@@ -164,3 +165,15 @@ def test_clear_message_without_open3d(monkeypatch):
     monkeypatch.setitem(sys.modules, "open3d", None)
     with pytest.raises(LrgsegError, match=r"lrgseg\[open3d\]"):
         colorize_instances(object(), [0])
+
+
+def test_every_segmentation_setting_reaches_open3d(scan_ply):
+    """voxel_size by position, as cluster_dbscan takes eps; fill-in, join and tiling as keywords."""
+    pcd = o3d.t.io.read_point_cloud(str(scan_ply))
+    settings = {"method": "smoothness", "min_points": 30, "join_min_points": 0, "tile_size": 0.4, "tile_buffer": 0.1}
+    labels = segment_point_cloud(pcd, 0.02, **settings).numpy()
+    expected = Segmenter(voxel_size=0.02, **settings).segment(from_open3d(pcd))
+    np.testing.assert_array_equal(labels, expected)
+    assert not np.array_equal(labels, segment_point_cloud(pcd, 0.02, method="smoothness").numpy())
+    with pytest.raises(LrgsegError, match="unknown option.*'tilesize'"):
+        segment_point_cloud(pcd, 0.02, tilesize=3)

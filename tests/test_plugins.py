@@ -253,3 +253,17 @@ def test_cc_check_command_line(cc, labelled_scan, tmp_path):
         [sys.executable, script, str(plain)], capture_output=True, text=True, timeout=300, check=False
     )
     assert hint.returncode == 1 and "--field scalar_instance" in hint.stdout
+
+
+def test_stage_takes_every_segmentation_setting(tile_las):
+    """Fill-in and tiling through pdalargs give what the same Segmenter gives."""
+    stage = load_stage()
+    las = laspy.read(tile_las)
+    ins = {"X": np.asarray(las.x), "Y": np.asarray(las.y), "Z": np.asarray(las.z),
+           "Intensity": np.asarray(las.intensity)}
+    stage.pdalargs = {"method": "smoothness", "voxel_size": "0.3", "min_points": "25", "tile_size": "6"}
+    outs: dict[str, np.ndarray] = {}
+    assert stage.lrgseg_filter(ins, outs)
+    expected = Segmenter(method="smoothness", voxel_size=0.3, min_points=25, tile_size=6).segment(
+        stage.cloud_from_dimensions(ins))
+    np.testing.assert_array_equal(outs["ClusterID"], expected)
