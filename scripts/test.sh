@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up a virtual environment with the CPU build of PyTorch and run the test suite.
+# Set up a virtual environment with the CPU build of PyTorch, lint, and run the test suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python3 -m venv .venv
@@ -7,4 +7,5 @@ python3 -m venv .venv
 python -m pip install -q --upgrade pip
 python -m pip install -q torch==2.13.0          # the CPU build first, so pip never pulls a CUDA build
 python -m pip install -q -e ".[test]"
+ruff check . && ruff format --check .       # the linter and the formatter, as configured in pyproject.toml
 python -m pytest "$@"
