@@ -20,7 +20,7 @@ import functools
 import math
 import warnings
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -43,6 +43,9 @@ DEFAULT_BUFFER_FRACTION = 0.1  #: default ``tile_buffer`` as a fraction of ``til
 class SegmentOptions:
     """Every setting of one segmentation, checked when it is made (``LrgsegError`` naming the parameter).
 
+    Each field's ``help`` metadata is its command-line help: ``lrgseg segment`` and ``lrgseg bench``
+    make one flag per field, so a new setting is this one field (and its check).
+
     Parameters
     ----------
     method : ``lrgnet`` (the network), ``oracle`` (decisions from a ground-truth field) or a
@@ -57,20 +60,35 @@ class SegmentOptions:
         (None: the network's own; 0 keeps every segment).
     join_min_points : touching segments of at least this many voxel points that the network would
         grow into each other are joined after growing (None: the network's own; 0 never).
+    restarts, beam_width : the sizes of the ``restart-*`` and ``beam-*`` searches.
     tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer``
         overlap (file units; default 10 % of the tile) to bound memory (None: no tiling).
     """
 
-    method: str = "lrgnet"
-    model: str | None = None
-    search: str = "greedy"
-    device: str = "auto"
-    seed: int = 0
-    voxel_size: float | None = None
-    min_points: int | None = None
-    join_min_points: int | None = None
-    tile_size: float | None = None
-    tile_buffer: float | None = None
+    method: str = field(default="lrgnet", metadata={"help": (
+        f"Segmentation method: {', '.join(m for m in ALL_METHODS if m != 'oracle')}.")})
+    model: str | None = field(default=None, metadata={"help": (
+        "Network: a bundled one by name (see 'lrgseg models') or a .pt written by 'lrgseg train'.")})
+    search: str = field(default="greedy", metadata={"help": f"Region search strategy: {', '.join(STRATEGIES)}."})
+    device: str = field(default="auto", metadata={"help": "Where the network runs: auto, cpu, cuda or cuda:N."})
+    seed: int = field(default=0, metadata={"help": (
+        "Random seed (same input, seed and device give the same labels).")})
+    voxel_size: float | None = field(default=None, metadata={"help": (
+        "Voxel size in file units (default: chosen from the cloud's point spacing).")})
+    min_points: int | None = field(default=None, metadata={"help": (
+        "Segments of at most this many voxel points are merged into their neighbours "
+        "(default: the network's own, see 'lrgseg models'; 0 keeps every segment).")})
+    join_min_points: int | None = field(default=None, metadata={"help": (
+        "After growing, join touching segments of at least this many voxel points that the network would "
+        "grow into each other (default: the network's own, see 'lrgseg models'; 0 never).")})
+    restarts: int = field(default=10, metadata={"help": "Stochastic runs per seed of the restart-* searches."})
+    beam_width: int = field(default=3, metadata={"help": "Regions kept, and candidates per region, of the beam-* searches."})
+    tile_size: float | None = field(default=None, metadata={"help": (
+        "Segment in square XY tiles of this edge (file units, about 150 voxels or more) so that memory stays "
+        "bounded on huge clouds; instances crossing tile borders are stitched. Default (or 0): no tiling.")})
+    tile_buffer: float | None = field(default=None, metadata={"help": (
+        "Overlap around each tile (file units, below half the tile; default 10 % of the tile size); "
+        "make it larger than the objects to be kept whole.")})
 
     def __post_init__(self) -> None:
         if self.method not in ALL_METHODS:
@@ -89,6 +107,8 @@ class SegmentOptions:
         for name in ("min_points", "join_min_points"):
             if getattr(self, name) is not None:
                 _check_int(getattr(self, name), name)
+        for name in ("restarts", "beam_width"):
+            _check_int(getattr(self, name), name, least=1)
         check_length(self.tile_size, "tile_size", zero_is_none=True)
         if self.tile_size:
             buffer = DEFAULT_BUFFER_FRACTION * self.tile_size if self.tile_buffer is None else self.tile_buffer
@@ -140,9 +160,9 @@ def _parse(name: str, value: Any) -> Any:
         raise LrgsegError(f"{name} {value!r}: expected a {kind.__name__}", param=name) from None
 
 
-def _check_int(value: object, name: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise LrgsegError(f"{name} {value!r}: must be a whole number, 0 or more", param=name)
+def _check_int(value: object, name: str, *, least: int = 0) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+        raise LrgsegError(f"{name} {value!r}: must be a whole number, {least} or more", param=name)
 
 
 def check_length(value: object, name: str, *, zero_is_none: bool = False) -> None:
@@ -297,6 +317,7 @@ class Segmenter:
         policy = self.policy(scan, truth)
         ctx = GrowContext(scan, reach=policy.reach)
         labels, _ = segment_scan(ctx, policy, strategy=self.options.search, seed=self.options.seed,
+                                 restarts=self.options.restarts, beam_width=self.options.beam_width,
                                  progress=progress)
         if self.join_min_points:
             labels = join_split_regions(ctx, policy, labels, self.join_min_points,

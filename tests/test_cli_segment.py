@@ -14,7 +14,7 @@ from conftest import make_las, make_ply, one_error_line, run, sha256
 
 from lrgseg import cli, io
 from lrgseg.grow.models import bundled_model_path
-from lrgseg.pipeline import Segmenter
+from lrgseg.pipeline import SegmentOptions, Segmenter
 
 
 @pytest.fixture
@@ -40,9 +40,8 @@ def test_default_output_and_api_arguments(tmp_path: Path, capsys, fake_segment: 
     code, _, err = run(capsys, "segment", src, "--voxel-size", "0.05", "--search", "beam-ml", "--device", "cpu",
                        "--seed", "7", "--quiet")
     assert code == 0 and err == ""
-    assert fake_segment == [{"voxel_size": 0.05, "search": "beam-ml", "device": "cpu", "seed": 7, "model": None,
-                             "method": "lrgnet", "progress": False, "min_points": None,
-                             "join_min_points": None, "tile_size": None, "tile_buffer": None}]
+    expected = SegmentOptions(voxel_size=0.05, search="beam-ml", device="cpu", seed=7)
+    assert fake_segment == [{**dataclasses.asdict(expected), "progress": False}]
     x = io.read(src).xyz[:, 0]
     out = laspy.read(tmp_path / "tile.lrgseg.laz")
     assert np.array_equal(np.asarray(out["instance"]), (x > x.mean()).astype(np.int32))
@@ -53,6 +52,15 @@ def test_fill_in_and_join_sizes_reach_the_api(tmp_path: Path, capsys, fake_segme
     src = make_las(tmp_path / "tile.laz", point_format=7)
     code, _, _ = run(capsys, "segment", src, "--min-points", "25", "--join-min-points", "0", "--quiet")
     assert code == 0 and (fake_segment[0]["min_points"], fake_segment[0]["join_min_points"]) == (25, 0)
+
+
+def test_every_segment_option_is_a_flag(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
+    """A SegmentOptions field is a flag of segment (and bench) without any CLI code of its own."""
+    src = make_ply(tmp_path / "scan.ply")
+    code, _, _ = run(capsys, "segment", src, "--search", "beam-np", "--beam-width", "5", "--restarts", "4", "-q")
+    assert code == 0 and (fake_segment[0]["beam_width"], fake_segment[0]["restarts"]) == (5, 4)
+    code, _, err = run(capsys, "segment", src, "--restarts", "0", "-q", "--force")
+    assert code == 2 and "--restarts 0: must be a whole number, 1 or more" in one_error_line(err)
 
 
 def test_a_bundled_network_by_name(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:

@@ -7,11 +7,14 @@ Every option is checked before any file is read, so a typo never costs a long ru
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import inspect
 import logging
 import os
 import re
 import sys
+import typing
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -23,8 +26,7 @@ from rich.console import Console
 from lrgseg import __version__
 from lrgseg import io as lio
 from lrgseg.errors import InputError, LrgsegError, OutputError
-from lrgseg.grow import STRATEGIES
-from lrgseg.pipeline import ALL_METHODS, OPTION_NAMES
+from lrgseg.pipeline import OPTION_NAMES, SegmentOptions
 
 try:  # typer >= 0.22 vendors click; older versions use the click package
     from typer._click import exceptions as click_exceptions
@@ -140,24 +142,36 @@ ColumnsOption = Annotated[str | None, typer.Option(
     "--columns", help="Column names of .npy/.txt tables: letters x y z r g b i and _ (kept as is), e.g. xyzrgb, "
                       "or comma-separated names.")]
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or messages (errors still shown).")]
-MinPointsOption = Annotated[int | None, typer.Option(
-    "--min-points", help="Segments of at most this many voxel points are merged into their neighbours "
-                         "(default: the network's own, see 'lrgseg models'; 0 keeps every segment).")]
-JoinMinPointsOption = Annotated[int | None, typer.Option(
-    "--join-min-points", help="After growing, join touching segments of at least this many voxel points "
-                              "that the network would grow into each other (default: the network's own, "
-                              "see 'lrgseg models'; 0 never).")]
-VoxelSizeOption = Annotated[float | None, typer.Option(
-    "--voxel-size", help="Voxel size in file units (default: chosen from the cloud's point spacing).")]
-SearchOption = Annotated[str, typer.Option(
-    "--search", help=f"Region search strategy: {', '.join(STRATEGIES)}.")]
-DeviceOption = Annotated[str, typer.Option("--device", help="Where the network runs: auto, cpu, cuda or cuda:N.")]
-SeedOption = Annotated[int, typer.Option(
-    "--seed", help="Random seed (same input, seed and device give the same labels).")]
-ModelOption = Annotated[str | None, typer.Option(
-    "--model", help="Network: a bundled one by name (see 'lrgseg models') or a .pt written by 'lrgseg train'.")]
-MethodOption = Annotated[str, typer.Option(
-    "--method", help=f"Segmentation method: {', '.join(m for m in ALL_METHODS if m != 'oracle')}.")]
+def with_segment_options(*, skip: tuple[str, ...] = ()) -> Callable[[F], F]:
+    """Give a command one flag per :class:`~lrgseg.pipeline.SegmentOptions` field (``--voxel-size``,
+    ``--min-points``, ...; the help is the field's own) and call it with ``options=SegmentOptions(...)``.
+
+    So a new segmentation setting is one new field: every command that segments gets its flag, and
+    the values are checked once, by ``SegmentOptions``, before any file is read.  ``skip`` leaves out
+    fields a command takes its own way (``bench`` takes comma lists of methods and strategies).
+    """
+    hints = typing.get_type_hints(SegmentOptions)
+
+    def decorate(command: F) -> F:
+        signature = inspect.signature(command, eval_str=True)  # the command module's names, resolved
+        own = [p for p in signature.parameters.values() if p.name != "options"]
+        flags = [
+            inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default,
+                              annotation=Annotated[hints[f.name], typer.Option(
+                                  "--" + f.name.replace("_", "-"), help=f.metadata.get("help", ""))])
+            for f in dataclasses.fields(SegmentOptions) if f.name not in skip
+        ]
+
+        @functools.wraps(command)
+        def run(*args: Any, **kwargs: Any) -> Any:
+            values = {name: kwargs.pop(name) for name in OPTION_NAMES if name in kwargs and name not in skip}
+            return command(*args, options=SegmentOptions.from_mapping(values), **kwargs)
+
+        run.__signature__ = signature.replace(parameters=own + flags)  # type: ignore[attr-defined]
+        run.__annotations__ = {p.name: p.annotation for p in own + flags}
+        return run  # type: ignore[return-value]
+
+    return decorate
 
 
 def check_inputs(paths: Sequence[Path]) -> None:

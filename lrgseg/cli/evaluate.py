@@ -2,29 +2,25 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from lrgseg.cli.common import (
-    DeviceOption,
-    JoinMinPointsOption,
-    MinPointsOption,
-    ModelOption,
     QuietOption,
-    SeedOption,
-    VoxelSizeOption,
     app,
     check_report_outputs,
     guarded,
     stderr,
+    with_segment_options,
     write_reports,
 )
 from lrgseg.errors import LrgsegError, OutputError
 from lrgseg.evaluation import report
 from lrgseg.grow import STRATEGIES
-from lrgseg.pipeline import ALL_METHODS, check_length
+from lrgseg.pipeline import ALL_METHODS, SegmentOptions, check_length
 
 
 @app.command()
@@ -79,6 +75,7 @@ def evaluate(
 
 @app.command()
 @guarded
+@with_segment_options(skip=("method", "search"))
 def bench(
     inputs: Annotated[list[Path], typer.Argument(help="Labelled scans: files and/or folders.")],
     methods: Annotated[str, typer.Option(
@@ -87,19 +84,15 @@ def bench(
     search: Annotated[str, typer.Option(
         "--search", help=f"Comma-separated search strategies for lrgnet ({', '.join(STRATEGIES)}).")] = "greedy",
     gt_field: Annotated[str, typer.Option("--gt-field", help="Ground-truth instance field.")] = "instance",
-    voxel_size: VoxelSizeOption = None,
     score_voxel_size: Annotated[float | None, typer.Option(
         "--score-voxel-size", help="Score on one point per voxel of this size, e.g. a dataset's protocol "
                                    "voxel (default: --voxel-size).")] = None,
-    device: DeviceOption = "auto",
-    seed: SeedOption = 0,
-    model: ModelOption = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="Also write every row (per scan, per method) "
                                                                  "as JSON.")] = None,
     csv_out: Annotated[Path | None, typer.Option("--csv", help="Also write every row as CSV.")] = None,
-    min_points: MinPointsOption = None,
-    join_min_points: JoinMinPointsOption = None,
     quiet: QuietOption = False,
+    *,
+    options: SegmentOptions,
 ) -> None:
     """Run several methods on the same labelled scans and print one table: every score, seconds per scan
     and peak memory (each method in its own worker process)."""
@@ -110,8 +103,8 @@ def bench(
     if not names or not searches:
         raise LrgsegError("give at least one method and one search strategy")
     check_length(score_voxel_size, "score_voxel_size")
-    segmenters = segmenters_for(names, searches, device=device, seed=seed, model=model, voxel_size=voxel_size,
-                                min_points=min_points, join_min_points=join_min_points)
+    shared = {k: v for k, v in dataclasses.asdict(options).items() if k not in ("method", "search")}
+    segmenters = segmenters_for(names, searches, **shared)
     check_report_outputs(json_out, csv_out)
     log = None if quiet else (lambda line: stderr.print(f"lrgseg: {line}"))
     rows = benchmark(inputs, segmenters, gt_field=gt_field, score_voxel_size=score_voxel_size, log=log)

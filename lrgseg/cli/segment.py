@@ -11,15 +11,7 @@ import typer
 from lrgseg import io as lio
 from lrgseg.cli.common import (
     ColumnsOption,
-    DeviceOption,
-    JoinMinPointsOption,
-    MethodOption,
-    MinPointsOption,
-    ModelOption,
     QuietOption,
-    SearchOption,
-    SeedOption,
-    VoxelSizeOption,
     app,
     check_inputs,
     check_output,
@@ -27,6 +19,7 @@ from lrgseg.cli.common import (
     guarded,
     plan_outputs,
     stderr,
+    with_segment_options,
 )
 from lrgseg.errors import OutputError
 from lrgseg.pipeline import SegmentOptions, Segmenter
@@ -35,6 +28,7 @@ from lrgseg.tiling import SUGGEST_TILING_POINTS
 
 @app.command()
 @guarded
+@with_segment_options()
 def segment(
     inputs: Annotated[list[Path], typer.Argument(
         help="Point files to segment (processed in one run, network loaded once).")],
@@ -42,27 +36,14 @@ def segment(
         "--output", "-o",
         help="Output file (one input) or folder (outputs keep the input names). Default: NAME.lrgseg.EXT beside "
              "each input.")] = None,
-    voxel_size: VoxelSizeOption = None,
-    search: SearchOption = "greedy",
-    device: DeviceOption = "auto",
-    seed: SeedOption = 0,
-    model: ModelOption = None,
-    method: MethodOption = "lrgnet",
     field: Annotated[str, typer.Option(
         "--field", help="Name of the label field (e.g. ClusterID for PDAL).")] = "instance",
     force: Annotated[bool, typer.Option(
         "--force", "-f", help="Replace existing outputs, and replace an input field named like --field.")] = False,
-    tile_size: Annotated[float | None, typer.Option(
-        "--tile-size", help="Segment in square XY tiles of this edge (file units, e.g. about 150 voxels) so that "
-                            "memory stays bounded on huge clouds; instances crossing tile borders are stitched. "
-                            "Default (or 0): the whole cloud at once.")] = None,
-    tile_buffer: Annotated[float | None, typer.Option(
-        "--tile-buffer", help="Overlap around each tile (file units, below half the tile; default 10 % of "
-                              "--tile-size); make it larger than the objects to be kept whole.")] = None,
-    min_points: MinPointsOption = None,
-    join_min_points: JoinMinPointsOption = None,
     quiet: QuietOption = False,
     columns: ColumnsOption = None,
+    *,
+    options: SegmentOptions,
 ) -> None:
     """Label every point with an instance id (int32, -1 = none) and write a copy of each input with that field.
 
@@ -70,9 +51,6 @@ def segment(
     already have the label field, are refused without --force. A bad input prints one line and the others
     still run. Exit status: 0 done, 2 bad usage or input, 1 unexpected error.
     """
-    options = SegmentOptions(method=method, model=model, search=search, device=device, seed=seed,
-                             voxel_size=voxel_size, min_points=min_points, join_min_points=join_min_points,
-                             tile_size=tile_size, tile_buffer=tile_buffer)
     lio.check_field_name(field)
     if columns is not None:
         lio.parse_columns(columns)
