@@ -41,7 +41,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from lrgseg.errors import LrgsegError
-from lrgseg.core.features import Scan
+from lrgseg.core.features import Scan, neighborhood_normals
 from lrgseg.grow.postprocess import MIN_SEGMENT, drop_small_segments, fill_unlabelled
 
 # ---------------------------------------------------------------------------------------------
@@ -116,24 +116,6 @@ def _knn(points: np.ndarray, k: int) -> np.ndarray:
     return cKDTree(points).query(points, k=k)[1].reshape(len(points), k)
 
 
-def _pca_normals(points: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normals and ``lambda_min / sum(lambda)`` of each point's neighbourhood ``idx`` (PCL's
-    ``NormalEstimation``), in blocks to bound memory."""
-    normals = np.empty((len(points), 3))
-    curv = np.empty(len(points))
-    block = 200_000
-    for start in range(0, len(points), block):
-        nb = points[idx[start : start + block]]
-        d = nb - nb.mean(axis=1, keepdims=True)
-        evals, evecs = np.linalg.eigh(np.matmul(d.transpose(0, 2, 1), d))
-        normals[start : start + block] = evecs[:, :, 0]
-        total = evals.sum(axis=1)
-        curv[start : start + block] = np.where(
-            total > 0, np.abs(evals[:, 0]) / np.maximum(total, 1e-300), 0.0
-        )
-    return normals, curv
-
-
 def _smooth_pairs(
     normals: np.ndarray, rows: np.ndarray, cols: np.ndarray, cos_angle: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -183,7 +165,7 @@ def smoothness_segments(
     if normals_k is None:
         normals, curv = scan.normals.astype(np.float64), scan.curvature.astype(np.float64)
     else:
-        normals, curv = _pca_normals(scan.points, idx[:, :normals_k])
+        normals, curv = neighborhood_normals(scan.points, idx[:, :normals_k])
     if neighbours_k is None:
         rows, cols = _edges(scan)
     else:

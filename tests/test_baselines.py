@@ -11,7 +11,7 @@ import pytest
 from lrgseg import baselines as bl
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
-from lrgseg.core.features import prepare_scan
+from lrgseg.core.features import neighborhood_normals, prepare_scan
 from lrgseg.evaluation.scores import scores
 
 STEP = 0.02  # point spacing and voxel size
@@ -147,7 +147,7 @@ def test_smoothness_equals_sequential_region_growing(angle, max_curv, knn):
     scan, _ = make_scan(parts + [rng.random((300, 3)) * 0.6])  # clutter gives many high-curvature points
     if knn:
         idx = bl._knn(scan.points, 30)
-        normals, curv = bl._pca_normals(scan.points, idx)
+        normals, curv = neighborhood_normals(scan.points, idx)
         pairs = [(i, j) for i in range(len(scan)) for j in idx[i, 1:]]
         params = {}
     else:

@@ -49,12 +49,12 @@ def _shift_matrix(offset: np.ndarray) -> np.ndarray:
 
 
 def _eigen_normals(cov: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Smallest-eigenvalue eigenvectors and ``lambda_min / sum(lambda)`` of batched 3x3 covariances."""
+    """Smallest-eigenvalue eigenvectors and ``lambda_min / sum(lambda)`` of batched 3x3 covariances (float64)."""
     evals, evecs = np.linalg.eigh(cov)
-    normals = evecs[:, :, 0].astype(np.float32)
+    normals = evecs[:, :, 0]
     total = evals.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        curvature = np.where(total > 0, np.abs(evals[:, 0]) / total, 0.0).astype(np.float32)
+        curvature = np.where(total > 0, np.abs(evals[:, 0]) / total, 0.0)
     # Fewer than 3 points cannot define a plane: report a vertical-agnostic zero normal and flat curvature.
     degenerate = count < 3
     normals[degenerate] = 0.0
@@ -92,15 +92,30 @@ def voxel_block_normals(xyz: np.ndarray, grid: VoxelGrid, reach: int = 1) -> tup
     cov = np.empty((m, 3, 3))
     for c, (a, b) in enumerate(_PAIRS):
         cov[:, a, b] = cov[:, b, a] = total[:, 4 + c] / n_tot - mean[:, a] * mean[:, b]
-    return _eigen_normals(cov, n_tot)
+    normals, curvature = _eigen_normals(cov, n_tot)
+    return normals.astype(np.float32), curvature.astype(np.float32)
+
+
+def neighborhood_normals(xyz: np.ndarray, idx: np.ndarray, *,
+                         chunk: int = 200_000) -> tuple[np.ndarray, np.ndarray]:
+    """float64 PCA normals and ``lambda_min / sum(lambda)`` of each neighbourhood ``idx`` (rows of
+    indices into ``xyz``, PCL's ``NormalEstimation``), in chunks to bound memory at ``chunk * k`` points."""
+    normals = np.empty((len(idx), 3))
+    curvature = np.empty(len(idx))
+    for start in range(0, len(idx), chunk):
+        nb = xyz[idx[start:start + chunk]]
+        d = nb - nb.mean(axis=1, keepdims=True)
+        cov = np.matmul(d.transpose(0, 2, 1), d) / idx.shape[1]  # batched BLAS: ~10x faster than einsum here
+        normals[start:start + chunk], curvature[start:start + chunk] = _eigen_normals(
+            cov, np.full(len(nb), idx.shape[1]))
+    return normals, curvature
 
 
 def knn_normals(xyz: np.ndarray, k: int = 30, *, query: np.ndarray | None = None,
                 chunk: int = 200_000) -> tuple[np.ndarray, np.ndarray]:
-    """PCA normals over the ``k`` nearest neighbours (Open3D's ``KDTreeSearchParamKNN`` neighbourhood).
+    """float32 PCA normals over the ``k`` nearest neighbours (Open3D's ``KDTreeSearchParamKNN`` neighbourhood).
 
     ``query`` (default: all points) selects where normals are wanted; neighbours come from ``xyz``.
-    Processed in chunks to bound memory at ``chunk * k`` points.
     """
     xyz = np.asarray(xyz, dtype=np.float64)
     query = xyz if query is None else np.asarray(query, dtype=np.float64)
@@ -108,13 +123,10 @@ def knn_normals(xyz: np.ndarray, k: int = 30, *, query: np.ndarray | None = None
     tree = cKDTree(xyz)
     normals = np.empty((len(query), 3), np.float32)
     curvature = np.empty(len(query), np.float32)
-    for start in range(0, len(query), chunk):
+    for start in range(0, len(query), chunk):  # the neighbour search in chunks too
         q = query[start:start + chunk]
-        _, idx = tree.query(q, k=k, workers=-1)
-        nb = xyz[idx.reshape(len(q), k)]
-        d = nb - nb.mean(axis=1, keepdims=True)
-        cov = np.matmul(d.transpose(0, 2, 1), d) / k  # batched BLAS: ~10x faster than einsum here
-        normals[start:start + chunk], curvature[start:start + chunk] = _eigen_normals(cov, np.full(len(q), k))
+        idx = tree.query(q, k=k, workers=-1)[1].reshape(len(q), k)
+        normals[start:start + chunk], curvature[start:start + chunk] = neighborhood_normals(xyz, idx, chunk=chunk)
     return normals, curvature
 
 
@@ -202,6 +214,7 @@ __all__ = [
     "Scan",
     "feature_matrix",
     "knn_normals",
+    "neighborhood_normals",
     "prepare_scan",
     "suggest_voxel_size",
     "voxel_block_normals",
