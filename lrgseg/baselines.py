@@ -41,6 +41,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from lrgseg.errors import LrgsegError
+from lrgseg.optional import optional_import
 from lrgseg.core.features import Scan, neighborhood_normals
 from lrgseg.grow.postprocess import MIN_SEGMENT, drop_small_segments, fill_unlabelled
 
@@ -227,10 +228,9 @@ def smoothness_segments(
 
 def dbscan_segments(scan: Scan, *, eps: float = 2.0, min_samples: int = 5) -> np.ndarray:
     """scikit-learn DBSCAN on the kept points, ``eps`` in voxel units; noise is ``-1``."""
-    from sklearn.cluster import DBSCAN
-
+    cluster = optional_import("sklearn.cluster", "baselines", "method 'dbscan'")
     return (
-        DBSCAN(eps=eps, min_samples=min_samples).fit_predict(scan.points / scan.voxel_size).astype(np.int64)
+        cluster.DBSCAN(eps=eps, min_samples=min_samples).fit_predict(scan.points / scan.voxel_size).astype(np.int64)
     )
 
 

@@ -89,3 +89,15 @@ def test_every_front_end_accepts_every_option() -> None:
     from lrgseg.integrations.open3d import segment_point_cloud
 
     assert "options" in inspect.signature(segment_point_cloud).parameters  # forwarded to SegmentOptions
+
+
+def test_optional_dependencies_name_their_extra(monkeypatch) -> None:
+    import sys
+
+    from lrgseg.optional import optional_import
+
+    monkeypatch.setitem(sys.modules, "sklearn", None)
+    monkeypatch.setitem(sys.modules, "sklearn.cluster", None)
+    with pytest.raises(LrgsegError, match=r"method 'dbscan' needs sklearn.*pip install 'lrgseg\[baselines\]'"):
+        lrgseg.segment(boxes_on_floor(), method="dbscan", voxel_size=0.05)
+    assert optional_import("numpy", "none", "anything") is np

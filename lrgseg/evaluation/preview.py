@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from lrgseg.errors import OutputError
+from lrgseg.optional import optional_import
 from lrgseg.evaluation.scores import contingency, instance_ious
 
 MAX_POINTS = 200_000
@@ -24,17 +25,15 @@ GREY = (0.72, 0.72, 0.72)
 
 def palette(n: int) -> np.ndarray:
     """``n`` distinct RGB colours: matplotlib's tab20 (strong shades first), then golden-angle hues."""
-    from matplotlib import colormaps
-    from matplotlib.colors import hsv_to_rgb
-
-    tab = np.array(colormaps["tab20"].colors)
+    matplotlib = optional_import("matplotlib.colors", "preview", "drawing instances")
+    tab = np.array(optional_import("matplotlib", "preview", "drawing instances").colormaps["tab20"].colors)
     base = np.concatenate([tab[0::2], tab[1::2]])  # the 10 strong, then the 10 light shades
     base = np.delete(base, [7, 17], axis=0)  # tab20's greys look like "no instance"
     if n <= len(base):
         return base[:n]
     k = np.arange(n - len(base))
     hsv = np.stack([(k * 0.618034) % 1.0, 0.55 + 0.4 * ((k // 7) % 2), 0.95 - 0.25 * ((k // 3) % 2)], axis=1)
-    return np.concatenate([base, hsv_to_rgb(hsv)])
+    return np.concatenate([base, matplotlib.hsv_to_rgb(hsv)])
 
 
 def _colours(labels: np.ndarray, slot_of: dict[int, int] | None = None) -> np.ndarray:
@@ -170,7 +169,7 @@ def render_preview(
     At most ``max_points`` points are drawn (a fixed random subset), so that any cloud takes a few
     seconds.
     """
-    from matplotlib.figure import Figure  # no pyplot: no global state, no display needed
+    Figure = optional_import("matplotlib.figure", "preview", "a preview").Figure  # no pyplot: no global state
 
     xyz = np.asarray(xyz, dtype=np.float64)
     labels = np.asarray(labels).astype(np.int64).ravel()

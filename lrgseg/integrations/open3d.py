@@ -21,15 +21,12 @@ from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
 from lrgseg.evaluation.preview import GREY, palette
 from lrgseg.io.common import normalise_colors, normalise_intensity
+from lrgseg.optional import optional_import
 from lrgseg.pipeline import Segmenter
 
 
 def _open3d() -> Any:
-    try:
-        import open3d
-    except ImportError as exc:
-        raise LrgsegError("Open3D is not installed: pip install 'lrgseg[open3d]'") from exc
-    return open3d
+    return optional_import("open3d", "open3d", "the Open3D integration")
 
 
 def _kind(pcd: Any) -> str:
