@@ -15,13 +15,12 @@ normal        edge if ``|n_i . n_j| > threshold`` (0.99, about 8 degrees)
 curvature     edge if ``|c_i - c_j| < threshold`` (0.01; c = lambda_min / sum lambda)
 color         edge if ``sum (rgb_i - rgb_j)^2 < threshold`` (0.005; rgb in [0, 1]; intensity as grey)
 smoothness    PCL ``RegionGrowing`` (Rabbani et al. 2006): ``angle`` 10 degrees, ``curvature`` 0.05,
-              normals and growing over the 30 nearest points: the PCL reference's settings on
-              mOSD (data README)
+              normals and growing over the 30 nearest points: the settings of PCL's reference
+              figures on the mOSD table-top scans
 dbscan        scikit-learn DBSCAN, ``eps`` 2 voxels, ``min_samples`` 5 (noise is filled in)
 fpfh          FPFH over a ``radius`` of 3 voxels, edge if the L2-normalised histograms have dot >
               ``threshold`` (0.95); the reference's 2 voxels / 0.985 were for PCL's histograms and
-              shatter surfaces with these (tuned on every fourth mOSD test scan, as the PCL
-              reference was tuned on that split)
+              shatter surfaces with these (see docs/design.md)
 feature       normal dot > 0.98 and curvature difference < 0.1 and colour distance < 0.1
 ============  ===============================================================================
 

@@ -25,6 +25,17 @@ UTM32N_WKT = (
 )
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Tests that need ``../shared/data`` carry the ``data`` marker; where the folder is absent (a
+    user's clone) they are deselected, so the summary counts them instead of skipping them silently."""
+    needs = [item for item in items if "shared_data" in getattr(item, "fixturenames", ())]
+    for item in needs:
+        item.add_marker(pytest.mark.data)
+    if needs and not SHARED_DATA.is_dir():
+        config.hook.pytest_deselected(items=needs)
+        items[:] = [item for item in items if item not in needs]
+
+
 @pytest.fixture
 def shared_data() -> Path:
     """``../shared/data`` next to the repository; the test is skipped where it is absent (a user's clone)."""
