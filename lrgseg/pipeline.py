@@ -29,6 +29,7 @@ import numpy as np
 from lrgseg.baselines import METHODS, run_baseline
 from lrgseg.cloud import PointCloud
 from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size
+from lrgseg.core.voxel import isolated_share
 from lrgseg.errors import InputError, LrgsegError
 from lrgseg.grow import STRATEGIES
 from lrgseg.grow.models import check_device, load_model, model_file
@@ -340,6 +341,11 @@ class Segmenter:
         if len(scan) < 2:
             raise InputError(f"{_name(cloud)}: all points fall into one {voxel_size:g} voxel; "
                              "use a smaller voxel size", param="voxel_size")
+        if self.options.voxel_size is not None and (isolated := isolated_share(scan.grid.keys)) > 0.5:
+            warnings.warn(f"{_name(cloud)}: {isolated:.0%} of the voxel points have no "
+                          f"neighbour within one {voxel_size:g} voxel, so nearly every point would be its own "
+                          "instance; the voxel size is far smaller than the point spacing (leave it out to have one "
+                          "chosen)", stacklevel=2)
         truth = None if truth_field is None else cloud.require_field(truth_field)[finite][scan.grid.kept]
         with progress_bar(len(scan), "growing", enabled=progress) as report:
             voxel_labels = self.segment_scan(scan, truth=truth, progress=report)

@@ -83,8 +83,7 @@ def test_single_point_and_identical_points(tmp_path: Path, ext: str) -> None:
         assert len(cloud) == n and np.array_equal(cloud.xyz, xyz)
         out = tmp_path / f"o{n}{ext}"
         io.write(cloud, out, labels=np.zeros(n, np.int32))
-        assert np.array_equal(io.read(out, columns="xyz_" if ext == ".npy" else None).fields["instance"
-                              if ext != ".npy" else "col3"], np.zeros(n))
+        assert np.array_equal(io.read(out).fields["instance"], np.zeros(n))
 
 
 def _write_via_npz(tmp_path: Path, xyz: np.ndarray, ext: str) -> Path:

@@ -12,7 +12,7 @@ import pytest
 from conftest import make_las, make_ply, two_boxes
 
 from lrgseg import io
-from lrgseg.errors import InputError, OutputError
+from lrgseg.errors import InputError
 
 
 def test_las_16bit_and_8bit_colour_and_intensity(tmp_path: Path) -> None:
@@ -83,10 +83,12 @@ def test_npy_float32_table_keeps_dtype(tmp_path: Path) -> None:
     table = np.random.default_rng(0).random((30, 3)).astype(np.float32)
     np.save(tmp_path / "t.npy", table)
     io.write(io.read(tmp_path / "t.npy"), tmp_path / "o.npy", labels=np.full(30, 5, np.int32))
-    out = np.load(tmp_path / "o.npy")
-    assert out.dtype == np.float32 and np.array_equal(out[:, :3], table) and np.all(out[:, 3] == 5)
-    with pytest.raises(OutputError, match="do not fit"):
-        io.write(io.read(tmp_path / "t.npy"), tmp_path / "p.npy", labels=np.full(30, 2**25 + 1, np.int32))
+    out = np.load(tmp_path / "o.npy")  # named fields, so that the label reads back by name (issue 21)
+    assert [out.dtype[c] for c in "xyz"] == [np.float32] * 3 and out.dtype["instance"] == np.int32
+    assert np.array_equal(np.stack([out[c] for c in "xyz"], axis=1), table) and np.all(out["instance"] == 5)
+    big = np.full(30, 2**25 + 1, np.int32)  # no longer squeezed into the table's float32
+    io.write(io.read(tmp_path / "t.npy"), tmp_path / "p.npy", labels=big)
+    assert np.array_equal(io.read(tmp_path / "p.npy").fields["instance"], big)
 
 
 def test_npz_layouts(tmp_path: Path) -> None:
@@ -108,7 +110,9 @@ def test_text_variants(tmp_path: Path) -> None:
     assert list(cloud.fields) == ["x", "y", "z", "intensity", "red", "green", "blue"]
     assert np.allclose(cloud.intensity, [1948 / 4095, 1.0, 0.0])
     io.write(cloud, tmp_path / "o.pts", labels=np.array([0, 1, -1], np.int32))
-    assert (tmp_path / "o.pts").read_text() == "3\n1.5 2.5 3.5 -100 10 20 30 0\n4 5 6 2047 255 0 0 1\n7 8 9 -2048 0 0 255 -1\n"
+    assert (tmp_path / "o.pts").read_text() == ("3\n// x y z intensity red green blue instance\n"
+                                                "1.5 2.5 3.5 -100 10 20 30 0\n4 5 6 2047 255 0 0 1\n7 8 9 -2048 0 0 255 -1\n")
+    assert list(io.read(tmp_path / "o.pts").fields)[-1] == "instance"
 
     (tmp_path / "b.xyz").write_text("//X,Y,Z,R,G,B\r\n0.1,0.2,0.3,0.5,0.5,1.0\r\n1,2,3,0,0,0\r\n")
     cloud = io.read(tmp_path / "b.xyz")

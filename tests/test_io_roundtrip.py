@@ -147,7 +147,9 @@ def test_npy_npz_txt_roundtrip(tmp_path: Path) -> None:
     np.save(tmp_path / "t.npy", table)
     io.write(io.read(tmp_path / "t.npy"), tmp_path / "o.npy", labels=labels)
     out = np.load(tmp_path / "o.npy")
-    assert np.array_equal(out[:, :6], table) and np.array_equal(out[:, 6], labels)
+    assert list(out.dtype.names) == ["x", "y", "z", "red", "green", "blue", "instance"]
+    assert np.array_equal(np.stack([out[k] for k in out.dtype.names[:6]], axis=1), table)
+    assert np.array_equal(out["instance"], labels)
 
     np.savez(tmp_path / "a.npz", xyz=table[:, :3], rgb=table[:, 3:].astype(np.uint8), normals=rng.random((50, 3)),
              meta=np.arange(4))
@@ -176,3 +178,21 @@ def test_shared_convert_to_npz_keeps_every_field(shared_data: Path, tmp_path: Pa
     assert np.array_equal(back.xyz, src.xyz)
     for field, values in src.fields.items():
         assert back.fields[field].dtype == values.dtype and np.array_equal(back.fields[field], values), field
+
+
+@pytest.mark.parametrize("via", [".ply", ".npz"])
+def test_las_through_another_format_and_back_keeps_header_colour_and_crs(tmp_path: Path, via: str) -> None:
+    """LAS -> PLY/NPZ -> LAS used to give LAS 1.4 format 7, colour x 257 (68 -> 17476) and no CRS (issue 21)."""
+    src = make_las(tmp_path / "a.las", point_format=3, version="1.2", color_bits=8)
+    with pytest.warns(UserWarning, match=f"{via[1:].upper()} cannot keep .*1 VLR"):
+        io.write(io.read(src), tmp_path / f"b{via}")
+    assert io.read(tmp_path / f"b{via}").crs == io.read(src).crs
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing is quantised, rescaled or dropped on the way back
+        io.write(io.read(tmp_path / f"b{via}"), tmp_path / "c.laz")
+    a, c = laspy.read(src), laspy.read(tmp_path / "c.laz")
+    assert (str(c.header.version), c.header.point_format.id) == ("1.2", 3)
+    assert np.array_equal(c.header.scales, a.header.scales) and np.array_equal(c.header.offsets, a.header.offsets)
+    for name in a.point_format.dimension_names:
+        assert np.array_equal(c[name], a[name]), name
+    assert io.read(tmp_path / "c.laz").crs == io.read(src).crs

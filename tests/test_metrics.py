@@ -183,6 +183,22 @@ def _write_ply(path: Path, xyz, **fields):
     return path
 
 
+def test_empty_ground_truth_is_not_scored_nor_averaged(tmp_path, capsys):
+    """Ground truth all -1 used to score NMI/AMI/ARI 1.000 and count in the mean (issue 21)."""
+    rng = np.random.default_rng(1)
+    xyz = rng.random((300, 3))
+    split = (xyz[:, 0] > 0.5).astype(np.int32)
+    _write_ply(tmp_path / "a.ply", xyz, gt=split, instance=split)
+    _write_ply(tmp_path / "b.ply", xyz, gt=np.full(300, -1, np.int32), instance=split)
+    code, out, err = run(capsys, "evaluate", tmp_path, "--gt-field", "gt", "--voxel-size", "0.05",
+                         "--json", tmp_path / "r.json")
+    assert code == 0 and "b: no ground truth (every point is -1): not scored, left out of the mean" in err
+    a, b, mean = json.loads((tmp_path / "r.json").read_text())
+    assert b["note"] == "no ground truth" and all(b[k] is None for k in ("nmi", "ami", "ari", "all_nmi", "miou"))
+    assert mean["note"] == "1 scan(s) without ground truth left out"
+    assert mean["nmi"] == a["nmi"] == 1.0 and mean["points"] == a["points"]
+
+
 def test_evaluate_files_folders_and_outputs(tmp_path):
     rng = np.random.default_rng(0)
     gt_dir, pred_dir = tmp_path / "gt", tmp_path / "pred"

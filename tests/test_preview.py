@@ -35,7 +35,7 @@ def test_writes_a_valid_png(tmp_path):
 
 def test_unwritable_path_is_an_output_error(tmp_path):
     xyz, labels = _scene(300)
-    with pytest.raises(OutputError, match="cannot write the preview"):
+    with pytest.raises(OutputError, match="output folder .* does not exist"):
         preview.render_preview(xyz, labels, tmp_path / "missing" / "p.png")
 
 

@@ -7,12 +7,14 @@ Every option is checked before any file is read, so a typo never costs a long ru
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import inspect
 import logging
 import os
 import re
+import signal
 import sys
 import typing
 import warnings
@@ -25,7 +27,9 @@ from rich.console import Console
 
 from lrgseg import __version__
 from lrgseg import io as lio
-from lrgseg.errors import InputError, LrgsegError, OutputError
+from lrgseg.errors import LrgsegError, OutputError
+from lrgseg.io.atomic import check_name_length, discard_pending
+from lrgseg.io.outputs import check_outputs
 from lrgseg.pipeline import OPTION_NAMES, SegmentOptions
 
 try:  # typer >= 0.22 vendors click; older versions use the click package
@@ -77,12 +81,16 @@ def guarded(command: F) -> F:
                 return command(*args, **kwargs)
             except (typer.Exit, typer.Abort, click_exceptions.ClickException):
                 raise
+            except BrokenPipeError:
+                raise typer.Exit(_closed_stdout()) from None
             except LrgsegError as exc:
                 error_line(flag_message(exc))
                 raise typer.Exit(2) from None
-            except KeyboardInterrupt:
-                error_line("interrupted")
-                raise typer.Exit(130) from None
+            except KeyboardInterrupt as exc:
+                discard_pending()
+                signum = getattr(exc, "signum", signal.SIGINT)
+                error_line("interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}")
+                raise typer.Exit(128 + signum) from None
             except Exception as exc:
                 if _debug():
                     raise
@@ -91,6 +99,25 @@ def guarded(command: F) -> F:
                 raise typer.Exit(1) from None
 
     return run  # type: ignore[return-value]
+
+
+def _closed_stdout() -> int:
+    """The reader of our stdout went away (``| head``): end quietly with the shell's status for SIGPIPE."""
+    with contextlib.suppress(OSError, ValueError, AttributeError):  # no "Exception ignored" when Python flushes
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 128 + getattr(signal, "SIGPIPE", 13)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised like SIGINT's KeyboardInterrupt so that every cleanup runs the same way."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _terminate(signum: int, _frame) -> None:
+    raise Terminated(signum)
 
 
 def flag_message(exc: LrgsegError) -> str:
@@ -177,30 +204,15 @@ def with_segment_options(*, skip: tuple[str, ...] = ()) -> Callable[[F], F]:
 def check_inputs(paths: Sequence[Path]) -> None:
     for path in paths:
         lio.format_of(path)
-        if not path.exists():
-            raise InputError(f"{path}: no such file")
-        if path.is_dir():
-            raise InputError(f"{path}: is a folder, not a point file")
+        lio.check_input_file(path)
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    if a.exists() and b.exists():
-        return os.path.samefile(a, b)
-    return a.resolve() == b.resolve()
-
-
-def check_output(src: Path, dst: Path, force: bool) -> None:
-    lio.format_of(dst)
-    if _same_file(src, dst):
-        raise OutputError(f"{dst}: is the input file; lrgseg never overwrites its input")
-    if dst.is_dir():
-        raise OutputError(f"{dst}: is a folder")
-    if dst.exists() and not force:
-        raise OutputError(f"{dst}: already exists (use --force to replace it)")
-    if not dst.parent.is_dir():
-        raise OutputError(f"{dst}: output folder {dst.parent} does not exist")
-    if not os.access(dst.parent, os.W_OK):
-        raise OutputError(f"{dst}: output folder {dst.parent} is not writable")
+def check_point_outputs(inputs: Sequence[Path], outputs: Sequence[Path], force: bool,
+                        new_folder: Path | None = None) -> None:
+    """The shared output check (:func:`lrgseg.io.outputs.check_outputs`) for point files, formats included."""
+    for dst in outputs:
+        lio.format_of(dst)
+    check_outputs(inputs, outputs, force=force, new_folder=new_folder)
 
 
 def default_output(src: Path) -> Path:
@@ -213,41 +225,52 @@ def plan_outputs(inputs: Sequence[Path], output: Path | None) -> tuple[list[Path
     """Where each input's labelled file goes, and the output folder when ``-o`` names one."""
     if output is None:
         return [default_output(src) for src in inputs], None
+    check_name_length(output, output.parent)
     # a folder: an existing one, several inputs, or a new name without extension (`-o results/`)
     as_dir = output.is_dir() or len(inputs) > 1 or (not output.exists() and not output.suffix)
     if not as_dir:
         return [output], None
     if output.exists() and not output.is_dir():
         raise OutputError(f"{output}: -o must be a folder when several inputs are given")
-    outs = [output / src.name for src in inputs]
-    seen: dict[Path, Path] = {}
-    for src, dst in zip(inputs, outs):
-        if dst in seen:
-            raise OutputError(f"{seen[dst]} and {src} would both be written to {dst}")
-        seen[dst] = src
-    return outs, output
+    return [output / src.name for src in inputs], output
 
 
-def check_report_outputs(*paths: Path | None) -> None:
-    for path in paths:
-        if path is not None and not path.parent.is_dir():
-            raise OutputError(f"{path}: output folder {path.parent} does not exist")
-        if path is not None and path.is_dir():
-            raise OutputError(f"{path}: is a folder")
+ForceReportsOption = Annotated[bool, typer.Option("--force", "-f", help="Replace existing report files.")]
 
 
-def write_reports(rows: list, json_out: Path | None, csv_out: Path | None) -> None:
+def write_reports(rows: list, json_out: Path | None, csv_out: Path | None, force: bool) -> None:
     from lrgseg.evaluation.report import write_csv, write_json
 
     if json_out is not None:
-        write_json(rows, json_out)
+        write_json(rows, json_out, replace=force)
     if csv_out is not None:
-        write_csv(rows, csv_out)
-
+        write_csv(rows, csv_out, replace=force)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """Console-script entry point: run the app and turn usage errors into one ``lrgseg: error:`` line."""
+    """Console-script entry point: run the app and turn usage errors into one ``lrgseg: error:`` line.
+
+    SIGTERM and SIGHUP stop the run the way Ctrl-C does (exit 143, 129; 130 for SIGINT), removing the
+    half-written output; a closed stdout (``lrgseg info ... | head``) ends the run quietly (exit 141).
+    """
+    previous = {}
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            previous[name] = signal.signal(getattr(signal, name), _terminate)
+    try:
+        code = _run(argv)
+    except KeyboardInterrupt as exc:  # a signal outside a command (while parsing the arguments)
+        discard_pending()
+        code = 128 + getattr(exc, "signum", signal.SIGINT)
+    except BrokenPipeError:
+        code = _closed_stdout()
+    finally:
+        for name, handler in previous.items():
+            signal.signal(getattr(signal, name), handler)
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+def _run(argv: Sequence[str] | None) -> int | None:
     try:
         code = app(args=list(argv) if argv is not None else None, prog_name="lrgseg", standalone_mode=False)
     except click_exceptions.NoArgsIsHelpError as exc:
@@ -260,8 +283,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     except click_exceptions.ClickException as exc:
         error_line(exc.format_message())
         code = exc.exit_code
-    except typer.Abort:
+    except typer.Abort as exc:  # click's word for a signal that arrived outside a command
+        discard_pending()
         error_line("aborted")
-        code = 130
-    sys.exit(code if isinstance(code, int) else 0)
-
+        code = 128 + getattr(exc.__cause__, "signum", signal.SIGINT)
+    return code

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from lrgseg.cli.common import (
+    ForceReportsOption,
     QuietOption,
     app,
-    check_report_outputs,
     guarded,
     stderr,
     with_segment_options,
@@ -20,6 +21,7 @@ from lrgseg.cli.common import (
 from lrgseg.errors import LrgsegError, OutputError
 from lrgseg.evaluation import report
 from lrgseg.grow import STRATEGIES
+from lrgseg.io.outputs import check_outputs
 from lrgseg.pipeline import ALL_METHODS, SegmentOptions, check_length
 
 
@@ -42,6 +44,7 @@ def evaluate(
     preview: Annotated[Path | None, typer.Option(
         "--preview", help="PNG of the prediction beside the ground truth; a folder (NAME.png each) for several "
                           "scans.")] = None,
+    force: ForceReportsOption = False,
 ) -> None:
     """Score instance labels against ground truth with the paper's protocol.
 
@@ -53,23 +56,25 @@ def evaluate(
     if pred is None and gt_field == pred_field:
         raise LrgsegError(f"ground truth and prediction would both be field {gt_field!r}: give PRED, or name the "
                           "fields with --gt-field / --pred-field")
-    check_report_outputs(json_out, csv_out)
     pairs = report.pair_files(gt_or_file, pred)
-    previews = None
+    previews, new_folder = None, None
     if preview is not None:  # NAME.png for one scan, else a folder (created if new)
         if len(pairs) == 1 and preview.suffix.lower() == ".png":
-            check_report_outputs(preview)
             previews = [preview]
         else:
             if not preview.is_dir():
-                if preview.exists() or preview.suffix or not preview.parent.is_dir():
+                if os.path.lexists(preview) or preview.suffix:
                     raise OutputError(f"{preview}: --preview must be a .png file for one scan or a folder")
-                preview.mkdir()
+                new_folder = preview
             previews = [preview / f"{report.scan_name(g)}.png" for g, _ in pairs]
+    reports = [p for p in (json_out, csv_out, *(previews or [])) if p is not None]
+    check_outputs([p for pair in pairs for p in pair if p is not None], reports, force=force, new_folder=new_folder)
+    if new_folder is not None:
+        new_folder.mkdir()
     rows = report.evaluate_files(pairs, gt_field=gt_field, pred_field=pred_field, voxel_size=voxel_size,
-                             previews=previews)
+                                 previews=previews, replace=force)
     report.print_table(report.table(rows, f"{len(pairs)} scan(s): {gt_field} vs {pred_field}"))
-    write_reports(rows, json_out, csv_out)
+    write_reports(rows, json_out, csv_out, force)
 
 
 
@@ -91,12 +96,13 @@ def bench(
                                                                  "as JSON.")] = None,
     csv_out: Annotated[Path | None, typer.Option("--csv", help="Also write every row as CSV.")] = None,
     quiet: QuietOption = False,
+    force: ForceReportsOption = False,
     *,
     options: SegmentOptions,
 ) -> None:
     """Run several methods on the same labelled scans and print one table: every score, seconds per scan
     and peak memory (each method in its own worker process)."""
-    from lrgseg.evaluation.benchmark import benchmark, print_table, segmenters_for
+    from lrgseg.evaluation.benchmark import benchmark, print_table, scan_files, segmenters_for
 
     names = [m.strip() for m in methods.split(",") if m.strip()]
     searches = [s.strip() for s in search.split(",") if s.strip()]
@@ -105,8 +111,8 @@ def bench(
     check_length(score_voxel_size, "score_voxel_size")
     shared = {k: v for k, v in dataclasses.asdict(options).items() if k not in ("method", "search")}
     segmenters = segmenters_for(names, searches, **shared)
-    check_report_outputs(json_out, csv_out)
+    check_outputs(scan_files(inputs), [p for p in (json_out, csv_out) if p is not None], force=force)
     log = None if quiet else (lambda line: stderr.print(f"lrgseg: {line}"))
     rows = benchmark(inputs, segmenters, gt_field=gt_field, score_voxel_size=score_voxel_size, log=log)
     print_table(rows, f"{len({r['scan'] for r in rows if r['scan'] != 'mean'})} scan(s), {gt_field}")
-    write_reports(rows, json_out, csv_out)
+    write_reports(rows, json_out, csv_out, force)

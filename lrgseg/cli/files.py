@@ -10,7 +10,16 @@ from typing import Annotated
 import typer
 
 from lrgseg import io as lio
-from lrgseg.cli.common import ColumnsOption, QuietOption, app, check_inputs, check_output, for_each, guarded, stderr
+from lrgseg.cli.common import (
+    ColumnsOption,
+    QuietOption,
+    app,
+    check_inputs,
+    check_point_outputs,
+    for_each,
+    guarded,
+    stderr,
+)
 
 
 def _human_info(info: dict) -> str:
@@ -77,9 +86,9 @@ def convert(
     if columns is not None:
         lio.parse_columns(columns)
     check_inputs([src])
-    check_output(src, dst, force)
+    check_point_outputs([src], [dst], force)
     start = time.perf_counter()
     cloud = lio.read(src, columns=columns)
-    lio.write(cloud, dst)
+    lio.write(cloud, dst, replace=force)
     if not quiet:
         stderr.print(f"lrgseg: {src} -> {dst}: {len(cloud):,} points, {time.perf_counter() - start:.2f} s")

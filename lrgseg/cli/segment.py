@@ -14,14 +14,13 @@ from lrgseg.cli.common import (
     QuietOption,
     app,
     check_inputs,
-    check_output,
+    check_point_outputs,
     for_each,
     guarded,
     plan_outputs,
     stderr,
     with_segment_options,
 )
-from lrgseg.errors import OutputError
 from lrgseg.pipeline import SegmentOptions, Segmenter
 from lrgseg.tiling import SUGGEST_TILING_POINTS
 
@@ -56,28 +55,24 @@ def segment(
         lio.parse_columns(columns)
     check_inputs(inputs)
     outputs, folder = plan_outputs(inputs, output)
-    if folder is not None and not folder.exists():  # a new -o folder: check what can be checked, then create it
-        if not folder.parent.is_dir():
-            raise OutputError(f"{folder}: its parent folder {folder.parent} does not exist")
-        for dst in outputs:
-            lio.format_of(dst)
-        folder.mkdir()
-    for src, dst in zip(inputs, outputs):
-        check_output(src, dst, force)
+    new_folder = folder if folder is not None and not folder.exists() else None
+    check_point_outputs(inputs, outputs, force, new_folder)
+    if new_folder is not None:
+        new_folder.mkdir()
     segmenter = Segmenter(options)
 
     def one(k: int, src: Path) -> None:
         dst = outputs[k]
         start = time.perf_counter()
         cloud = lio.read(src, columns=columns)
-        lio.check_label_field(cloud, field, replace_field=force)
+        lio.check_writable(cloud, dst, field, replace_field=force)
         if not quiet:
             stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {src}: {len(cloud):,} points")
             if not options.tiled and len(cloud) > SUGGEST_TILING_POINTS:
                 stderr.print("lrgseg: hint: for clouds this large, --tile-size (in file units, about 150 voxels) "
                              "bounds the memory")
         labels = segmenter.segment(cloud, progress=not quiet)
-        lio.write(cloud, dst, labels=labels, field=field, replace_field=force)
+        lio.write(cloud, dst, labels=labels, field=field, replace_field=force, replace=force)
         if not quiet:
             count = len(set(labels[labels >= 0].tolist())) if len(labels) else 0
             stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {dst}: {count} instances, "

@@ -8,8 +8,8 @@ from pathlib import Path
 import typer
 
 from lrgseg import io as lio
-from lrgseg.cli.common import app, guarded
-from lrgseg.errors import LrgsegError, OutputError
+from lrgseg.cli.common import app, check_point_outputs, guarded
+from lrgseg.errors import LrgsegError
 
 
 @app.command()
@@ -69,10 +69,9 @@ def synth(
         span = seed_range(seeds)
     except ValueError:
         raise LrgsegError(f"--seeds {seeds!r}: expected N or FIRST-LAST") from None
+    targets = [out_dir / f"{kind}_{s:04d}.{fmt}" for s in span]
     out_dir.mkdir(parents=True, exist_ok=True)
-    for s in span:
-        target = out_dir / f"{kind}_{s:04d}.{fmt}"
-        if target.exists() and not force:
-            raise OutputError(f"{target}: exists (use --force to replace it)")
-        lio.write(generate_scene(kind, s), target)
+    check_point_outputs([], targets, force)
+    for s, target in zip(span, targets):
+        lio.write(generate_scene(kind, s), target, replace=force)
         print(target)

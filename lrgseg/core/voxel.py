@@ -78,6 +78,26 @@ def voxel_thin(xyz: np.ndarray, voxel_size: float) -> VoxelGrid:
                      voxel_size=float(voxel_size))
 
 
+def _find(sorted_keys: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which of ``keys`` (M, 3) are among the packed ``sorted_keys``, and where."""
+    probe = pack_keys(keys)
+    pos = np.searchsorted(sorted_keys, probe)
+    pos[pos == len(sorted_keys)] = 0
+    hit = sorted_keys[pos] == probe if len(sorted_keys) else np.zeros(len(probe), bool)
+    return hit, pos
+
+
+def isolated_share(keys: np.ndarray, sample: int = 10_000, seed: int = 0) -> float:
+    """Share of (a sample of) the voxels ``keys`` none of whose 26 neighbours is occupied: near 1 when the
+    voxel is far smaller than the point spacing, so that no region can grow."""
+    sorted_keys = np.sort(pack_keys(keys))
+    probes = keys[np.random.default_rng(seed).choice(len(keys), min(sample, len(keys)), replace=False)]
+    found = np.zeros(len(probes), bool)
+    for off in NEIGHBOUR_OFFSETS:
+        found |= _find(sorted_keys, probes + off)[0]
+    return float(1.0 - found.mean()) if len(probes) else 0.0
+
+
 def adjacency(keys: np.ndarray, offsets: np.ndarray = NEIGHBOUR_OFFSETS) -> sparse.csr_matrix:
     """Sparse adjacency between distinct voxel keys that differ by one of ``offsets``.
 
@@ -90,10 +110,7 @@ def adjacency(keys: np.ndarray, offsets: np.ndarray = NEIGHBOUR_OFFSETS) -> spar
     sorted_keys = packed[order]
     rows, cols = [], []
     for off in offsets:
-        probe = pack_keys(keys + off)
-        pos = np.searchsorted(sorted_keys, probe)
-        pos[pos == m] = 0
-        hit = sorted_keys[pos] == probe if m else np.zeros(0, bool)
+        hit, pos = _find(sorted_keys, keys + off)
         rows.append(np.nonzero(hit)[0])
         cols.append(order[pos[hit]])
     r = np.concatenate(rows) if rows else np.zeros(0, np.int64)

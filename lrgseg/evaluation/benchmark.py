@@ -80,7 +80,8 @@ def segmenters_for(methods: Sequence[str], searches: Sequence[str] = ("greedy",)
     return runs
 
 
-def _files(paths: str | Path | Sequence[str | Path]) -> list[Path]:
+def scan_files(paths: str | Path | Sequence[str | Path]) -> list[Path]:
+    """The scans named by files and/or folders (a folder's point files sorted by name)."""
     items = [paths] if isinstance(paths, (str, Path)) else list(paths)
     files: list[Path] = []
     for item in map(Path, items):
@@ -112,7 +113,7 @@ def benchmark(
     path for ``lrgnet``, else None), ``scan``, the voxel sizes, the scores and ``seconds``, then one
     ``scan="mean"`` row per segmenter that adds ``peak_mib`` and ``extra_mib``.
     """
-    files = _files(paths)
+    files = scan_files(paths)
     truths, points = [], []
     for path in files:
         cloud = read(path)

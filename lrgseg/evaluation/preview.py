@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lrgseg.errors import OutputError
-from lrgseg.optional import optional_import
 from lrgseg.evaluation.scores import contingency, instance_ious
+from lrgseg.io.atomic import atomic_output
+from lrgseg.optional import optional_import
 
 MAX_POINTS = 200_000
 GREY = (0.72, 0.72, 0.72)
@@ -160,6 +160,7 @@ def render_preview(
     title: str | None = None,
     max_points: int = MAX_POINTS,
     seed: int = 0,
+    replace: bool = True,
 ) -> Path:
     """Write a PNG with a top view and an oblique view of ``labels``; with ``gt``, the ground truth
     is drawn beside it in matching colours (``-1`` in grey).  "Top" looks down the scene's up
@@ -167,7 +168,7 @@ def render_preview(
     camera-frame table-top scan.
 
     At most ``max_points`` points are drawn (a fixed random subset), so that any cloud takes a few
-    seconds.
+    seconds. The PNG is written atomically; ``replace=False`` refuses to replace an existing file.
     """
     Figure = optional_import("matplotlib.figure", "preview", "a preview").Figure  # no pyplot: no global state
 
@@ -204,10 +205,8 @@ def render_preview(
         fig.suptitle(title, fontsize=12)
     fig.tight_layout()
     path = Path(path)
-    try:
-        fig.savefig(path, dpi=110)
-    except OSError as exc:
-        raise OutputError(f"{path}: cannot write the preview ({exc.strerror or exc})") from None
+    with atomic_output(path, replace=replace) as stream:
+        fig.savefig(stream, format="png", dpi=110)
     return path
 
 

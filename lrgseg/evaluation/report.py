@@ -6,8 +6,10 @@ The maths is :mod:`lrgseg.evaluation.scores`; this module reads files and writes
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -18,6 +20,10 @@ from lrgseg.errors import InputError
 from lrgseg.evaluation.preview import render_preview
 from lrgseg.evaluation.scores import METRICS, as_labels, evaluate_scan, mean_row
 from lrgseg.io import point_files, read
+from lrgseg.io.atomic import atomic_output
+
+NO_GROUND_TRUTH = "no ground truth"
+
 
 def scan_name(path: Path) -> str:
     """File name without the format suffix and without segment's ``.lrgseg`` tag."""
@@ -64,12 +70,14 @@ def evaluate_files(
     pred_field: str = "instance",
     voxel_size: float | None = None,
     previews: Sequence[Path] | None = None,
+    replace: bool = True,
 ) -> list[dict[str, object]]:
-    """Per-scan rows and the mean row for (ground truth, prediction or None) file pairs.
+    """Per-scan rows and the mean row (:func:`with_mean`) for (ground truth, prediction or None) file pairs.
 
     ``voxel_size=None`` picks one per scan with the segmenter's own heuristic
     (:func:`lrgseg.core.features.suggest_voxel_size`), so a file scores on the voxels it was grown on.
-    ``previews`` (one PNG path per pair) draws each prediction beside its ground truth.
+    ``previews`` (one PNG path per pair) draws each prediction beside its ground truth; ``replace``
+    says whether a preview may replace an existing file.
     """
     rows = []
     for gt_path, pred_path in pairs:
@@ -90,10 +98,28 @@ def evaluate_files(
                 pred,
                 previews[len(rows) - 1],
                 gt=gt,
+                replace=replace,
                 title=f"{gt_path.name}: NMI "
                 f"{rows[-1]['nmi']:.3f}  mIoU {rows[-1]['miou']:.3f}  (prediction | ground truth)",
             )
-    return rows + [mean_row(rows)] if rows else rows
+    return with_mean(rows)
+
+
+def with_mean(rows: list[dict[str, object]]) -> list[dict[str, object]]:
+    """``rows`` and their mean row; a scan whose ground truth is empty (all -1) gets a note and a warning
+    and stays out of the mean, which notes how many were left out."""
+    if not rows:
+        return rows
+    scored = [row for row in rows if row.get("all_gt_instances") != 0]
+    for row in rows:
+        if row.get("all_gt_instances") == 0:
+            row["note"] = NO_GROUND_TRUTH
+            warnings.warn(f"{row['scan']}: no ground truth (every point is -1): not scored, left out of the mean",
+                          stacklevel=2)
+    mean = mean_row(scored)
+    if len(scored) < len(rows):
+        mean["note"] = f"{len(rows) - len(scored)} scan(s) without ground truth left out"
+    return rows + [mean]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -161,21 +187,28 @@ def print_table(tab, console=None) -> None:
     console.print(tab)
 
 
-def write_json(rows: Sequence[Mapping[str, object]], path: Path) -> None:
-    """Rows as a JSON list (NaN written as null, so that any JSON reader takes it)."""
+def write_json(rows: Sequence[Mapping[str, object]], path: Path, *, replace: bool = True) -> None:
+    """Rows as a JSON list (NaN written as null, so that any JSON reader takes it), atomically."""
     clean = [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()} for r in rows]
-    Path(path).write_text(json.dumps(clean, indent=2) + "\n")
+    _write_text(json.dumps(clean, indent=2) + "\n", path, replace)
 
 
-def write_csv(rows: Sequence[Mapping[str, object]], path: Path) -> None:
-    """Rows as CSV with a header of every column that appears in any row."""
+def write_csv(rows: Sequence[Mapping[str, object]], path: Path, *, replace: bool = True) -> None:
+    """Rows as CSV with a header of every column that appears in any row, atomically."""
     fields: list[str] = []
     for row in rows:
         fields += [k for k in row if k not in fields]
-    with open(path, "w", newline="") as stream:
-        writer = csv.DictWriter(stream, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows(rows)
+    _write_text(text.getvalue(), path, replace)
 
 
-__all__ = ["evaluate_files", "pair_files", "print_table", "scan_name", "table", "write_csv", "write_json"]
+def _write_text(text: str, path: Path, replace: bool) -> None:
+    with atomic_output(path, replace=replace) as stream:
+        stream.write(text.encode("utf-8"))
+
+
+__all__ = ["NO_GROUND_TRUTH", "evaluate_files", "pair_files", "print_table", "scan_name", "table", "with_mean",
+           "write_csv", "write_json"]

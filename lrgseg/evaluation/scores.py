@@ -331,7 +331,8 @@ def scores(
     """Every score of one labelling against the ground truth (see the module docstring)."""
     c = contingency(gt, pred)
     out: dict[str, float] = {}
-    out.update(info_scores(c))
+    # without ground truth every labelling would "agree" (NMI 1): there is nothing to score
+    out.update(info_scores(c) if len(c.gt_ids) else dict.fromkeys(("nmi", "ami", "ari"), float("nan")))
     out.update(match_scores(c))
     out.update(ap_scores(c, confidence))
     out["points"] = c.n

@@ -62,15 +62,57 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> ModelConfig:
+        """A configuration from a checkpoint's dict, every value checked (a checkpoint is user input)."""
+        if not isinstance(data, dict):
+            raise LrgsegError(f"checkpoint configuration is a {type(data).__name__}, not a dict")
         known = {f for f in cls.__dataclass_fields__}
         unknown = set(data) - known
         if unknown:
-            raise LrgsegError(f"checkpoint has unknown configuration keys {sorted(unknown)}; upgrade lrgseg")
+            raise LrgsegError(f"checkpoint has unknown configuration keys {sorted(map(str, unknown))}; upgrade lrgseg")
         data = dict(data)
         for key in ("feature_columns", "encoder_widths", "head_widths"):
             if key in data:
+                if not isinstance(data[key], (list, tuple)):
+                    raise LrgsegError(f"checkpoint configuration {key!r} = {data[key]!r}: must be a list")
                 data[key] = tuple(data[key])
-        return cls(**data)
+        config = cls(**data)
+        config.validate()
+        return config
+
+    def validate(self) -> None:
+        """Refuse values that would crash or silently misbehave when the network runs, by name."""
+        def bad(key: str, rule: str) -> LrgsegError:
+            return LrgsegError(f"checkpoint configuration {key!r} = {getattr(self, key)!r}: must be {rule}")
+
+        def integer(value) -> bool:
+            return isinstance(value, int) and not isinstance(value, bool)
+
+        def number(value) -> bool:
+            return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+        if not all(isinstance(name, str) for name in self.feature_columns):
+            raise bad("feature_columns", "a list of feature names")
+        for key in ("encoder_widths", "head_widths"):
+            if not getattr(self, key) or not all(integer(w) and w >= 1 for w in getattr(self, key)):
+                raise bad(key, "a non-empty list of positive integers")
+        for key in ("inlier_points", "neighbor_points", "reach", "normal_reach"):
+            if not (integer(getattr(self, key)) and getattr(self, key) >= 1):
+                raise bad(key, "an integer >= 1")
+        for key in ("min_points", "join_min_points"):
+            if not (integer(getattr(self, key)) and getattr(self, key) >= 0):
+                raise bad(key, "an integer >= 0")
+        if not (integer(self.skip_layer) and 0 <= self.skip_layer < len(self.encoder_widths)):
+            raise bad("skip_layer", f"an encoder layer index, 0 to {len(self.encoder_widths) - 1}")
+        for key in ("add_prior", "remove_prior"):
+            if not (number(getattr(self, key)) and 0 < getattr(self, key) < 1):
+                raise bad(key, "a share strictly between 0 and 1")
+        for key in ("region_radius", "colour_scale"):
+            if not (number(getattr(self, key)) and getattr(self, key) >= 0):
+                raise bad(key, "a finite number >= 0")
+        if not isinstance(self.plane_distance, bool):
+            raise bad("plane_distance", "true or false")
+        if not isinstance(self.coordinates, str):
+            raise bad("coordinates", "a name")
 
 
 def _mlp(widths: list[int], final_activation: bool) -> nn.Sequential:
@@ -265,9 +307,10 @@ def save_checkpoint(model: LRGNet, path: str | Path, meta: dict | None = None) -
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "meta": dict(meta or {}),
     }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    from lrgseg.io.atomic import atomic_output  # lrgseg.io pulls in the readers
+
+    with atomic_output(path) as stream:
+        torch.save(payload, stream)
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
@@ -290,17 +333,32 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
     if payload.get("version") != CHECKPOINT_VERSION:
         raise LrgsegError(f"{path}: checkpoint version {payload.get('version')} is not supported "
                           f"(this lrgseg reads version {CHECKPOINT_VERSION})")
-    config = ModelConfig.from_dict({**payload["config"], **(overrides or {})})
+    for key in ("config", "state_dict", "meta"):
+        value = payload.get(key, {} if key == "meta" else None)
+        if not isinstance(value, dict):
+            what = "missing" if key not in payload else f"a {type(value).__name__}, not a dict"
+            raise LrgsegError(f"{path}: damaged checkpoint: {key!r} is {what}")
+    try:
+        config = ModelConfig.from_dict({**payload["config"], **(overrides or {})})
+    except LrgsegError as exc:
+        raise LrgsegError(f"{path}: {exc}") from None
     if tuple(config.feature_columns) != FEATURE_COLUMNS:
         raise LrgsegError(f"{path}: model expects features {list(config.feature_columns)}, "
                           f"this lrgseg computes {list(FEATURE_COLUMNS)}")
     if config.coordinates != "voxel-units":
         raise LrgsegError(f"{path}: model uses coordinates {config.coordinates!r}; lrgseg computes 'voxel-units'")
+    state = payload["state_dict"]
+    for name, value in state.items():
+        if not isinstance(value, torch.Tensor):
+            raise LrgsegError(f"{path}: damaged checkpoint: weight {name!r} is a {type(value).__name__}, not a tensor")
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise LrgsegError(f"{path}: damaged checkpoint: weight {name!r} holds NaN or infinite values")
     model = LRGNet(config)
     try:
-        model.load_state_dict(payload["state_dict"])
+        model.load_state_dict(state)
     except RuntimeError as exc:
-        raise LrgsegError(f"{path}: weights do not match the stored configuration: {exc}") from None
+        raise LrgsegError(f"{path}: weights do not match the stored configuration: "
+                          f"{' '.join(str(exc).split())}") from None
     model.to(device).eval()
     meta = dict(payload.get("meta", {}))
     meta["sha256"] = hashlib.sha256(raw).hexdigest()

@@ -9,6 +9,8 @@ Every write is atomic: the target either is complete or does not change.
 from __future__ import annotations
 
 import os
+import stat
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -24,7 +26,9 @@ __all__ = [
     "SUPPORTED_EXTENSIONS",
     "point_files",
     "check_field_name",
+    "check_input_file",
     "check_label_field",
+    "check_writable",
     "describe",
     "format_of",
     "parse_columns",
@@ -75,10 +79,7 @@ def read(path: str | os.PathLike, *, columns: str | None = None) -> PointCloud:
     format_of(path)
     if columns is not None:
         parse_columns(columns)
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder, not a point file")
+    check_input_file(path)
     if path.stat().st_size == 0:
         raise InputError(f"{path}: file is empty (0 bytes)")
     name, reader = _READERS[path.suffix.lower()]
@@ -96,6 +97,20 @@ def read(path: str | os.PathLike, *, columns: str | None = None) -> PointCloud:
     if len(cloud) == 0:
         raise InputError(f"{path}: file has 0 points")
     return cloud
+
+
+def check_input_file(path: Path) -> None:
+    """Refuse a path that is not a readable regular file: missing, a folder, a FIFO or device, a name too long."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{path}: is a folder, not a point file")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{path}: is not a regular file (a pipe, socket or device); save the points to a file first")
 
 
 def _check_labels(cloud: PointCloud, labels: np.ndarray | None) -> np.ndarray | None:
@@ -116,18 +131,22 @@ def write(
     labels: np.ndarray | None = None,
     field: str = "instance",
     replace_field: bool = False,
+    replace: bool = True,
 ) -> None:
     """Write ``cloud`` to ``path`` (format from the extension), adding ``labels`` as int32 field ``field``.
 
-    Refuses (``OutputError``) when the input already has a field ``field`` unless ``replace_field``.
-    Whether an existing ``path`` may be replaced is the caller's decision (the CLI's ``--force``).
+    Refuses (``OutputError``) when the input already has a field ``field`` unless ``replace_field``,
+    and, with ``replace=False`` (the CLI without ``--force``), when ``path`` exists when the write ends.
     """
     path = Path(path)
     target = format_of(path)
     labels = _check_labels(cloud, labels)
     if labels is not None:
         check_label_field(cloud, field, replace_field=replace_field)
-    with atomic_output(path) as stream:
+    lost = las.lost_elsewhere(cloud, target) if cloud.format == "las" and target != "las" else []
+    if lost:
+        warnings.warn(f"{path}: {target.upper()} cannot keep {'; '.join(lost)} of {cloud_name(cloud)}", stacklevel=2)
+    with atomic_output(path, replace=replace) as stream:
         if target == "ply":
             ply.write(cloud, stream, labels, field)
         elif target == "las":
@@ -154,6 +173,13 @@ def check_label_field(cloud: PointCloud, field: str, *, replace_field: bool = Fa
                           "use --force to replace it or --field to choose another name")
     if cloud.format == "las" and field in las.STANDARD_NAMES:
         raise OutputError(f"{cloud_name(cloud)}: {field!r} is a standard LAS dimension; choose another --field")
+
+
+def check_writable(cloud: PointCloud, path: str | os.PathLike, field: str, *, replace_field: bool = False) -> None:
+    """Refuse, before a long computation, what :func:`write` would refuse for ``cloud`` and ``path``."""
+    check_label_field(cloud, field, replace_field=replace_field)
+    if format_of(path) == "ply":
+        ply.check_fields(cloud, field)
 
 
 _DESCRIBERS = {"ply": ply.describe, "las": las.describe, "npy": arrays.describe_npy, "npz": arrays.describe_npz,

@@ -7,16 +7,21 @@ a structured field, or an ``instance``-named array in the ``.npz``), values unto
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
 
 from lrgseg.cloud import PointCloud
-from lrgseg.errors import InputError, OutputError
+from lrgseg.errors import InputError
+from lrgseg.io import las
 from lrgseg.io.common import (
+    COLOR_KEYS,
     COLOR_NAMES,
-    cloud_name,
+    COLUMN_LETTERS,
+    DEFAULT_COLUMNS,
+    XYZ_KEYS,
     column_names,
     coordinate_columns,
     export_fields,
@@ -26,8 +31,7 @@ from lrgseg.io.common import (
     table_cloud_parts,
 )
 
-_XYZ_KEYS = ("xyz", "points", "coords", "pos")
-_COLOR_KEYS = ("rgb", "colors", "colours", "color", "colour")
+_CRS_KEY = "crs"  # a 0-d text array: the CRS description a LAS input had
 
 
 def _structured_cloud(path: Path, arr: np.ndarray) -> PointCloud:
@@ -58,7 +62,15 @@ def _table_cloud(path: Path, table: np.ndarray, columns: str | None) -> PointClo
 
 def read_npy(path: Path, columns: str | None = None) -> PointCloud:
     """Read a ``.npy``: a structured array with x/y/z fields, or a 2-D table named by ``columns``."""
-    arr = np.load(path, allow_pickle=False)
+    with open(path, "rb") as stream:
+        if stream.read(6) != b"\x93NUMPY":
+            raise InputError(f"{path}: not a NumPy .npy file (it does not start with the NPY header)")
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except ValueError as exc:
+        if "pickle" not in str(exc):
+            raise
+        raise InputError(f"{path}: holds Python objects, not numbers; lrgseg reads numeric arrays only") from None
     if len(arr) == 0 if arr.ndim else True:
         raise InputError(f"{path}: array has 0 points")
     cloud = _structured_cloud(path, arr) if arr.dtype.names else _table_cloud(path, arr, columns)
@@ -70,7 +82,7 @@ def read_npz(path: Path, columns: str | None = None) -> PointCloud:
     """Read a ``.npz``: ``xyz``/``points`` (or ``x``,``y``,``z``), optional ``rgb``/``colors``, ``intensity``."""
     with np.load(path, allow_pickle=False) as npz:
         arrays = {key: npz[key] for key in npz.files}
-    key = next((k for k in _XYZ_KEYS if k in arrays), None)
+    key = next((k for k in XYZ_KEYS if k in arrays), None)
     if key is not None:
         base = _table_cloud(path, arrays[key], columns)
         taken = {key}
@@ -85,7 +97,7 @@ def read_npz(path: Path, columns: str | None = None) -> PointCloud:
     if n == 0:
         raise InputError(f"{path}: .npz has 0 points")
     fields = dict(base.fields)
-    color_key = next((k for k in _COLOR_KEYS if k in arrays and arrays[k].shape == (n, 3)), None)
+    color_key = next((k for k in COLOR_KEYS if k in arrays and arrays[k].shape == (n, 3)), None)
     if color_key is not None:
         base.colors = normalise_colors(arrays[color_key])
         fields.update({c: arrays[color_key][:, k] for k, c in enumerate(COLOR_NAMES)})
@@ -97,6 +109,9 @@ def read_npz(path: Path, columns: str | None = None) -> PointCloud:
             fields[name] = values
     if base.colors is None and all(c in fields for c in COLOR_NAMES):
         base.colors = normalise_colors(np.stack([fields[c] for c in COLOR_NAMES], axis=1))
+    crs = arrays.get(_CRS_KEY)
+    if crs is not None and crs.ndim == 0 and crs.dtype.kind == "U":
+        base.crs = str(crs)
     base.fields, base.source, base.format, base.path = fields, arrays, "npz", path
     return base
 
@@ -108,10 +123,6 @@ def describe_npy(cloud: PointCloud) -> dict:
 
 def describe_npz(cloud: PointCloud) -> dict:
     return {"arrays": {k: f"{v.dtype}{list(v.shape)}" for k, v in cloud.source.items()}}
-
-
-def _label_fits(labels: np.ndarray, dtype: np.dtype) -> bool:
-    return bool(np.array_equal(labels.astype(dtype).astype(np.int64), labels))
 
 
 def _structured_from_fields(cloud: PointCloud, labels: np.ndarray | None, field: str) -> np.ndarray:
@@ -127,22 +138,27 @@ def _structured_from_fields(cloud: PointCloud, labels: np.ndarray | None, field:
     return arr
 
 
+def _default_names(cloud: PointCloud, table: np.ndarray) -> bool:
+    """True when reading ``table`` back without ``--columns`` would give its columns their current names."""
+    defaults = DEFAULT_COLUMNS.get(table.shape[1])
+    return defaults is not None and list(cloud.fields) == [COLUMN_LETTERS[c] for c in defaults]
+
+
 def write_npy(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str) -> None:
-    """Write ``.npy``: the input array plus a label column (table) or field (structured)."""
+    """Write ``.npy``: the input array, as a structured array with named fields when it gets a label (or
+    when its columns are not the ones a plain table is read with), so that it reads back by name."""
     arr = cloud.source if cloud.format == "npy" and isinstance(cloud.source, np.ndarray) else None
+    if arr is not None and not arr.dtype.names and (labels is not None or not _default_names(cloud, arr)):
+        arr = None  # a plain table would read back with the default column names: write named fields
     if arr is None:
         arr = _structured_from_fields(cloud, labels, field)
-    elif labels is not None and arr.dtype.names:
+    elif labels is not None:
         names = [name for name in arr.dtype.names if name != field]
         out = np.empty(len(arr), dtype=[(name, arr.dtype[name]) for name in names] + [(field, np.int32)])
         for name in names:
             out[name] = arr[name]
         out[field] = labels
         arr = out
-    elif labels is not None:
-        if not _label_fits(labels, arr.dtype):
-            raise OutputError(f"{cloud_name(cloud)}: labels do not fit the array's {arr.dtype} values; write .npz instead")
-        arr = np.concatenate([arr, labels.astype(arr.dtype)[:, None]], axis=1)
     np.save(stream, arr, allow_pickle=False)
 
 
@@ -156,6 +172,11 @@ def write_npz(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, fi
             if name.lower() not in ("x", "y", "z") and not (labels is not None and name == field) \
                     and np.ndim(values) >= 1 and len(values) == len(cloud):
                 arrays[name] = values
+        if cloud.crs:
+            arrays[_CRS_KEY] = np.array(cloud.crs)
+        hints = las.header_hints(cloud)
+        if hints:
+            arrays[las.HINTS] = np.array(json.dumps(hints))
     if labels is not None:
         arrays[field] = labels
     np.savez_compressed(stream, **arrays)

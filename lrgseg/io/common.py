@@ -20,6 +20,11 @@ COLOR_NAMES = ("red", "green", "blue")
 COLOR_SETS = (COLOR_NAMES, ("diffuse_red", "diffuse_green", "diffuse_blue"), ("r", "g", "b"))
 INTENSITY_NAMES = ("intensity", "scalar_intensity", "scalar_Intensity", "Intensity")
 COORD_NAMES = ("x", "y", "z")
+XYZ_KEYS = ("xyz", "points", "coords", "pos")  # .npz arrays holding the coordinates
+COLOR_KEYS = ("rgb", "colors", "colours", "color", "colour")  # .npz arrays holding the colours
+#: a label under one of these names would replace the coordinates or the colours (compared ignoring case)
+RESERVED_LABEL_NAMES = frozenset(n.lower() for n in (*COORD_NAMES, *XYZ_KEYS, *COLOR_KEYS,
+                                                     *(c for triple in COLOR_SETS for c in triple)))
 _FIELD_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,31}$")
 
 
@@ -68,11 +73,15 @@ def column_names(path: object, ncols: int, columns: str | None) -> list[str]:
 
 
 def check_field_name(name: str) -> str:
-    """The label field name must be a valid PLY property / LAS extra-bytes name (<= 32 chars, no spaces)."""
+    """The label field name must be a valid PLY property / LAS extra-bytes name (<= 32 chars, no spaces)
+    and must not name coordinates or colour, in any format."""
     if not _FIELD_RE.match(name):
         raise OutputError(
             f"--field {name!r}: use 1-32 letters, digits or '_' (not starting with a digit), e.g. instance or ClusterID"
         )
+    if name.lower() in RESERVED_LABEL_NAMES:
+        raise OutputError(f"--field {name!r}: names the coordinates or the colour, which labels must never "
+                          "replace; choose another name, e.g. instance")
     return name
 
 
@@ -158,6 +167,8 @@ def extra_fields(fields: dict[str, np.ndarray], n: int, skip: set[str]) -> dict[
             continue
         if values.dtype.kind == "b":
             values = values.astype(np.uint8)
+        elif values.dtype.kind == "f" and values.dtype.itemsize < 4:  # LAS and PLY have no float16: exact in float32
+            values = values.astype(np.float32)
         if values.ndim == 1:
             out[name] = values
         else:

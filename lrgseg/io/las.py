@@ -7,6 +7,7 @@ point format, scales, offsets, VLRs, EVLRs, CRS) and only appends an int32 extra
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import struct
@@ -30,6 +31,7 @@ from lrgseg.io.common import (
 )
 
 LABEL_DESCRIPTION = "lrgseg instance id"
+HINTS = "lrgseg_las"  #: PLY comment / NPZ array carrying the header of the LAS file a cloud came from
 _COORDS = ("X", "Y", "Z", "x", "y", "z")
 #: names a label can never take: coordinates and every standard dimension of point formats 0-10
 STANDARD_NAMES = frozenset(_COORDS).union(*(laspy.PointFormat(k).standard_dimension_names for k in range(11)))
@@ -49,6 +51,7 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
                          f"it holds {n:,}")
     if n == 0:
         raise InputError(f"{path}: LAS file has 0 points")
+    _check_extent(path, las.header)
     fields: dict[str, np.ndarray] = {"x": np.asarray(las.x), "y": np.asarray(las.y), "z": np.asarray(las.z)}
     for name in las.point_format.dimension_names:
         if name not in ("X", "Y", "Z"):
@@ -63,6 +66,29 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
     intensity = normalise_intensity(fields["intensity"]) if fields["intensity"].any() else None
     return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=las, format="las",
                       path=path, crs=crs_description(las.header))
+
+
+def _check_extent(path: Path, header: laspy.LasHeader) -> None:
+    """What laspy lets through: EVLRs cut short by a truncated file (refused), and an uncompressed file
+    holding more point records than its header counts (laspy reads the counted ones; warned)."""
+    size = path.stat().st_size
+    with open(path, "rb") as stream:
+        offset = header.start_of_first_evlr
+        for k in range(header.number_of_evlrs):
+            stream.seek(offset + 20)
+            raw = stream.read(8)  # record length after the 60-byte EVLR header
+            end = offset + 60 + (struct.unpack("<Q", raw)[0] if len(raw) == 8 else 0)
+            if len(raw) < 8 or end > size:
+                raise InputError(f"{path}: LAS file is truncated: its extended VLR {k + 1} of "
+                                 f"{header.number_of_evlrs} ends at byte {end:,}, the file has {size:,}")
+            offset = end
+    if header.are_points_compressed:
+        return
+    end = header.start_of_first_evlr if header.number_of_evlrs else size
+    held = (end - header.offset_to_point_data) // header.point_format.size
+    if held > header.point_count:
+        warnings.warn(f"{path}: its header counts {header.point_count:,} points but the file holds {held:,} point "
+                      f"records; only the first {header.point_count:,} are read", stacklevel=3)
 
 
 def is_copc(header: laspy.LasHeader) -> bool:
@@ -124,6 +150,66 @@ def describe(cloud: PointCloud) -> dict:
         "vlrs": [f"{v.user_id}/{v.record_id} {type(v).__name__}" for v in h.vlrs],
         "evlrs": [f"{v.user_id}/{v.record_id} {type(v).__name__}" for v in (h.evlrs or [])],
     }
+
+
+def _wkt(header: laspy.LasHeader) -> str | None:
+    vlrs = [*header.vlrs, *(header.evlrs or [])]
+    return next((v.string.strip("\0 ") for v in vlrs
+                 if isinstance(v, laspy.vlrs.known.WktCoordinateSystemVlr) and v.string.strip("\0 ")), None)
+
+
+def header_hints(cloud: PointCloud) -> dict | None:
+    """The LAS header facts a cloud carries: its own header (a LAS input), or the ones lrgseg stored in
+    the PLY comment or NPZ array named :data:`HINTS` when it converted a LAS file (checked: a file
+    may hold anything), so that writing LAS again restores them."""
+    if cloud.format == "las" and isinstance(cloud.source, laspy.LasData):
+        h = cloud.source.header
+        rgb = [cloud.fields.get(c) for c in COLOR_NAMES]
+        eight = all(c is not None for c in rgb) and max(int(c.max(initial=0)) for c in rgb) <= 255
+        return {"version": str(h.version), "point_format": h.point_format.id, "scales": h.scales.tolist(),
+                "offsets": h.offsets.tolist(), "crs_wkt": _wkt(h), "colour_bits": 8 if eight else 16}
+    text = None
+    if cloud.format == "ply":
+        text = next((c[len(HINTS) + 1:] for c in getattr(cloud.source, "comments", []) if c.startswith(HINTS + " ")),
+                    None)
+    elif cloud.format == "npz" and isinstance(cloud.source, dict) and np.ndim(cloud.source.get(HINTS)) == 0:
+        text = str(cloud.source[HINTS]) if HINTS in cloud.source else None
+    try:
+        hints = json.loads(text) if text else None
+        ok = (hints["version"] in ("1.0", "1.1", "1.2", "1.3", "1.4") and hints["point_format"] in range(11)
+              and all(math.isfinite(v) and v > 0 for v in hints["scales"]) and len(hints["scales"]) == 3
+              and all(math.isfinite(v) for v in hints["offsets"]) and len(hints["offsets"]) == 3
+              and isinstance(hints["crs_wkt"], (str, type(None))) and hints["colour_bits"] in (8, 16))
+    except (ValueError, TypeError, KeyError):
+        ok = False
+    return hints if ok else None
+
+
+def lost_elsewhere(cloud: PointCloud, target: str) -> list[str]:
+    """What a LAS input carries that a ``target`` file ("ply", "npz", ...) cannot keep, in words.
+
+    PLY and NPZ keep the header's version, point format, scales, offsets, WKT CRS and colour depth
+    (:func:`header_hints`); the other formats keep none of it.
+    """
+    if not isinstance(cloud.source, laspy.LasData):
+        return []
+    header: laspy.LasHeader = cloud.source.header
+    carried = target in ("ply", "npz")
+    crs_vlrs = (laspy.vlrs.known.WktCoordinateSystemVlr, laspy.vlrs.known.GeoKeyDirectoryVlr,
+                laspy.vlrs.known.GeoAsciiParamsVlr, laspy.vlrs.known.GeoDoubleParamsVlr,
+                laspy.vlrs.known.ExtraBytesVlr)
+    others = [v for v in header.vlrs if not isinstance(v, crs_vlrs)]
+    lost = [("the header's system and software names and dates" if carried else
+             f"the LAS {header.version} point format {header.point_format.id} header (scales, offsets, names)")]
+    if cloud.crs and not (carried and _wkt(header)):
+        lost.append(f"the CRS ({cloud.crs}{', as a name only' if carried else ''})")
+    if others:
+        lost.append(f"{len(others)} VLR(s) ({', '.join(sorted({f'{v.user_id}/{v.record_id}' for v in others}))})")
+    if header.evlrs:
+        lost.append(f"{len(header.evlrs)} EVLR(s)")
+    if "wavepacket_index" in header.point_format.dimension_names:
+        lost.append("the waveform packets")
+    return lost
 
 
 def _label_params(field: str) -> laspy.ExtraBytesParams:
@@ -207,8 +293,18 @@ def _generic(cloud: PointCloud, labels: np.ndarray | None, field: str) -> laspy.
     if not np.isfinite(cloud.xyz).all():
         bad = int((~cloud.finite_mask()).sum())
         raise OutputError(f"{cloud_name(cloud)}: {bad} points have NaN/Inf coordinates, which LAS cannot store")
-    header = laspy.LasHeader(point_format=7 if cloud.colors is not None else 6, version="1.4")
-    header.scales, header.offsets = _choose_scale(cloud.xyz)
+    hints = header_hints(cloud)
+    header = _header_like(hints, cloud) if hints else None
+    if header is None:
+        header = laspy.LasHeader(point_format=7 if cloud.colors is not None else 6, version="1.4")
+        header.scales, header.offsets = _choose_scale(cloud.xyz)
+    if hints and hints["crs_wkt"]:
+        header.vlrs.append(laspy.vlrs.known.WktCoordinateSystemVlr(hints["crs_wkt"]))
+        if header.point_format.id >= 6:
+            header.global_encoding.wkt = True
+    elif cloud.crs:
+        warnings.warn(f"{cloud_name(cloud)}: its CRS ({cloud.crs}) is known only by name here and is not written "
+                      "to the LAS header; set it with e.g. pdal translate --writers.las.a_srs", stacklevel=3)
     standard = set(header.point_format.standard_dimension_names)
     skip = set(COLOR_NAMES) | ({field} if labels is not None else set())
     fields = export_fields(cloud)
@@ -233,12 +329,38 @@ def _generic(cloud: PointCloud, labels: np.ndarray | None, field: str) -> laspy.
     if not np.array_equal(out.xyz, cloud.xyz):
         warnings.warn(f"{cloud_name(cloud)}: coordinates quantised to LAS scales {header.scales.tolist()}", stacklevel=3)
     if cloud.colors is not None:
-        out.red, out.green, out.blue = colors_as(cloud.colors, fields, np.uint16)
+        as_read = hints and hints["colour_bits"] == 8 and all(fields.get(c, np.empty(0)).dtype == np.uint8
+                                                            for c in COLOR_NAMES)
+        if as_read:  # the LAS file this came from held 8-bit values in its 16-bit fields: put them back as such
+            out.red, out.green, out.blue = (fields[c] for c in COLOR_NAMES)
+        else:
+            if not all(name in fields and fields[name].dtype == np.uint16 for name in COLOR_NAMES):
+                warnings.warn(f"{cloud_name(cloud)}: colour written as 16-bit LAS colour (8-bit values x 257, "
+                              "the LAS convention)", stacklevel=3)
+            out.red, out.green, out.blue = colors_as(cloud.colors, fields, np.uint16)
     for name, values in {**others, **extras}.items():
         out[name] = values
     if labels is not None:
         out[field] = labels
     return out
+
+
+def _header_like(hints: dict, cloud: PointCloud) -> laspy.LasHeader | None:
+    """A header with the version, point format, scales and offsets of the LAS file ``cloud`` came from,
+    or None where they no longer fit (colour without a colour format, coordinates beyond the scales)."""
+    point_format = laspy.PointFormat(hints["point_format"])
+    if cloud.colors is not None and "red" not in point_format.dimension_names:
+        return None
+    scales, offsets = np.asarray(hints["scales"], float), np.asarray(hints["offsets"], float)
+    steps = (cloud.xyz - offsets) / scales
+    if np.abs(steps).max(initial=0) >= 2**31 - 1:
+        return None
+    try:
+        header = laspy.LasHeader(point_format=point_format.id, version=hints["version"])
+    except laspy.LaspyException:  # e.g. point format 6 in a LAS 1.2 header
+        return None
+    header.scales, header.offsets = scales, offsets
+    return header
 
 
 def _fits_standard(probe: laspy.ScaleAwarePointRecord, name: str, values: np.ndarray | None) -> bool:

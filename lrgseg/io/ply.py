@@ -7,6 +7,7 @@ writing a PLY back changes nothing but the added label property, in the input's 
 from __future__ import annotations
 
 import io
+import json
 import re
 import warnings
 from pathlib import Path
@@ -17,6 +18,7 @@ import plyfile
 
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError, OutputError
+from lrgseg.io import las
 from lrgseg.io.common import (
     COLOR_NAMES,
     COLOR_SETS,
@@ -35,6 +37,7 @@ _TRIANGLES = {"face": {"vertex_indices": 3, "vertex_index": 3}}
 
 
 _STR = np.dtypes.StringDType()
+_CRS_COMMENT = "crs "  # ``comment crs EPSG:32632 WGS 84 / UTM zone 32N``: the CRS a LAS input had
 _END_HEADER = re.compile(rb"^end_header[ \t]*\r?\n", re.MULTILINE)
 _ELEMENT_COUNT = re.compile(rb"^(element[ \t]+\S+[ \t]+)(\d+)", re.MULTILINE)
 
@@ -145,7 +148,9 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
             colors = normalise_colors(np.stack([fields[c] for c in triple], axis=1))
             break
     intensity = next((normalise_intensity(fields[n]) for n in INTENSITY_NAMES if n in fields), None)
-    return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=data, format="ply", path=path)
+    crs = next((c[len(_CRS_COMMENT):].strip() for c in data.comments if c.startswith(_CRS_COMMENT)), None)
+    return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=data, format="ply", path=path,
+                      crs=crs)
 
 
 def _encoding(data: plyfile.PlyData) -> str:
@@ -196,8 +201,11 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
         if out.text and _write_ascii(out, stream):
             return
     else:
+        hints = las.header_hints(cloud)
+        comments = (["written by lrgseg"] + ([f"{_CRS_COMMENT}{cloud.crs}"] if cloud.crs else [])
+                    + ([f"{las.HINTS} {json.dumps(hints)}"] if hints else []))
         out = plyfile.PlyData([_generic_vertex(cloud, labels, field)], text=False, byte_order="<",
-                              comments=["written by lrgseg"])
+                              comments=comments)
     out.write(stream)
 
 
@@ -206,6 +214,27 @@ def _genuine_16bit(fields: dict[str, np.ndarray]) -> bool:
     channels = [fields.get(name) for name in COLOR_NAMES]
     return all(c is not None and c.dtype.kind in "iu" for c in channels) and any(
         c.max(initial=0) > 255 and bool(np.any(c % 257)) for c in channels)
+
+
+def _ply_type(cloud: PointCloud, name: str, values: np.ndarray) -> np.dtype:
+    """The PLY type for a column: its own, or for 64-bit integers (which PLY lacks) the 32-bit integer type
+    that holds every value; refused when none does."""
+    if values.dtype.itemsize <= 4 or values.dtype.kind == "f":
+        return values.dtype
+    for narrow in (np.int32, np.uint32):
+        info = np.iinfo(narrow)
+        if not len(values) or (values.min() >= info.min and values.max() <= info.max):
+            return np.dtype(narrow)
+    raise OutputError(f"{cloud_name(cloud)}: field {name!r} holds {values.dtype} values beyond 32 bits, which PLY "
+                      "cannot store; write .las, .npz, .npy or .txt instead")
+
+
+def check_fields(cloud: PointCloud, field: str) -> None:
+    """Refuse, before a long computation, a field that a PLY written from ``cloud`` could not hold."""
+    if cloud.format == "ply" and isinstance(cloud.source, plyfile.PlyData):
+        return  # written back as read
+    for name, values in extra_fields(export_fields(cloud), len(cloud), {field}).items():
+        _ply_type(cloud, name, values)
 
 
 def _generic_vertex(cloud: PointCloud, labels: np.ndarray | None, field: str) -> plyfile.PlyElement:
@@ -226,7 +255,11 @@ def _generic_vertex(cloud: PointCloud, labels: np.ndarray | None, field: str) ->
     bad = [name for name in columns if not name.isidentifier()]
     if bad:
         raise OutputError(f"field name(s) {', '.join(bad)} cannot be PLY property names")
-    arr = np.empty(n, dtype=[(name, values.dtype.newbyteorder("<")) for name, values in columns.items()])
+    types = {name: _ply_type(cloud, name, values) for name, values in columns.items()}
+    for name in [k for k in columns if types[k] != columns[k].dtype]:
+        warnings.warn(f"{cloud_name(cloud)}: field {name!r} written as PLY {types[name]} (PLY has no 64-bit "
+                      "integers; every value fits, so none changes)", stacklevel=3)
+    arr = np.empty(n, dtype=[(name, types[name].newbyteorder("<")) for name in columns])
     for name, values in columns.items():
         arr[name] = values
     return plyfile.PlyElement.describe(arr, "vertex")

@@ -104,8 +104,9 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
     is_row = (stripped != "") & ~np.strings.startswith(stripped, "#") & ~np.strings.startswith(stripped, "//")
     try:
         table = np.loadtxt(body[is_row].tolist(), delimiter=delimiter, comments="#", ndmin=2, dtype=np.float64)
-    except ValueError as exc:
-        raise InputError(f"{path}: unreadable numbers or ragged rows ({exc})") from None
+    except ValueError:
+        where = _first_bad_row(lines, first, is_row, delimiter)
+        raise InputError(f"{path}: unreadable numbers or ragged rows ({where})") from None
     ncols = table.shape[1]
     if columns is None and names is not None and len(names) == ncols and {"x", "y", "z"} <= set(names) \
             and len(set(names)) == ncols:
@@ -125,6 +126,20 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
                       path=path)
 
 
+def _first_bad_row(lines: list[str], first: int, is_row: np.ndarray, delimiter: str | None) -> str:
+    """Where a table stops being a table, in words (for the error message only)."""
+    rows = first + np.flatnonzero(is_row)
+    width = len(_split(lines[rows[0]], delimiter))
+    for k in rows:
+        tokens = _split(lines[k], delimiter)
+        if len(tokens) != width:
+            return f"line {k + 1} has {len(tokens)} columns, the first row {width}"
+        bad = next((t for t in tokens if not _NUMBER.match(t)), None)
+        if bad is not None:
+            return f"line {k + 1}: {bad[:20]!r} is not a number"
+    return "a value is not a number"
+
+
 def describe(cloud: PointCloud) -> dict:
     src: TextSource = cloud.source
     return {"columns": list(cloud.fields), "separator": src.sep, "header_line": src.header_row is not None}
@@ -142,8 +157,8 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
     """Write a text table: the input's lines plus a label column, or every field for other inputs.
 
     Without a header line in the input, a ``# x y z ... instance`` comment goes above the first row so
-    that the labelled file reads back with the right column names (not in ``.pts``, whose readers
-    expect the count line and numbers only).
+    that the labelled file reads back with the right column names (``// x y z ...`` in ``.pts``, after
+    the count line: the comment style of CloudCompare's text files).
     """
     pts = suffix.lower() == ".pts"
     same_kind = cloud.path is None or (cloud.path.suffix.lower() == ".pts") == pts
@@ -155,8 +170,8 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
                                                   _to_text(labels))
             if src.header_row is not None:
                 lines[src.header_row] = f"{src.lines[src.header_row].rstrip()}{src.sep}{field}"
-            elif not pts:
-                names = np.array([f"# {' '.join(src.names)} {field}"], dtype=_STR)
+            else:
+                names = np.array([f"{'//' if pts else '#'} {' '.join(src.names)} {field}"], dtype=_STR)
                 lines = np.insert(lines, src.data_rows[0], names)
         newline = src.newline
     else:

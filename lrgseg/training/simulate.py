@@ -66,10 +66,10 @@ class Samples:
         return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("inliers", "neighbors", "remove", "add")))
 
     def save(self, path: str | Path) -> None:
-        path = Path(path)
-        tmp = path.with_name(path.stem + ".tmp.npz")
-        np.savez(tmp, inliers=self.inliers, neighbors=self.neighbors, remove=self.remove, add=self.add)
-        tmp.replace(path)
+        from lrgseg.io.atomic import atomic_output  # lrgseg.io pulls in the readers
+
+        with atomic_output(path) as stream:
+            np.savez(stream, inliers=self.inliers, neighbors=self.neighbors, remove=self.remove, add=self.add)
 
     @classmethod
     def load(cls, path: str | Path) -> Samples:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import os
 import time
 from collections.abc import Iterator
 from concurrent.futures import ALL_COMPLETED, FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -26,6 +25,7 @@ import numpy as np
 
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
+from lrgseg.io.atomic import atomic_output
 from lrgseg.training.simulate import Augmentation, Samples, SimulationSettings, simulate_cloud
 
 
@@ -78,7 +78,8 @@ class TrainConfig:
         return cls(**data)
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(asdict(self), indent=2) + "\n")
+        with atomic_output(path) as stream:
+            stream.write((json.dumps(asdict(self), indent=2) + "\n").encode("utf-8"))
 
 
 def _unknown(keys, cls) -> list[str]:
@@ -380,9 +381,9 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
             record.update({f"val_{k}": v for k, v in _evaluate(shipped, val_samples, device).items()})
         meta = {"epoch": epoch + 1, "train_config": asdict(config), "log": record}
         save_checkpoint(shipped, out / "model.pt", meta)
-        torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
-                    "average": average}, out / "state.tmp")
-        os.replace(out / "state.tmp", state_path)
+        with atomic_output(state_path) as stream:
+            torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
+                        "average": average}, stream)
         with open(log_path, "a") as fh:
             fh.write(json.dumps(record) + "\n")
         log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()))
