@@ -22,6 +22,7 @@ import pytest
 import torch
 from conftest import make_las, make_ply, run, sha256
 
+from lrgseg import io
 from lrgseg.grow.models import bundled_model_path
 from lrgseg.pipeline import Segmenter
 
@@ -210,8 +211,6 @@ CASES = [
 
 def _labelled(tmp: Path, ext: str) -> None:
     """``lab{ext}``: a scan with an ``instance`` label written by lrgseg (a plain table for .npy/.pts/.txt)."""
-    from lrgseg import io
-
     xyz = make_ply(tmp / "base.ply", n=300, faces=False)
     cloud = io.read(xyz)
     if ext in (".npy", ".pts", ".txt", ".xyz"):
@@ -235,8 +234,6 @@ def _undercounted(tmp: Path) -> None:
 
 
 def _convert_scan(tmp: Path, ext: str) -> None:
-    from lrgseg import io
-
     io.write(io.read(make_ply(tmp / "base.ply", n=300, faces=False)), tmp / f"scan{ext}")
     (tmp / "base.ply").unlink()
 
@@ -302,3 +299,18 @@ def test_a_full_disk_leaves_no_report(tmp_path: Path, option: str) -> None:
     errors = [line for line in done.stderr.splitlines() if line.startswith("lrgseg: error: ")]
     assert done.returncode == 2 and len(errors) == 1 and f"{name}: cannot write" in errors[0], done.stderr
     assert _snapshot(tmp_path) == before
+
+
+def test_two_runs_racing_for_one_output(tmp_path: Path) -> None:
+    """Two real runs with the same output and no --force: one writes it, the other exits 2 (at its start
+    or at the end of its write), and the file is one run's complete output, never a mix."""
+    import subprocess
+
+    make_las(tmp_path / "a.las", n=3000)
+    runs = [subprocess.Popen([*LRGSEG, "convert", "a.las", "out.ply", "-q"], cwd=tmp_path, stderr=subprocess.PIPE,
+                             text=True) for _ in range(2)]
+    results = sorted((run.wait(timeout=120), run.stderr.read()) for run in runs)
+    assert [code for code, _ in results] == [0, 2], results
+    assert "out.ply: already exists" in results[1][1]
+    assert len(io.read(tmp_path / "out.ply")) == 3000
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.las", "out.ply"]
