@@ -8,6 +8,7 @@ format reproduce the input bit for bit and only add the label field.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ class PointCloud:
     format : short format name: "las", "ply", "npy", "npz", "txt".
     path : the file it was read from, if any.
     crs : a human-readable coordinate reference system description, if the file carries one.
+    no_data : per field, the value its file declares as "no data" (LAS extra-bytes no_data).
     """
 
     xyz: np.ndarray
@@ -41,6 +43,7 @@ class PointCloud:
     format: str = ""
     path: Path | None = None
     crs: str | None = None
+    no_data: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.xyz = np.asarray(self.xyz, dtype=np.float64).reshape(-1, 3)
@@ -76,6 +79,10 @@ class PointCloud:
         """True for points whose three coordinates are finite."""
         return np.isfinite(self.xyz).all(axis=1)
 
+    def labels(self, name: str) -> np.ndarray:
+        """Field ``name`` as int64 instance labels, its declared no_data and non-finite values -1."""
+        return as_labels(self.require_field(name), f"field {name!r}", self.no_data.get(name))
+
     @classmethod
     def from_arrays(
         cls,
@@ -93,3 +100,27 @@ class PointCloud:
         all_fields = {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
         all_fields.update({k: np.asarray(v) for k, v in fields.items()})
         return cls(xyz=xyz, colors=colors, intensity=intensity, fields=all_fields)
+
+
+def as_labels(values: np.ndarray, what: str = "labels", no_data: float | None = None) -> np.ndarray:
+    """Integer labels as int64: ``no_data`` and non-finite values become -1 (no instance), with a
+    warning that says how many; float fields are accepted when the rest are whole numbers."""
+    values = np.asarray(values).ravel()
+    missing = np.zeros(values.shape, bool)
+    if no_data is not None and no_data != -1:
+        missing |= values == no_data
+    if values.dtype.kind == "f":
+        missing |= ~np.isfinite(values)
+    if missing.any():
+        warnings.warn(f"{what}: {int(missing.sum()):,} points with "
+                      f"{'no_data ' + format(no_data, 'g') + ' or ' if no_data is not None else ''}"
+                      "non-finite values are taken as -1 (no instance)", stacklevel=3)
+        values = np.where(missing, -1, values)
+    if np.issubdtype(values.dtype, np.integer):
+        return values.astype(np.int64, copy=False)
+    if np.issubdtype(values.dtype, np.floating) or values.dtype == bool:
+        as_int = values.astype(np.int64)
+        if not np.all(as_int == values):
+            raise InputError(f"{what} labels must be whole numbers")
+        return as_int
+    raise InputError(f"{what} labels must be integers, not {values.dtype}")

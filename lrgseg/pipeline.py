@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 import math
 import warnings
 from collections.abc import Callable, Mapping
@@ -27,6 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from lrgseg.baselines import METHODS, run_baseline
+from lrgseg.classes import NOISE, parse_classes, put_back, selection
 from lrgseg.cloud import PointCloud
 from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size
 from lrgseg.errors import InputError, LrgsegError
@@ -37,6 +39,8 @@ from lrgseg.grow.postprocess import MIN_SEGMENT, fill_unlabelled, join_split_reg
 #: every value ``method`` takes: the network, the ground-truth oracle, and the classical baselines
 ALL_METHODS = ("lrgnet", "oracle", *METHODS)
 DEFAULT_BUFFER_FRACTION = 0.1  #: default ``tile_buffer`` as a fraction of ``tile_size``
+#: every voxel size a Segmenter resolves is logged here (see :meth:`Segmenter.voxel_size_for`)
+VOXEL_LOG = logging.getLogger("lrgseg.voxel")
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,10 @@ class SegmentOptions:
     restarts, beam_width : the sizes of the ``restart-*`` and ``beam-*`` searches.
     tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer``
         overlap (file units; default 10 % of the tile) to bound memory (None: no tiling).
+    ignore_classes : ASPRS classes that take no part in growing and are labelled -1: "2,7,18" or a
+        sequence of ints, kept as the canonical "2,7,18" ("none": every class takes part; None: noise,
+        7 and 18); see :mod:`lrgseg.classes` and :attr:`ignored_classes`.
+    ground_instance : leave the ground (class 2) out of growing and label it as one instance of its own.
     """
 
     method: str = field(default="lrgnet", metadata={"help": (
@@ -89,6 +97,11 @@ class SegmentOptions:
     tile_buffer: float | None = field(default=None, metadata={"help": (
         "Overlap around each tile (file units, below half the tile; default 10 % of the tile size); "
         "make it larger than the objects to be kept whole.")})
+    ignore_classes: str | None = field(default=None, metadata={"help": (
+        "ASPRS classes (comma-separated, e.g. 2,7,18: ground and noise) that take no part in growing and are "
+        "labelled -1; 'none' lets every class take part. Default: 7,18 (noise). Withheld points never take part.")})
+    ground_instance: bool = field(default=False, metadata={"help": (
+        "Leave the ground (class 2) out of growing and label it as one instance of its own (the last id).")})
 
     def __post_init__(self) -> None:
         if self.method not in ALL_METHODS:
@@ -118,6 +131,12 @@ class SegmentOptions:
             object.__setattr__(self, "tile_buffer", float(buffer))
         elif self.tile_buffer is not None:
             raise LrgsegError("tile_buffer needs tile_size", param="tile_buffer")
+        if self.ignore_classes is not None:
+            canonical = ",".join(map(str, parse_classes(self.ignore_classes)))
+            object.__setattr__(self, "ignore_classes", canonical or "none")
+        if not isinstance(self.ground_instance, (bool, np.bool_)):
+            raise LrgsegError(f"ground_instance {self.ground_instance!r}: must be true or false",
+                              param="ground_instance")
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any], *, parse_strings: bool = False) -> SegmentOptions:
@@ -141,6 +160,11 @@ class SegmentOptions:
     def tiled(self) -> bool:
         return bool(self.tile_size)
 
+    @property
+    def ignored_classes(self) -> tuple[int, ...]:
+        """The classes left out of growing: the option, else noise (7, 18)."""
+        return NOISE if self.ignore_classes is None else parse_classes(self.ignore_classes)
+
 
 #: the names :class:`SegmentOptions` accepts, in order
 OPTION_NAMES = tuple(f.name for f in dataclasses.fields(SegmentOptions))
@@ -151,6 +175,12 @@ def _parse(name: str, value: Any) -> Any:
     if not isinstance(value, str):
         return value
     annotation = str(next(f.type for f in dataclasses.fields(SegmentOptions) if f.name == name))
+    if annotation == "bool":
+        if value.strip().lower() not in ("true", "false", "1", "0", "yes", "no"):
+            raise LrgsegError(f"{name} {value!r}: expected true or false", param=name)
+        return value.strip().lower() in ("true", "1", "yes")
+    if name == "ignore_classes":
+        return value  # parsed by SegmentOptions: "none" there means no class, not the default
     if "None" in annotation and value.strip().lower() in ("", "none", "null"):
         return None
     kind = float if "float" in annotation else int if "int" in annotation else str
@@ -263,13 +293,20 @@ class Segmenter:
     # --- the pipeline's steps ---------------------------------------------------------------------
 
     def voxel_size_for(self, name: str, sample_xyz: Callable[[], np.ndarray]) -> float:
-        """The voxel size: the option, or one suggested from ``sample_xyz()`` (called only then)."""
-        if self.options.voxel_size is not None:
-            return float(self.options.voxel_size)
-        try:
-            return suggest_voxel_size(sample_xyz())
-        except ValueError:
-            raise InputError(f"{name}: all points are identical; there is nothing to segment") from None
+        """The voxel size: the option, or one suggested from ``sample_xyz()`` (called only then).
+
+        Logged on :data:`VOXEL_LOG` (record attributes ``voxel_size``, ``chosen``), so that a front end
+        can show and record it."""
+        chosen = self.options.voxel_size is None
+        if chosen:
+            try:
+                voxel_size = suggest_voxel_size(sample_xyz())
+            except ValueError:
+                raise InputError(f"{name}: all points are identical; there is nothing to segment") from None
+        else:
+            voxel_size = float(self.options.voxel_size)
+        VOXEL_LOG.info("%s: voxel size %g", name, voxel_size, extra={"voxel_size": voxel_size, "chosen": chosen})
+        return voxel_size
 
     def prepare(self, cloud: PointCloud, *, voxel_size: float | None = None,
                 origin: np.ndarray | None = None) -> Prepared:
@@ -330,8 +367,22 @@ class Segmenter:
         (or that no segment took), instances 0..K-1 numbered by first point.
 
         ``cloud`` is a :class:`PointCloud` or (N, 3) coordinates with optional (N, 3) ``colors``;
-        ``truth_field`` names the ground truth the ``oracle`` method reads."""
+        ``truth_field`` names the ground truth the ``oracle`` method reads. Points of an ignored class
+        (and withheld ones) take no part (:mod:`lrgseg.classes`)."""
         cloud = as_cloud(cloud, colors)
+        keep, ground = selection(cloud, self.options.ignored_classes, self.options.ground_instance,
+                                 required=self.options.ignore_classes is not None or self.options.ground_instance)
+        if keep is None:
+            return self._segment_points(cloud, truth_field, progress)
+        if not keep.any():
+            raise InputError(f"{_name(cloud)}: every point is of an ignored class (or withheld); nothing to segment",
+                             param="ignore_classes")
+        from lrgseg.io import subset
+
+        return put_back(self._segment_points(subset(cloud, keep), truth_field, progress), keep, ground, len(cloud))
+
+    def _segment_points(self, cloud: PointCloud, truth_field: str | None, progress: bool) -> np.ndarray:
+        """:meth:`segment` on every point of ``cloud`` (the class selection made)."""
         if self.options.tiled:
             from lrgseg.tiling import segment_tiled
 
@@ -401,4 +452,5 @@ class progress_bar:
             self._bar.stop()
 
 
-__all__ = ["ALL_METHODS", "OPTION_NAMES", "Prepared", "SegmentOptions", "Segmenter", "as_cloud", "check_length", "segment"]
+__all__ = ["ALL_METHODS", "OPTION_NAMES", "VOXEL_LOG", "Prepared", "SegmentOptions", "Segmenter", "as_cloud",
+           "check_length", "segment"]

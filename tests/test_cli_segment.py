@@ -93,7 +93,8 @@ def test_several_inputs_into_a_folder(tmp_path: Path, capsys, fake_segment: list
     inputs.append(tmp_path / "c.txt")
     code, _, err = run(capsys, "segment", *inputs, "-o", tmp_path / "results", "-q")
     assert code == 0 and err == ""
-    assert sorted(p.name for p in (tmp_path / "results").iterdir()) == ["a.las", "b.ply", "c.txt"]
+    # provenance: in the LAS and PLY files, in a sidecar beside the text file
+    assert sorted(p.name for p in (tmp_path / "results").iterdir()) == ["a.las", "b.ply", "c.txt", "c.txt.json"]
     assert (tmp_path / "results" / "c.txt").read_text() == "# x y z instance\n0 0 0 0\n1 0 0 0\n5 0 0 1\n6 0 0 1\n"
     assert len(fake_segment) == 3
 
@@ -178,7 +179,7 @@ def test_bad_input_in_a_batch(tmp_path: Path, capsys, fake_segment: list[dict]) 
     assert code == 2
     assert [line.split(":")[1].strip() for line in lines] == ["error", "warning"]
     assert "bad.las: cannot read as LAS" in lines[0] and "nan.txt: non-finite points" in lines[1]
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["good.ply", "nan.txt"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["good.ply", "nan.txt", "nan.txt.json"]
     assert (tmp_path / "out" / "nan.txt").read_text().splitlines()[2] == "nan 1 1 -1"
 
 

@@ -52,8 +52,10 @@ def assert_las_labelled_copy(src: Path, out: Path, labels: np.ndarray, field: st
     assert io.read(out).crs == io.read(src).crs
     struct = next(s for s in hb.vlrs.get("ExtraBytesVlr")[0].extra_bytes_structs if s.name.rstrip(b"\0") == b"instance"
                   or s.name.rstrip(b"\0") == field.encode())
-    assert struct.description.rstrip(b"\0") == b"lrgseg instance id"
+    assert struct.description.rstrip(b"\0").startswith(b"lrgseg instance id")
     assert list(struct.no_data[:1]) == [-1]
+    valid = labels[labels >= 0]
+    assert (struct.min[0], struct.max[0]) == (valid.min(), valid.max())
     assert hb.are_points_compressed == (out.suffix.lower() == ".laz")
 
 

@@ -99,13 +99,13 @@ def test_stage_follows_pdal_contract_and_matches_cli(tile_las, tmp_path, method)
         pytest.skip("the bundled network is not installed")
     stage = load_stage()
     stage.pdalargs = {"voxel_size": 0.5, "seed": 2, "field": "ClusterID", "method": method}
-    ins = pdal_ins(tile_las, added={"ClusterID": np.int32})
+    ins = pdal_ins(tile_las, added={"ClusterID": np.int64})  # "add_dimension": "ClusterID=int64"
     assert ins["Red"].dtype == np.uint16 and ins["Intensity"].dtype == np.uint16
     outs: dict[str, np.ndarray] = {}
     assert stage.lrgseg_filter(ins, outs) is True
     assert list(outs) == ["ClusterID"]
     labels = outs["ClusterID"]
-    assert labels.dtype == np.int32 and labels.shape == (len(ins["X"]),)
+    assert labels.dtype == np.int64 and labels.shape == (len(ins["X"]),)
 
     out = tmp_path / "cli.las"
     proc = run_cli(
@@ -147,13 +147,38 @@ def test_stage_options_from_pipeline_strings(monkeypatch):
     }
     outs: dict[str, np.ndarray] = {}
     assert stage.lrgseg_filter(ins, outs)
-    assert outs["Instance"].dtype == np.int32 and outs["Instance"].tolist() == [-1, 0, 1, 2, 3, 4]
+    assert outs["Instance"].dtype == np.int64 and outs["Instance"].tolist() == [-1, 0, 1, 2, 3, 4]
     assert seen["voxel_size"] == 0.25 and seen["seed"] == 7 and seen["search"] == "beam-np"
     assert seen["colors"] is None  # no Red/Green/Blue dimension: intensity-only lidar
     np.testing.assert_allclose(seen["intensity"], 300 / 65535, rtol=1e-6)
 
     stage.pdalargs = {"voxelsize": 0.1}
     with pytest.raises(LrgsegError, match="unknown option.*'voxelsize'"):
+        stage.lrgseg_filter(ins, {})
+
+
+def test_stage_takes_pdalargs_as_a_json_string_and_fills_the_registered_type(monkeypatch):
+    """PDAL documents pdalargs as a JSON string; the label takes the type add_dimension registered."""
+    stage = load_stage()
+    seen = {}
+    def fake_points(self, cloud, truth_field, progress):  # below the class selection
+        seen.update(dataclasses.asdict(self.options), n=len(cloud))
+        return np.arange(len(cloud), dtype=np.int32)
+
+    monkeypatch.setattr(Segmenter, "_segment_points", fake_points)
+    n = 5
+    ins = {"X": np.arange(n, dtype=np.float64), "Y": np.zeros(n), "Z": np.zeros(n),
+           "Classification": np.array([1, 2, 7, 1, 18], np.uint8), "ClusterID": np.zeros(n, np.int32)}
+    stage.pdalargs = '{"seed": 3, "ignore_classes": "2,7,18"}'
+    outs: dict[str, np.ndarray] = {}
+    assert stage.lrgseg_filter(ins, outs)
+    assert seen["seed"] == 3 and seen["n"] == 2  # classes 2, 7 and 18 take no part
+    assert outs["ClusterID"].dtype == np.int32 and outs["ClusterID"].tolist() == [0, -1, -1, 1, -1]
+    stage.pdalargs = '{"ground_instance": true}'
+    assert stage.lrgseg_filter(ins, outs := {})
+    assert outs["ClusterID"].tolist() == [0, 2, -1, 1, -1]  # noise out by default, the ground one instance
+    stage.pdalargs = "{not json"
+    with pytest.raises(LrgsegError, match="pdalargs is not valid JSON"):
         stage.lrgseg_filter(ins, {})
 
 
@@ -173,22 +198,24 @@ def test_stage_treats_zero_colour_as_no_colour(monkeypatch):
         "Blue": zeros,
     }
     stage.lrgseg_filter(ins, outs := {})
-    assert seen["c"] is None and outs["ClusterID"].dtype == np.int32
+    assert seen["c"] is None and outs["ClusterID"].dtype == np.int64  # PDAL's ClusterID type
 
 
 def test_pipeline_json_declares_the_dimension_everywhere():
     pipeline = json.loads((PDAL_DIR / "pipeline.json").read_text())["pipeline"]
     assert [stage["type"] for stage in pipeline] == ["readers.las", "filters.python", "writers.las"]
     _, python, writer = pipeline
-    field = python["pdalargs"]["field"]
-    assert python["add_dimension"] == f"{field}=int32"
-    assert writer["extra_dims"] == f"{field}=int32"
+    assert isinstance(python["pdalargs"], str)  # PDAL's documented form: a JSON string
+    args = json.loads(python["pdalargs"])
+    field = args["field"]
+    assert python["add_dimension"] == f"{field}=int64"  # as filters.dbscan registers ClusterID
+    assert writer["extra_dims"] == f"{field}=int64"
     assert writer["forward"] == "all" and int(writer["minor_version"]) == 4
     script = PDAL_DIR / python["script"]
     assert script.is_file() and python["module"] == script.stem
     stage = load_stage()
     assert callable(getattr(stage, python["function"]))
-    assert set(python["pdalargs"]) <= set(stage.OPTIONS)
+    assert set(args) <= set(stage.OPTIONS)
 
 
 # ----------------------------------------------------------------------------- CloudCompare

@@ -4,7 +4,7 @@
 each command module registers its subcommands.
 """
 
-from lrgseg.cli import evaluate, files, models, segment, train  # noqa: F401 - registers the subcommands
+from lrgseg.cli import evaluate, files, models, results, segment, train  # noqa: F401 - registers the subcommands
 from lrgseg.cli.common import app, main
 
 __all__ = ["app", "main"]

@@ -203,10 +203,14 @@ def check_output(src: Path, dst: Path, force: bool) -> None:
         raise OutputError(f"{dst}: output folder {dst.parent} is not writable")
 
 
+def plain_stem(src: Path) -> str:
+    """The name without its extension, and without ``.copc`` (the output is plain LAZ, not COPC)."""
+    return src.stem[:-5] if src.stem.lower().endswith(".copc") else src.stem
+
+
 def default_output(src: Path) -> Path:
     """``NAME.lrgseg.EXT`` beside the input (``.copc`` dropped: the output is plain LAZ)."""
-    stem = src.stem[:-5] if src.stem.lower().endswith(".copc") else src.stem
-    return src.with_name(f"{stem}.lrgseg{src.suffix}")
+    return src.with_name(f"{plain_stem(src)}.lrgseg{src.suffix}")
 
 
 def plan_outputs(inputs: Sequence[Path], output: Path | None) -> tuple[list[Path], Path | None]:
@@ -219,7 +223,7 @@ def plan_outputs(inputs: Sequence[Path], output: Path | None) -> tuple[list[Path
         return [output], None
     if output.exists() and not output.is_dir():
         raise OutputError(f"{output}: -o must be a folder when several inputs are given")
-    outs = [output / src.name for src in inputs]
+    outs = [output / f"{plain_stem(src)}{src.suffix}" for src in inputs]
     seen: dict[Path, Path] = {}
     for src, dst in zip(inputs, outs):
         if dst in seen:
@@ -234,6 +238,21 @@ def check_report_outputs(*paths: Path | None) -> None:
             raise OutputError(f"{path}: output folder {path.parent} does not exist")
         if path is not None and path.is_dir():
             raise OutputError(f"{path}: is a folder")
+
+
+def plan_previews(preview: Path | None, names: Sequence[str]) -> list[Path] | None:
+    """Where each scan's ``--preview`` goes: ``preview`` itself (a .png) for one scan, else
+    ``preview/NAME.png`` (the folder is created when new)."""
+    if preview is None:
+        return None
+    if len(names) == 1 and preview.suffix.lower() == ".png":
+        check_report_outputs(preview)
+        return [preview]
+    if not preview.is_dir():
+        if preview.exists() or preview.suffix or not preview.parent.is_dir():
+            raise OutputError(f"{preview}: --preview must be a .png file for one scan or a folder")
+        preview.mkdir()
+    return [preview / f"{name}.png" for name in names]
 
 
 def write_reports(rows: list, json_out: Path | None, csv_out: Path | None) -> None:

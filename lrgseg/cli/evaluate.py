@@ -13,11 +13,12 @@ from lrgseg.cli.common import (
     app,
     check_report_outputs,
     guarded,
+    plan_previews,
     stderr,
     with_segment_options,
     write_reports,
 )
-from lrgseg.errors import LrgsegError, OutputError
+from lrgseg.errors import LrgsegError
 from lrgseg.evaluation import report
 from lrgseg.grow import STRATEGIES
 from lrgseg.pipeline import ALL_METHODS, SegmentOptions, check_length
@@ -55,17 +56,7 @@ def evaluate(
                           "fields with --gt-field / --pred-field")
     check_report_outputs(json_out, csv_out)
     pairs = report.pair_files(gt_or_file, pred)
-    previews = None
-    if preview is not None:  # NAME.png for one scan, else a folder (created if new)
-        if len(pairs) == 1 and preview.suffix.lower() == ".png":
-            check_report_outputs(preview)
-            previews = [preview]
-        else:
-            if not preview.is_dir():
-                if preview.exists() or preview.suffix or not preview.parent.is_dir():
-                    raise OutputError(f"{preview}: --preview must be a .png file for one scan or a folder")
-                preview.mkdir()
-            previews = [preview / f"{report.scan_name(g)}.png" for g, _ in pairs]
+    previews = plan_previews(preview, [report.scan_name(g) for g, _ in pairs])
     rows = report.evaluate_files(pairs, gt_field=gt_field, pred_field=pred_field, voxel_size=voxel_size,
                              previews=previews)
     report.print_table(report.table(rows, f"{len(pairs)} scan(s): {gt_field} vs {pred_field}"))

@@ -28,6 +28,7 @@ def _human_info(info: dict) -> str:
     if info["non_finite_points"]:
         lines.append(f"  non-finite {info['non_finite_points']:,} points with NaN/Inf coordinates")
     lines.append(f"  crs        {info['crs'] or '(none)'}")
+    lines.append(f"  unit       {info.get('unit') or '(not stated; lengths are in the file units)'}")
     lines.append(f"  colour     {'yes' if info['color'] else 'no'}    intensity {'yes' if info['intensity'] else 'no'}")
     lines.append("  fields     " + ", ".join(f"{name} {dtype}" for name, dtype in info["fields"].items()))
     if las:
@@ -35,7 +36,19 @@ def _human_info(info: dict) -> str:
         lines.append(f"  vlrs       {', '.join(las['vlrs']) or '(none)'}")
         if las["evlrs"]:
             lines.append(f"  evlrs      {', '.join(las['evlrs'])}")
+    made = info.get("provenance")
+    if made:
+        lines.append("  made by    " + ", ".join(f"{k} {_provenance_value(k, v, info.get('unit'))}"
+                                                for k, v in made.items() if v is not None and v is not False and v != []))
     return "\n".join(lines)
+
+
+def _provenance_value(key: str, value: object, unit: str | None) -> str:
+    from lrgseg.units import length
+
+    if key == "voxel_size" and isinstance(value, (int, float)):
+        return length(value, unit)
+    return ",".join(map(str, value)) if isinstance(value, list) else str(value)
 
 
 @app.command()

@@ -198,8 +198,11 @@ def suggest_voxel_size(xyz: np.ndarray, sample: int = 20_000, seed: int = 0) -> 
     xyz = np.asarray(xyz, dtype=np.float64)
     rng = np.random.default_rng(seed)
     probe = xyz[rng.choice(len(xyz), min(sample, len(xyz)), replace=False)]
-    dist, _ = cKDTree(xyz).query(probe, k=2)
-    spacing = float(np.median(dist[:, 1]))
+    # The nearest *distinct* neighbour among the 8 nearest: quantised LAS coordinates repeat points.
+    dist, _ = cKDTree(xyz).query(probe, k=min(8, len(xyz)))
+    dist = np.where(dist > 0, dist, np.inf).reshape(len(probe), -1).min(axis=1)
+    dist = dist[np.isfinite(dist)]
+    spacing = float(np.median(dist)) if len(dist) else 0.0
     if not np.isfinite(spacing) or spacing <= 0:
         raise ValueError("cannot estimate a voxel size: the points have no spacing (all identical?)")
     target = 1.5 * spacing

@@ -117,9 +117,10 @@ def up_rotation(xyz: np.ndarray, seed: int = 0) -> np.ndarray:
 
 def _raster(
     xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: float, width: int = 720
-) -> np.ndarray:
-    """An RGB image of an orthographic view from ``azimuth``/``elevation`` degrees: each pixel shows
-    its nearest point (a z-buffer), every point drawn as a small square and shaded by depth."""
+) -> tuple[np.ndarray, float]:
+    """An RGB image of an orthographic view from ``azimuth``/``elevation`` degrees (each pixel shows
+    its nearest point: a z-buffer; every point drawn as a small square and shaded by depth), and
+    its scale in pixels per file unit."""
     az, el = np.radians(azimuth), np.radians(elevation)
     right = np.array([np.cos(az), np.sin(az), 0.0])
     toward = np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])  # to the viewer
@@ -143,12 +144,32 @@ def _raster(
     shade = 0.6 + 0.4 * (depth - depth.min()) / max(float(np.ptp(depth)), 1e-12)
     image = np.ones((h * w, 3))
     image[pixel[shown]] = colours[point[shown]] * shade[point[shown], None]
-    return image.reshape(h, w, 3)
+    return image.reshape(h, w, 3), scale
 
 
-def _view(ax, xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: float) -> None:
-    ax.imshow(_raster(xyz, colours, azimuth, elevation), interpolation="antialiased")
-    ax.set_axis_off()
+def _nice_length(span: float) -> float:
+    """A 1-2-5 length of about a fifth of ``span``, for the scale bar."""
+    target = max(span / 5.0, 1e-12)
+    exponent = np.floor(np.log10(target))
+    steps = np.array([1.0, 2.0, 5.0, 10.0]) * 10.0**exponent
+    return float(steps[np.argmin(np.abs(steps - target))])
+
+
+def _view(ax, xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: float, unit: str | None) -> None:
+    """One view, its axes in file units (from the view's lower left corner) and a scale bar."""
+    AnchoredSizeBar = optional_import("mpl_toolkits.axes_grid1.anchored_artists", "preview", "a preview").AnchoredSizeBar
+
+    from lrgseg.units import length, symbol
+
+    image, scale = _raster(xyz, colours, azimuth, elevation)
+    h, w = image.shape[:2]
+    ax.imshow(image, interpolation="antialiased", extent=(0.0, w / scale, 0.0, h / scale))
+    ax.tick_params(labelsize=7)
+    ax.set_xlabel(symbol(unit), fontsize=7)
+    bar = _nice_length(w / scale)
+    label = length(bar, unit).replace(" (file units)", " file units")
+    ax.add_artist(AnchoredSizeBar(ax.transData, bar, label, "lower left", size_vertical=0.01 * h / scale,
+                                  frameon=True, fontproperties={"size": 8}))
 
 
 def render_preview(
@@ -160,6 +181,7 @@ def render_preview(
     title: str | None = None,
     max_points: int = MAX_POINTS,
     seed: int = 0,
+    unit: str | None = None,
 ) -> Path:
     """Write a PNG with a top view and an oblique view of ``labels``; with ``gt``, the ground truth
     is drawn beside it in matching colours (``-1`` in grey).  "Top" looks down the scene's up
@@ -167,7 +189,7 @@ def render_preview(
     camera-frame table-top scan.
 
     At most ``max_points`` points are drawn (a fixed random subset), so that any cloud takes a few
-    seconds.
+    seconds. Axes and scale bars are in the file's units (``unit`` names them: "metre", "foot").
     """
     Figure = optional_import("matplotlib.figure", "preview", "a preview").Figure  # no pyplot: no global state
 
@@ -196,9 +218,9 @@ def render_preview(
     n_pred = len(np.unique(labels[labels >= 0]))
     for col, (name, colours) in enumerate(panels):
         count = n_pred if col == 0 else len(np.unique(gt[gt >= 0]))
-        _view(axes[0, col], pts, colours, 0.0, 90.0)
+        _view(axes[0, col], pts, colours, 0.0, 90.0, unit)
         axes[0, col].set_title(f"{name}: {count} instances, top", fontsize=10)
-        _view(axes[1, col], pts, colours, -35.0, 35.0)
+        _view(axes[1, col], pts, colours, -35.0, 35.0, unit)
         axes[1, col].set_title(f"{name}, oblique", fontsize=10)
     if title:
         fig.suptitle(title, fontsize=12)

@@ -54,7 +54,7 @@ def pair_files(gt_or_file: Path, pred: Path | None = None) -> list[tuple[Path, P
 
 
 def _field(cloud, name: str, path: Path) -> np.ndarray:
-    return as_labels(cloud.require_field(name), f"{path}: field {name!r}")
+    return as_labels(cloud.require_field(name), f"{path}: field {name!r}", cloud.no_data.get(name))
 
 
 def evaluate_files(

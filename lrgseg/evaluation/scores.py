@@ -38,8 +38,9 @@ import numpy as np
 from scipy import sparse
 from scipy.special import gammaln
 
-from lrgseg.errors import InputError
+from lrgseg.cloud import as_labels
 from lrgseg.core.voxel import voxel_thin
+from lrgseg.errors import InputError
 
 #: Score keys in display order (the ``all_`` variants follow the same order).
 METRICS = ("nmi", "ami", "ari", "prc", "rcl", "miou", "ap", "ap50", "ap25")
@@ -72,19 +73,6 @@ class Contingency:
     @property
     def pred_sizes(self) -> np.ndarray:
         return np.asarray(self.matrix.sum(axis=0)).ravel()
-
-
-def as_labels(values: np.ndarray, what: str) -> np.ndarray:
-    """Integer labels as int64 (float label fields are accepted when they hold whole numbers)."""
-    values = np.asarray(values).ravel()
-    if np.issubdtype(values.dtype, np.integer):
-        return values.astype(np.int64, copy=False)
-    if np.issubdtype(values.dtype, np.floating) or values.dtype == bool:
-        as_int = values.astype(np.int64)
-        if not np.all(as_int == values):
-            raise InputError(f"{what} labels must be whole numbers")
-        return as_int
-    raise InputError(f"{what} labels must be integers, not {values.dtype}")
 
 
 def _compact(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

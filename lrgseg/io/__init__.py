@@ -27,8 +27,11 @@ __all__ = [
     "check_label_field",
     "describe",
     "format_of",
+    "linear_unit",
+    "provenance_of",
     "parse_columns",
     "read",
+    "subset",
     "write",
 ]
 
@@ -116,11 +119,14 @@ def write(
     labels: np.ndarray | None = None,
     field: str = "instance",
     replace_field: bool = False,
+    provenance: dict | None = None,
 ) -> None:
     """Write ``cloud`` to ``path`` (format from the extension), adding ``labels`` as int32 field ``field``.
 
     Refuses (``OutputError``) when the input already has a field ``field`` unless ``replace_field``.
     Whether an existing ``path`` may be replaced is the caller's decision (the CLI's ``--force``).
+    ``provenance`` (see :mod:`lrgseg.provenance`) goes into a LAS VLR, a PLY comment, or else a
+    ``NAME.EXT.json`` sidecar.
     """
     path = Path(path)
     target = format_of(path)
@@ -129,15 +135,19 @@ def write(
         check_label_field(cloud, field, replace_field=replace_field)
     with atomic_output(path) as stream:
         if target == "ply":
-            ply.write(cloud, stream, labels, field)
+            ply.write(cloud, stream, labels, field, provenance=provenance)
         elif target == "las":
-            las.write(cloud, stream, labels, field, compress=path.suffix.lower() == ".laz")
+            las.write(cloud, stream, labels, field, compress=path.suffix.lower() == ".laz", provenance=provenance)
         elif target == "npy":
             arrays.write_npy(cloud, stream, labels, field)
         elif target == "npz":
             arrays.write_npz(cloud, stream, labels, field)
         else:
             text.write(cloud, stream, labels, field, suffix=path.suffix)
+    if provenance is not None and target not in ("ply", "las"):
+        from lrgseg.provenance import write_sidecar
+
+        write_sidecar(path, provenance)
 
 
 def check_label_field(cloud: PointCloud, field: str, *, replace_field: bool = False) -> None:
@@ -175,7 +185,42 @@ def describe(cloud: PointCloud) -> dict:
         "crs": cloud.crs,
         "color": cloud.colors is not None,
         "intensity": cloud.intensity is not None,
+        "unit": linear_unit(cloud),
+        "provenance": provenance_of(cloud),
     }
     if cloud.format in _DESCRIBERS and cloud.source is not None:
         info[cloud.format] = _DESCRIBERS[cloud.format](cloud)
     return info
+
+
+def linear_unit(cloud: PointCloud) -> str | None:
+    """The length unit of the cloud's coordinates when its file says it (LAS CRS), else ``None``."""
+    if cloud.format == "las" and cloud.source is not None:
+        return las.linear_unit(cloud.source.header)
+    return None
+
+
+def provenance_of(cloud: PointCloud) -> dict | None:
+    """How an lrgseg output was made (:mod:`lrgseg.provenance`), read from where ``write`` put it."""
+    from lrgseg import provenance
+
+    if cloud.format == "las" and cloud.source is not None:
+        return las.provenance(cloud.source.header)
+    if cloud.format == "ply" and cloud.source is not None:
+        return provenance.from_ply_comments(list(cloud.source.comments))
+    return provenance.read_sidecar(cloud.path) if cloud.path is not None else None
+
+
+def subset(cloud: PointCloud, keep: np.ndarray, *, with_source: bool = False) -> PointCloud:
+    """The points ``keep`` of ``cloud`` as a cloud of their own, every field cut alike.
+
+    ``with_source``: a LAS cloud keeps its records (header, VLRs) so that it is written back as
+    the same kind of file, with bounds and counts of its own points.
+    """
+    n = len(cloud)
+    fields = {k: v[keep] for k, v in cloud.fields.items() if np.ndim(v) >= 1 and len(v) == n}
+    source = las.subset_source(cloud.source, keep) if with_source and cloud.format == "las" else None
+    return PointCloud(xyz=cloud.xyz[keep], colors=None if cloud.colors is None else cloud.colors[keep],
+                      intensity=None if cloud.intensity is None else cloud.intensity[keep], fields=fields,
+                      source=source, format=cloud.format if source is not None else "", path=cloud.path,
+                      crs=cloud.crs, no_data=dict(cloud.no_data))

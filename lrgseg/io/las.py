@@ -7,6 +7,7 @@ point format, scales, offsets, VLRs, EVLRs, CRS) and only appends an int32 extra
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import struct
@@ -19,6 +20,7 @@ import numpy as np
 
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import InputError, OutputError
+from lrgseg.io import las_records as lr
 from lrgseg.io.common import (
     COLOR_NAMES,
     cloud_name,
@@ -62,7 +64,17 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
             colors = normalise_colors(rgb)
     intensity = normalise_intensity(fields["intensity"]) if fields["intensity"].any() else None
     return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=las, format="las",
-                      path=path, crs=crs_description(las.header))
+                      path=path, crs=crs_description(las.header), no_data=declared_no_data(las.header))
+
+
+def declared_no_data(header: laspy.LasHeader) -> dict[str, float]:
+    """The no_data value of each one-element extra dimension that declares one."""
+    out = {}
+    for vlr in header.vlrs.get("ExtraBytesVlr"):
+        for descriptor in vlr.extra_bytes_structs:
+            if descriptor.data_type and descriptor.num_elements() == 1 and descriptor.no_data is not None:
+                out[descriptor.format_name()] = descriptor.no_data[0].item()
+    return out
 
 
 def is_copc(header: laspy.LasHeader) -> bool:
@@ -88,6 +100,58 @@ def crs_description(header: laspy.LasHeader) -> str | None:
         if isinstance(vlr, laspy.vlrs.known.GeoKeyDirectoryVlr):
             return _geokey_summary(vlr, vlrs)
     return None
+
+
+#: GeoTIFF ProjLinearUnitsGeoKey values (EPSG unit codes)
+_GEOTIFF_UNITS = {9001: "metre", 9002: "foot", 9003: "US survey foot"}
+_UNIT_ALIASES = {"meter": "metre", "m": "metre", "international foot": "foot", "foot_international": "foot",
+                 "ft": "foot", "foot_us": "US survey foot", "us survey foot": "US survey foot",
+                 "us_survey_foot": "US survey foot", "ftus": "US survey foot", "degree": "degree"}
+_WKT_TOKEN = re.compile(r'(\w+)\s*\[|\]|"([^"]*)"')
+
+
+def linear_unit(header: laspy.LasHeader) -> str | None:
+    """The horizontal length unit of the file's CRS ("metre", "foot", "US survey foot", "degree"
+    for geographic coordinates), read from its WKT or GeoTIFF-key VLRs; ``None`` when it is not said."""
+    vlrs = list(header.vlrs) + list(header.evlrs or [])
+    for vlr in vlrs:
+        if isinstance(vlr, laspy.vlrs.known.WktCoordinateSystemVlr) and vlr.string.strip("\0 "):
+            unit = _wkt_linear_unit(vlr.string)
+            if unit:
+                return unit
+    for vlr in vlrs:
+        if isinstance(vlr, laspy.vlrs.known.GeoKeyDirectoryVlr):
+            keys = {key.id: key for key in vlr.geo_keys}
+            linear = keys.get(3076)  # ProjLinearUnitsGeoKey
+            if linear is not None and linear.tiff_tag_location == 0:
+                return _GEOTIFF_UNITS.get(linear.value_offset, f"EPSG unit {linear.value_offset}")
+            if 3072 not in keys and 2048 in keys:  # geographic, not projected
+                return "degree"
+    return None
+
+
+def _wkt_linear_unit(wkt: str) -> str | None:
+    """The unit of the projected CRS's axes in WKT 1 (its own UNIT) or WKT 2 (LENGTHUNIT of its
+    CS/AXIS); "degree" for a geographic CRS."""
+    stack: list[str] = []
+    expect_name = False
+    geographic = False
+    for match in _WKT_TOKEN.finditer(wkt):
+        keyword, string = match.group(1), match.group(2)
+        if keyword:
+            word = keyword.upper()
+            parents = stack[-2:]
+            expect_name = word in ("UNIT", "LENGTHUNIT") and bool(parents) and (
+                parents[-1] in ("PROJCS", "PROJCRS") or parents == ["PROJCRS", "AXIS"])
+            geographic |= word in ("GEOGCS", "GEOGCRS") and not stack
+            stack.append(word)
+        elif string is not None:
+            if expect_name:
+                return _UNIT_ALIASES.get(string.strip().lower(), string)
+        elif stack:
+            stack.pop()
+            expect_name = False
+    return "degree" if geographic else None
 
 
 def _wkt_summary(wkt: str) -> str:
@@ -126,17 +190,87 @@ def describe(cloud: PointCloud) -> dict:
     }
 
 
+def provenance(header: laspy.LasHeader) -> dict | None:
+    """The ``lrgseg`` provenance VLR's JSON, if the file has one."""
+    vlr = next((v for v in header.vlrs if (v.user_id, v.record_id) == lr.PROVENANCE), None)
+    if vlr is None:
+        return None
+    try:
+        value = json.loads(vlr.record_data_bytes())
+    except ValueError:
+        return None
+    return value if isinstance(value, dict) else None
+
+
 def _label_params(field: str) -> laspy.ExtraBytesParams:
     return laspy.ExtraBytesParams(name=field, type=np.int32, description=LABEL_DESCRIPTION, no_data=[-1])
 
 
-def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str, compress: bool) -> None:
-    """Write ``cloud`` as LAS/LAZ: the input's records untouched plus the label when it came from LAS."""
+def _label_description() -> str:
+    from lrgseg import __version__
+
+    return f"{LABEL_DESCRIPTION} {__version__}"[:32]
+
+
+def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str, compress: bool,
+          provenance: dict | None = None) -> None:
+    """Write ``cloud`` as LAS/LAZ: the input's records untouched plus the label when it came from LAS.
+
+    ``provenance`` (how the labels were made) goes into an ``lrgseg`` VLR as JSON.
+    """
     exact = cloud.format == "las" and isinstance(cloud.source, laspy.LasData)
     out = _exact(cloud.source, labels, field, cloud.path) if exact else _generic(cloud, labels, field)
+    vlrs, evlrs = _records(out, cloud if exact else None, labels, field)
+    if provenance is not None:
+        vlrs.append(lr.make_record(lr.PROVENANCE, "lrgseg provenance", json.dumps(provenance).encode()))
+    # laspy writes the payloads (in place: assigning header.vlrs re-syncs extra bytes), then the
+    # headers are put back as they were
+    out.header.vlrs[:] = [laspy.VLR(*r.key, "", r.data) for r in vlrs]
+    if out.header.evlrs is not None:
+        out.header.evlrs[:] = [laspy.VLR(*r.key, "", r.data) for r in evlrs]
     out.write(stream, do_compress=compress)
     if exact:
         _restore_summary(stream, cloud.source.header)
+    lr.restore_headers(stream, vlrs, evlrs if out.header.evlrs is not None else [])
+
+
+def _records(out: laspy.LasData, cloud: PointCloud | None, labels: np.ndarray | None,
+             field: str) -> tuple[list[lr.Record], list[lr.Record]]:
+    """The VLRs and EVLRs to write: the input's as stored (its Extra Bytes descriptors kept byte for
+    byte, COPC's index records dropped), the label's descriptor appended to the Extra Bytes VLR."""
+    if cloud is not None and cloud.path is not None and Path(cloud.path).is_file():
+        vlrs, evlrs = lr.read_file_records(Path(cloud.path))
+    else:  # a cloud built in Python or a non-LAS input: the records laspy made
+        for made in out.header.vlrs.get("ExtraBytesVlr"):
+            for descriptor in made.extra_bytes_structs:
+                descriptor.grow(out.points)
+        vlrs = [lr.make_record((v.user_id, v.record_id), v.description, v.record_data_bytes())
+                for v in out.header.vlrs]
+        evlrs = [lr.make_record((v.user_id, v.record_id), v.description, v.record_data_bytes())
+                 for v in (out.header.evlrs or [])]
+    drop = {lr.LASZIP, lr.PROVENANCE, *lr.COPC}
+    vlrs = [r for r in vlrs if r.key not in drop]
+    evlrs = [r for r in evlrs if r.key not in drop]
+    if labels is None:
+        return vlrs, evlrs
+    index = next((k for k, r in enumerate(vlrs) if r.key == lr.EXTRA_BYTES), None)
+    if index is None:  # extra bytes laspy found without a description (if any), then the label
+        made = out.header.vlrs.get("ExtraBytesVlr")
+        kept = b"".join(bytes(s) for s in (made[0].extra_bytes_structs if made else [])
+                        if s.name.rstrip(b"\0").decode() != field)
+        vlrs.append(lr.make_record(lr.EXTRA_BYTES, "Extra Bytes Record", kept))
+        index = len(vlrs) - 1
+    kept = b"".join(d for d in lr.descriptors(vlrs[index].data) if lr.descriptor_name(d) != field)
+    vlrs[index] = vlrs[index].with_data(kept + lr.label_descriptor(field, labels, _label_description()))
+    return vlrs, evlrs
+
+
+def subset_source(src: laspy.LasData, keep: np.ndarray) -> laspy.LasData:
+    """The records ``keep`` of ``src`` under a copy of its header, bounds and counts updated."""
+    points = src.points[keep]
+    header = src.header.copy()
+    header.update(points)
+    return laspy.LasData(header=header, points=points)
 
 
 def _restore_summary(stream: BinaryIO, src: laspy.LasHeader) -> None:
@@ -168,17 +302,12 @@ def _exact(src: laspy.LasData, labels: np.ndarray | None, field: str, path: Path
     if is_copc(header):
         warnings.warn(f"{path}: COPC input is written as plain LAZ (not COPC: points are not re-indexed)",
                       stacklevel=3)
-        for vlrs in (header.vlrs, header.evlrs or []):  # in place: assigning header.vlrs re-syncs extra bytes
-            vlrs[:] = [v for v in vlrs if type(v).__name__ not in ("CopcInfoVlr", "CopcHierarchyVlr")]
     if labels is not None:
-        eb_index = _extra_bytes_index(header)
         if field in STANDARD_NAMES:
             raise OutputError(f"{path}: {field!r} is a standard LAS dimension; choose another --field")
         if field in header.point_format.extra_dimension_names:
             header.remove_extra_dims([field])
         header.add_extra_dims([_label_params(field)])
-        if eb_index is not None:  # laspy re-creates the Extra Bytes VLR at the end; keep the input's VLR order
-            header.vlrs.insert(eb_index, header.vlrs.pop(_extra_bytes_index(header)))
     record = laspy.ScaleAwarePointRecord.zeros(len(src.points), header=header)
     for name in src.points.array.dtype.names:
         if name in record.array.dtype.names and not (labels is not None and name == field):
@@ -186,10 +315,6 @@ def _exact(src: laspy.LasData, labels: np.ndarray | None, field: str, path: Path
     if labels is not None:
         record.array[field] = labels
     return laspy.LasData(header=header, points=record)
-
-
-def _extra_bytes_index(header: laspy.LasHeader) -> int | None:
-    return next((k for k, v in enumerate(header.vlrs) if isinstance(v, laspy.vlrs.known.ExtraBytesVlr)), None)
 
 
 def _choose_scale(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -183,21 +183,29 @@ def _with_label(element: plyfile.PlyElement, labels: np.ndarray, field: str) -> 
     return out
 
 
-def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str) -> None:
-    """Write ``cloud`` as PLY: exactly the input PLY plus the label when it came from a PLY file."""
+def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str,
+          provenance: dict | None = None) -> None:
+    """Write ``cloud`` as PLY: exactly the input PLY plus the label when it came from a PLY file.
+
+    ``provenance`` becomes a ``comment lrgseg {...}`` header line (replacing an older one).
+    """
+    from lrgseg.provenance import PLY_COMMENT, ply_comment
+
+    extra = [ply_comment(provenance)] if provenance is not None else []
     if cloud.format == "ply" and isinstance(cloud.source, plyfile.PlyData):
         src: plyfile.PlyData = cloud.source
         elements = [
             _with_label(el, labels, field) if el.name == "vertex" and labels is not None else el
             for el in src.elements
         ]
-        out = plyfile.PlyData(elements, text=src.text, byte_order=src.byte_order, comments=src.comments,
+        comments = [c for c in src.comments if not (extra and c.startswith(PLY_COMMENT + "{"))] + extra
+        out = plyfile.PlyData(elements, text=src.text, byte_order=src.byte_order, comments=comments,
                               obj_info=src.obj_info)
         if out.text and _write_ascii(out, stream):
             return
     else:
         out = plyfile.PlyData([_generic_vertex(cloud, labels, field)], text=False, byte_order="<",
-                              comments=["written by lrgseg"])
+                              comments=["written by lrgseg", *extra])
     out.write(stream)
 
 

@@ -1,0 +1,134 @@
+"""``lrgseg preview``, ``split`` and ``stats``: seeing and using a labelled file without ground truth."""
+
+from __future__ import annotations
+
+import csv
+import io as text_io
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from lrgseg import io as lio
+from lrgseg.cli.common import app, check_inputs, check_output, guarded, plain_stem, stderr
+from lrgseg.errors import InputError, LrgsegError, OutputError
+
+FieldOption = Annotated[str, typer.Option("--field", help="The instance field (-1 = no instance).")]
+
+
+def _labels(cloud, field: str, path: Path) -> np.ndarray:
+    if field not in cloud.fields:
+        raise InputError(f"{path}: no field {field!r} (fields: {', '.join(cloud.fields)}); segment it first or "
+                         "name the field with --field")
+    return cloud.labels(field)
+
+
+def _check_new_file(path: Path, force: bool, suffixes: tuple[str, ...]) -> None:
+    """Refuse a report/image path of the wrong kind, an existing one without --force, or a missing folder."""
+    if path.suffix.lower() not in suffixes:
+        raise OutputError(f"{path}: give a {' or '.join(suffixes)} name")
+    if path.exists() and not force:
+        raise OutputError(f"{path}: already exists (use --force to replace it)")
+    if not path.parent.is_dir():
+        raise OutputError(f"{path}: output folder {path.parent} does not exist")
+
+
+def _read_labelled(path: Path, field: str):
+    check_inputs([path])
+    cloud = lio.read(path)
+    return cloud, _labels(cloud, field, path)
+
+
+@app.command()
+@guarded
+def preview(
+    file: Annotated[Path, typer.Argument(help="A labelled point file.")],
+    field: FieldOption = "instance",
+    output: Annotated[Path | None, typer.Option(
+        "--output", "-o", help="The PNG to write (default: NAME.png beside FILE).")] = None,
+    force: Annotated[bool, typer.Option("--force", "-f", help="Replace the PNG if it exists.")] = False,
+) -> None:
+    """Draw a labelled file: a top and an oblique view, one colour per instance (-1 grey), axes in the
+    file's units and a scale bar."""
+    from lrgseg.evaluation.preview import render_preview
+
+    out = output if output is not None else file.with_name(f"{plain_stem(file)}.png")
+    _check_new_file(out, force, (".png",))
+    cloud, labels = _read_labelled(file, field)
+    render_preview(cloud.xyz, labels, out, title=f"{file.name}: {field}", unit=lio.linear_unit(cloud))
+    stderr.print(f"lrgseg: {out}")
+
+
+@app.command()
+@guarded
+def split(
+    file: Annotated[Path, typer.Argument(help="A labelled point file.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Folder for the files (created if new).")],
+    field: FieldOption = "instance",
+    largest: Annotated[int | None, typer.Option(
+        "--largest", min=1, help="Only the N instances with the most points.")] = None,
+    force: Annotated[bool, typer.Option("--force", "-f", help="Replace files that exist.")] = False,
+) -> None:
+    """Write one file per instance (NAME_FIELD_ID.EXT, same format, every field and header kept), like
+    CloudCompare's "split cloud by integer values" and PDAL's filters.groupby. Points labelled -1 are
+    not written."""
+    from lrgseg.instances import groups
+
+    if output.exists() and not output.is_dir():
+        raise OutputError(f"{output}: -o must be a folder")
+    if not output.exists() and not output.parent.is_dir():
+        raise OutputError(f"{output}: its parent folder {output.parent} does not exist")
+    cloud, labels = _read_labelled(file, field)
+    chosen = groups(labels, largest)
+    if not chosen:
+        raise LrgsegError(f"{file}: no point has an instance in field {field!r}")
+    width = len(str(max(ident for ident, _ in chosen)))
+    suffix = file.suffix
+    targets = [output / f"{plain_stem(file)}_{field}_{ident:0{width}d}{suffix}" for ident, _ in chosen]
+    output.mkdir(exist_ok=True)
+    for dst in targets:
+        check_output(file, dst, force)
+    for (_, index), dst in zip(chosen, targets):
+        keep = np.zeros(len(cloud), bool)
+        keep[index] = True
+        lio.write(lio.subset(cloud, keep, with_source=True), dst)
+    stderr.print(f"lrgseg: {len(targets)} files in {output}")
+
+
+@app.command()
+@guarded
+def stats(
+    file: Annotated[Path, typer.Argument(help="A labelled point file.")],
+    field: FieldOption = "instance",
+    output: Annotated[Path | None, typer.Option(
+        "--output", "-o", help="Write the table here: .csv or .json (default: CSV on standard output).")] = None,
+    force: Annotated[bool, typer.Option("--force", "-f", help="Replace the table if it exists.")] = False,
+) -> None:
+    """A table with one row per instance: points, bounding box, centroid, height (z extent), main normal
+    (of its best-fit plane) and majority class, in the file's units (like lidR's crown_metrics)."""
+    from lrgseg.instances import COLUMNS, table
+
+    if output is not None:
+        _check_new_file(output, force, (".csv", ".json"))
+    cloud, labels = _read_labelled(file, field)
+    rows = table(cloud, labels)
+    if output is not None and output.suffix.lower() == ".json":
+        text = json.dumps({"file": str(file), "field": field, "unit": lio.linear_unit(cloud), "instances": rows},
+                          indent=2) + "\n"
+    else:
+        buffer = text_io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=COLUMNS, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        text = buffer.getvalue()
+    if output is None:
+        sys.stdout.write(text)
+        return
+    from lrgseg.io.atomic import atomic_output
+
+    with atomic_output(output) as stream:
+        stream.write(text.encode())
+    stderr.print(f"lrgseg: {output}: {len(rows)} instances")
