@@ -173,11 +173,11 @@ def test_class_selection_and_putting_labels_back() -> None:
 
 def test_class_settings_are_segment_options() -> None:
     """Every front end (CLI, PDAL, Open3D, tiling) takes them from SegmentOptions."""
-    assert SegmentOptions(ignore_classes="2, 7").ignore_classes == (2, 7)
+    assert SegmentOptions(ignore_classes="7, 2").ignore_classes == "2,7"  # kept canonical
     assert SegmentOptions(ignore_classes=[18]).ignored_classes == (18,)
     assert SegmentOptions().ignored_classes == (7, 18) and SegmentOptions(ignore_classes="none").ignored_classes == ()
-    parsed = SegmentOptions.from_mapping({"ground_instance": "true", "ignore_classes": "2"}, parse_strings=True)
-    assert parsed.ground_instance is True and parsed.ignore_classes == (2,)
+    parsed = SegmentOptions.from_mapping({"ground_instance": "true", "ignore_classes": "none"}, parse_strings=True)
+    assert parsed.ground_instance is True and parsed.ignored_classes == ()  # "none" is no class, not the default
     with pytest.raises(LrgsegError, match="ground_instance"):
         SegmentOptions(ground_instance="yes")
 
