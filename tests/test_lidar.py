@@ -82,6 +82,20 @@ def test_input_descriptors_are_kept_byte_for_byte_and_one_is_appended(tmp_path: 
     assert lr.descriptor_name(after[-1]) == "instance"
 
 
+def test_records_added_or_changed_in_python_are_written(tmp_path: Path) -> None:
+    """Stored bytes are used only for records the cloud still has unchanged."""
+    src = make_las(tmp_path / "tile.las")
+    cloud = io.read(src)
+    vlrs = cloud.source.header.vlrs
+    vlrs[[v.user_id for v in vlrs].index("lrgseg_test")].record_data = b"changed"
+    vlrs.append(laspy.VLR("mine", 3, "added in python", b"new"))
+    io.write(cloud, tmp_path / "out.las", labels=np.zeros(len(cloud), np.int32))
+    written = {r.key: r.data for r in lr.read_file_records(tmp_path / "out.las")[0]}
+    assert written[("lrgseg_test", 7)] == b"changed" and written[("mine", 3)] == b"new"
+    stored = {r.key: r for r in lr.read_file_records(src)[0]}
+    assert lr.read_file_records(tmp_path / "out.las")[0][0] == stored[("LASF_Projection", 2112)]  # the WKT as stored
+
+
 def test_the_label_descriptor_has_true_statistics(tmp_path: Path) -> None:
     src = make_las(tmp_path / "tile.las")
     io.write(io.read(src), tmp_path / "out.las", labels=np.arange(600, dtype=np.int32) % 199 - 1)

@@ -236,21 +236,20 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
 
 def _records(out: laspy.LasData, cloud: PointCloud | None, labels: np.ndarray | None,
              field: str) -> tuple[list[lr.Record], list[lr.Record]]:
-    """The VLRs and EVLRs to write: the input's as stored (its Extra Bytes descriptors kept byte for
-    byte, COPC's index records dropped), the label's descriptor appended to the Extra Bytes VLR."""
+    """The VLRs and EVLRs to write: the input file's as stored where the cloud still has them
+    unchanged (its Extra Bytes descriptors byte for byte; COPC's index records dropped), the label's
+    descriptor appended to the Extra Bytes VLR, and what laspy makes of any record added or changed
+    in Python."""
+    stored: tuple[list[lr.Record], list[lr.Record]] = ([], [])
     if cloud is not None and cloud.path is not None and Path(cloud.path).is_file():
-        vlrs, evlrs = lr.read_file_records(Path(cloud.path))
-    else:  # a cloud built in Python or a non-LAS input: the records laspy made
+        stored = lr.read_file_records(Path(cloud.path))
+    else:  # a cloud built in Python or a non-LAS input: laspy's extra-bytes statistics, once
         for made in out.header.vlrs.get("ExtraBytesVlr"):
             for descriptor in made.extra_bytes_structs:
                 descriptor.grow(out.points)
-        vlrs = [lr.make_record((v.user_id, v.record_id), v.description, v.record_data_bytes())
-                for v in out.header.vlrs]
-        evlrs = [lr.make_record((v.user_id, v.record_id), v.description, v.record_data_bytes())
-                 for v in (out.header.evlrs or [])]
-    drop = {lr.LASZIP, lr.PROVENANCE, *lr.COPC}
-    vlrs = [r for r in vlrs if r.key not in drop]
-    evlrs = [r for r in evlrs if r.key not in drop]
+    vlrs = _as_stored([v for v in out.header.vlrs if not isinstance(v, laspy.vlrs.known.ExtraBytesVlr)],
+                      stored[0], extra_bytes=True)
+    evlrs = _as_stored(list(out.header.evlrs or []), stored[1], extra_bytes=False)
     if labels is None:
         return vlrs, evlrs
     index = next((k for k, r in enumerate(vlrs) if r.key == lr.EXTRA_BYTES), None)
@@ -263,6 +262,29 @@ def _records(out: laspy.LasData, cloud: PointCloud | None, labels: np.ndarray | 
     kept = b"".join(d for d in lr.descriptors(vlrs[index].data) if lr.descriptor_name(d) != field)
     vlrs[index] = vlrs[index].with_data(kept + lr.label_descriptor(field, labels, _label_description()))
     return vlrs, evlrs
+
+
+def _as_stored(current: list, stored: list[lr.Record], *, extra_bytes: bool) -> list[lr.Record]:
+    """``current`` (laspy's records) as raw records: in the stored order, each as stored when laspy
+    reads that stored record back to the same bytes, else as laspy serialises it (at the end); the
+    stored Extra Bytes VLR is kept in its place when ``extra_bytes``."""
+    drop = {lr.LASZIP, lr.PROVENANCE, *lr.COPC}
+    pending = [((v.user_id, v.record_id), v.record_data_bytes(), v) for v in current
+               if (v.user_id, v.record_id) not in drop]
+    out = []
+    for record in stored:
+        if record.key in drop:
+            continue
+        if record.key == lr.EXTRA_BYTES:
+            if extra_bytes:
+                out.append(record)
+            continue
+        parsed = laspy.vlrs.known.vlr_factory(laspy.VLR(*record.key, "", record.data)).record_data_bytes()
+        match = next((k for k, (key, data, _) in enumerate(pending) if key == record.key and data == parsed), None)
+        if match is not None:
+            pending.pop(match)
+            out.append(record)
+    return out + [lr.make_record(key, v.description, data) for key, data, v in pending]
 
 
 def subset_source(src: laspy.LasData, keep: np.ndarray) -> laspy.LasData:
