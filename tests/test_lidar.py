@@ -294,6 +294,14 @@ def test_provenance_in_las_ply_and_a_sidecar(tmp_path: Path, capsys) -> None:
     for name in ("a.las", "b.ply", "c.txt"):
         code, out, _ = run(capsys, "info", tmp_path / "out" / name)
         assert code == 0 and "made by    software lrgseg" in out and "seed 3" in out, name
+    code, _, err = run(capsys, "split", tmp_path / "out" / "a.las", "-o", tmp_path / "parts")
+    assert code == 0, err
+    assert io.las.provenance(laspy.read(next((tmp_path / "parts").iterdir())).header)["seed"] == 3  # kept
+    code, _, err = run(capsys, "segment", tmp_path / "out" / "a.las", "-o", tmp_path / "again.las", "--method",
+                       "normal", "--seed", "4", "--force", "-q")
+    assert code == 0, err
+    again = [r for r in lr.read_file_records(tmp_path / "again.las")[0] if r.key == lr.PROVENANCE]
+    assert len(again) == 1 and json.loads(again[0].data)["seed"] == 4  # replaced, not added
 
 
 # --- 7: preview -------------------------------------------------------------------------------------

@@ -220,7 +220,7 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
     """
     exact = cloud.format == "las" and isinstance(cloud.source, laspy.LasData)
     out = _exact(cloud.source, labels, field, cloud.path) if exact else _generic(cloud, labels, field)
-    vlrs, evlrs = _records(out, cloud if exact else None, labels, field)
+    vlrs, evlrs = _records(out, cloud if exact else None, labels, field, new_provenance=provenance is not None)
     if provenance is not None:
         vlrs.append(lr.make_record(lr.PROVENANCE, "lrgseg provenance", json.dumps(provenance).encode()))
     # laspy writes the payloads (in place: assigning header.vlrs re-syncs extra bytes), then the
@@ -234,12 +234,12 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
     lr.restore_headers(stream, vlrs, evlrs if out.header.evlrs is not None else [])
 
 
-def _records(out: laspy.LasData, cloud: PointCloud | None, labels: np.ndarray | None,
-             field: str) -> tuple[list[lr.Record], list[lr.Record]]:
+def _records(out: laspy.LasData, cloud: PointCloud | None, labels: np.ndarray | None, field: str, *,
+             new_provenance: bool) -> tuple[list[lr.Record], list[lr.Record]]:
     """The VLRs and EVLRs to write: the input file's as stored where the cloud still has them
-    unchanged (its Extra Bytes descriptors byte for byte; COPC's index records dropped), the label's
-    descriptor appended to the Extra Bytes VLR, and what laspy makes of any record added or changed
-    in Python."""
+    unchanged (its Extra Bytes descriptors byte for byte; COPC's index records dropped, an older
+    provenance record too when a new one comes), the label's descriptor appended to the Extra Bytes
+    VLR, and what laspy makes of any record added or changed in Python."""
     stored: tuple[list[lr.Record], list[lr.Record]] = ([], [])
     if cloud is not None and cloud.path is not None and Path(cloud.path).is_file():
         stored = lr.read_file_records(Path(cloud.path))
@@ -247,9 +247,10 @@ def _records(out: laspy.LasData, cloud: PointCloud | None, labels: np.ndarray | 
         for made in out.header.vlrs.get("ExtraBytesVlr"):
             for descriptor in made.extra_bytes_structs:
                 descriptor.grow(out.points)
+    drop = {lr.LASZIP, *lr.COPC} | ({lr.PROVENANCE} if new_provenance else set())
     vlrs = _as_stored([v for v in out.header.vlrs if not isinstance(v, laspy.vlrs.known.ExtraBytesVlr)],
-                      stored[0], extra_bytes=True)
-    evlrs = _as_stored(list(out.header.evlrs or []), stored[1], extra_bytes=False)
+                      stored[0], drop, extra_bytes=True)
+    evlrs = _as_stored(list(out.header.evlrs or []), stored[1], drop, extra_bytes=False)
     if labels is None:
         return vlrs, evlrs
     index = next((k for k, r in enumerate(vlrs) if r.key == lr.EXTRA_BYTES), None)
@@ -264,11 +265,11 @@ def _records(out: laspy.LasData, cloud: PointCloud | None, labels: np.ndarray | 
     return vlrs, evlrs
 
 
-def _as_stored(current: list, stored: list[lr.Record], *, extra_bytes: bool) -> list[lr.Record]:
-    """``current`` (laspy's records) as raw records: in the stored order, each as stored when laspy
-    reads that stored record back to the same bytes, else as laspy serialises it (at the end); the
-    stored Extra Bytes VLR is kept in its place when ``extra_bytes``."""
-    drop = {lr.LASZIP, lr.PROVENANCE, *lr.COPC}
+def _as_stored(current: list, stored: list[lr.Record], drop: set[tuple[str, int]], *,
+               extra_bytes: bool) -> list[lr.Record]:
+    """``current`` (laspy's records, less ``drop``) as raw records: in the stored order, each as stored
+    when laspy reads that stored record back to the same bytes, else as laspy serialises it (at the
+    end); the stored Extra Bytes VLR is kept in its place when ``extra_bytes``."""
     pending = [((v.user_id, v.record_id), v.record_data_bytes(), v) for v in current
                if (v.user_id, v.record_id) not in drop]
     out = []
