@@ -31,8 +31,19 @@ def record(options, *, voxel_size: float | None, unit: str | None, field: str) -
             "ground_instance": options.ground_instance}
 
 
+#: formats that carry the provenance inside the file; the others get a sidecar
+IN_FILE_FORMATS = ("ply", "las")
+
+
 def sidecar_path(path: Path) -> Path:
     return path.with_name(path.name + SIDECAR_SUFFIX)
+
+
+def sidecar_for(path: Path) -> Path | None:
+    """The sidecar a labelled ``path`` gets (None where its format carries the provenance itself)."""
+    from lrgseg.io import format_of
+
+    return None if format_of(path) in IN_FILE_FORMATS else sidecar_path(path)
 
 
 def write_sidecar(path: Path, provenance: dict) -> None:

@@ -291,6 +291,11 @@ def test_provenance_in_las_ply_and_a_sidecar(tmp_path: Path, capsys) -> None:
     assert comments[:-1] == plyfile.PlyData.read(str(ply)).comments and comments[-1].startswith("lrgseg {")
     side = json.loads((tmp_path / "out" / "c.txt.json").read_text())
     assert side["seed"] == 3 and side["voxel_size"] > 0
+    (tmp_path / "d.txt").write_text("0 0 0\n1 0 0\n5 0 0\n6 0 0\n")
+    (tmp_path / "d.lrgseg.txt.json").write_text("{}")  # someone's file where the sidecar would go
+    code, _, err = run(capsys, "segment", tmp_path / "d.txt", "--method", "normal", "-q")
+    assert code == 2 and "d.lrgseg.txt.json: already exists" in one_error_line(err)
+    assert not (tmp_path / "d.lrgseg.txt").exists()
     for name in ("a.las", "b.ply", "c.txt"):
         code, out, _ = run(capsys, "info", tmp_path / "out" / name)
         assert code == 0 and "made by    software lrgseg" in out and "seed 3" in out, name

@@ -26,7 +26,7 @@ from lrgseg.cli.common import (
 )
 from lrgseg.errors import OutputError
 from lrgseg.pipeline import VOXEL_LOG, Segmenter, SegmentOptions
-from lrgseg.provenance import record
+from lrgseg.provenance import record, sidecar_for
 from lrgseg.tiling import SUGGEST_TILING_POINTS
 
 
@@ -73,6 +73,9 @@ def segment(
         folder.mkdir()
     for src, dst in zip(inputs, outputs):
         check_output(src, dst, force)
+        side = sidecar_for(dst)
+        if side is not None and side.exists() and not force:
+            raise OutputError(f"{side}: already exists (the provenance of {dst.name}; use --force to replace it)")
     previews = plan_previews(preview, [plain_stem(dst) for dst in outputs])
     segmenter = Segmenter(options)
 

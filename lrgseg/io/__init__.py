@@ -144,10 +144,11 @@ def write(
             arrays.write_npz(cloud, stream, labels, field)
         else:
             text.write(cloud, stream, labels, field, suffix=path.suffix)
-    if provenance is not None and target not in ("ply", "las"):
-        from lrgseg.provenance import write_sidecar
+    if provenance is not None:
+        from lrgseg.provenance import sidecar_for, write_sidecar
 
-        write_sidecar(path, provenance)
+        if sidecar_for(path) is not None:
+            write_sidecar(path, provenance)
 
 
 def check_label_field(cloud: PointCloud, field: str, *, replace_field: bool = False) -> None:
