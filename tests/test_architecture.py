@@ -42,9 +42,10 @@ def _module_level_imports(path: Path, name: str) -> set[str]:
 
 def test_no_import_cycles() -> None:
     modules = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
-    graph = {name: {m for m in _module_level_imports(path, name) if m in modules and m != name}
+    # A module's own ancestor packages are already being imported when it runs: not an edge.
+    graph = {name: {m for m in _module_level_imports(path, name)
+                    if m in modules and m != name and not name.startswith(m + ".")}
              for name, path in modules.items()}
-    # a package's __init__ may re-export its submodules; importing a submodule imports the package
     state: dict[str, int] = {}
     stack: list[str] = []
 
@@ -53,9 +54,7 @@ def test_no_import_cycles() -> None:
         stack.append(node)
         for nxt in graph[node]:
             if state.get(nxt) == 1:
-                cycle = stack[stack.index(nxt):] + [nxt]
-                if not all(a.startswith(b + ".") or b.startswith(a + ".") for a, b in zip(cycle, cycle[1:])):
-                    raise AssertionError(f"import cycle: {' -> '.join(cycle)}")
+                raise AssertionError(f"import cycle: {' -> '.join(stack[stack.index(nxt):] + [nxt])}")
             elif nxt not in state:
                 walk(nxt)
         stack.pop()

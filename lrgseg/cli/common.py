@@ -215,10 +215,14 @@ def check_point_outputs(inputs: Sequence[Path], outputs: Sequence[Path], force: 
     check_outputs(inputs, outputs, force=force, new_folder=new_folder)
 
 
+def plain_stem(src: Path) -> str:
+    """The name without its extension, and without ``.copc`` (the output is plain LAZ, not COPC)."""
+    return src.stem[:-5] if src.stem.lower().endswith(".copc") else src.stem
+
+
 def default_output(src: Path) -> Path:
     """``NAME.lrgseg.EXT`` beside the input (``.copc`` dropped: the output is plain LAZ)."""
-    stem = src.stem[:-5] if src.stem.lower().endswith(".copc") else src.stem
-    return src.with_name(f"{stem}.lrgseg{src.suffix}")
+    return src.with_name(f"{plain_stem(src)}.lrgseg{src.suffix}")
 
 
 def plan_outputs(inputs: Sequence[Path], output: Path | None) -> tuple[list[Path], Path | None]:
@@ -232,10 +236,25 @@ def plan_outputs(inputs: Sequence[Path], output: Path | None) -> tuple[list[Path
         return [output], None
     if output.exists() and not output.is_dir():
         raise OutputError(f"{output}: -o must be a folder when several inputs are given")
-    return [output / src.name for src in inputs], output
+    return [output / f"{plain_stem(src)}{src.suffix}" for src in inputs], output
 
 
 ForceReportsOption = Annotated[bool, typer.Option("--force", "-f", help="Replace existing report files.")]
+
+
+def plan_previews(preview: Path | None, names: Sequence[str]) -> tuple[list[Path] | None, Path | None]:
+    """Where each scan's ``--preview`` goes: ``preview`` itself (a .png) for one scan, else
+    ``preview/NAME.png``; and the folder the command must create for them (None if it exists)."""
+    if preview is None:
+        return None, None
+    if len(names) == 1 and preview.suffix.lower() == ".png":
+        return [preview], None
+    new_folder = None
+    if not preview.is_dir():
+        if os.path.lexists(preview) or preview.suffix:
+            raise OutputError(f"{preview}: --preview must be a .png file for one scan or a folder")
+        new_folder = preview
+    return [preview / f"{name}.png" for name in names], new_folder
 
 
 def write_reports(rows: list, json_out: Path | None, csv_out: Path | None, force: bool) -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import os
 from pathlib import Path
 from typing import Annotated
 
@@ -14,11 +13,12 @@ from lrgseg.cli.common import (
     QuietOption,
     app,
     guarded,
+    plan_previews,
     stderr,
     with_segment_options,
     write_reports,
 )
-from lrgseg.errors import LrgsegError, OutputError
+from lrgseg.errors import LrgsegError
 from lrgseg.evaluation import report
 from lrgseg.grow import STRATEGIES
 from lrgseg.io.outputs import check_outputs
@@ -57,16 +57,7 @@ def evaluate(
         raise LrgsegError(f"ground truth and prediction would both be field {gt_field!r}: give PRED, or name the "
                           "fields with --gt-field / --pred-field")
     pairs = report.pair_files(gt_or_file, pred)
-    previews, new_folder = None, None
-    if preview is not None:  # NAME.png for one scan, else a folder (created if new)
-        if len(pairs) == 1 and preview.suffix.lower() == ".png":
-            previews = [preview]
-        else:
-            if not preview.is_dir():
-                if os.path.lexists(preview) or preview.suffix:
-                    raise OutputError(f"{preview}: --preview must be a .png file for one scan or a folder")
-                new_folder = preview
-            previews = [preview / f"{report.scan_name(g)}.png" for g, _ in pairs]
+    previews, new_folder = plan_previews(preview, [report.scan_name(g) for g, _ in pairs])
     reports = [p for p in (json_out, csv_out, *(previews or [])) if p is not None]
     check_outputs([p for pair in pairs for p in pair if p is not None], reports, force=force, new_folder=new_folder)
     if new_folder is not None:
