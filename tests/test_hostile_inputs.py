@@ -184,6 +184,13 @@ CASES = [
          code=0, message="1 VLR(s) (lrgseg_test/7); 1 EVLR(s)", writes=("m.npz",)),
     Case("PLY colour to LAS is scaled, and says so", lambda t: make_ply(t / "c.ply", n=300, faces=False),
          ["convert", "c.ply", "c.las", "-q"], code=0, message="8-bit values x 257", writes=("c.las",)),
+    *(Case(f"PLY with a damaged lrgseg_las comment ({what})", (lambda c: lambda t: _ply_with_comment(t, c))(comment),
+           ["convert", "c.ply", "c.las", "-q"], code=0, message="colour written as 16-bit LAS colour",
+           writes=("c.las",))
+      for what, comment in [("not JSON", "lrgseg_las {oops"), ("a float point format",
+                            'lrgseg_las {"version": "1.2", "point_format": 3.0, "scales": [1, 1, 1], '
+                            '"offsets": [0, 0, 0], "crs_wkt": null, "colour_bits": 8}'),
+                            ("a list", "lrgseg_las [1, 2]")]),
     # minor: a header that undercounts, a voxel far too small, messages in users' words
     Case("LAS header counts fewer points", lambda t: _undercounted(t), ["info", "short.las"], code=0,
          message="its header counts 500 points but the file holds 600"),
@@ -222,6 +229,13 @@ def _labelled(tmp: Path, ext: str) -> None:
         cloud = io.read(tmp / f"base{ext}")
         (tmp / f"base{ext}").unlink()
     io.write(cloud, tmp / f"lab{ext}", labels=(cloud.xyz[:, 0] > cloud.xyz[:, 0].mean()).astype(np.int32))
+    (tmp / "base.ply").unlink()
+
+
+def _ply_with_comment(tmp: Path, comment: str) -> None:
+    data = plyfile.PlyData.read(str(make_ply(tmp / "base.ply", n=300, faces=False)))
+    data.comments = [comment]
+    data.write(str(tmp / "c.ply"))
     (tmp / "base.ply").unlink()
 
 

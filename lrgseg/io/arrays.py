@@ -1,8 +1,9 @@
 """NumPy ``.npy`` (2-D numeric tables or structured arrays) and ``.npz`` (named arrays).
 
 A 2-D table's columns are named by ``--columns`` (or the defaults for 3/4/6/7 columns); a structured
-array names its own fields. The written file is the input array with the label appended (a column,
-a structured field, or an ``instance``-named array in the ``.npz``), values untouched.
+array names its own fields. The written file is the input array with the label appended (a structured
+field, or an ``instance``-named array in the ``.npz``), values untouched; a labelled table is written as
+a structured array with one named field per column, so that it reads back by name.
 """
 
 from __future__ import annotations

@@ -172,11 +172,14 @@ def header_hints(cloud: PointCloud) -> dict | None:
     if cloud.format == "ply":
         text = next((c[len(HINTS) + 1:] for c in getattr(cloud.source, "comments", []) if c.startswith(HINTS + " ")),
                     None)
-    elif cloud.format == "npz" and isinstance(cloud.source, dict) and np.ndim(cloud.source.get(HINTS)) == 0:
-        text = str(cloud.source[HINTS]) if HINTS in cloud.source else None
+    elif cloud.format == "npz" and isinstance(cloud.source, dict):
+        value = cloud.source.get(HINTS)
+        text = str(value) if value is not None and np.ndim(value) == 0 else None
     try:
         hints = json.loads(text) if text else None
-        ok = (hints["version"] in ("1.0", "1.1", "1.2", "1.3", "1.4") and hints["point_format"] in range(11)
+        point_format = hints["point_format"]
+        ok = (hints["version"] in ("1.0", "1.1", "1.2", "1.3", "1.4") and type(point_format) is int
+              and 0 <= point_format <= 10
               and all(math.isfinite(v) and v > 0 for v in hints["scales"]) and len(hints["scales"]) == 3
               and all(math.isfinite(v) for v in hints["offsets"]) and len(hints["offsets"]) == 3
               and isinstance(hints["crs_wkt"], (str, type(None))) and hints["colour_bits"] in (8, 16))
