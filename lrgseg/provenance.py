@@ -46,8 +46,8 @@ def sidecar_for(path: Path) -> Path | None:
     return None if format_of(path) in IN_FILE_FORMATS else sidecar_path(path)
 
 
-def write_sidecar(path: Path, provenance: dict) -> None:
-    with atomic_output(sidecar_path(path)) as stream:
+def write_sidecar(path: Path, provenance: dict, *, replace: bool = True) -> None:
+    with atomic_output(sidecar_path(path), replace=replace) as stream:
         stream.write((json.dumps(provenance, indent=2) + "\n").encode())
 
 

@@ -295,6 +295,10 @@ def test_provenance_in_las_ply_and_a_sidecar(tmp_path: Path, capsys) -> None:
     (tmp_path / "d.lrgseg.txt.json").write_text("{}")  # someone's file where the sidecar would go
     code, _, err = run(capsys, "segment", tmp_path / "d.txt", "--method", "normal", "-q")
     assert code == 2 and "d.lrgseg.txt.json: already exists" in one_error_line(err)
+    (tmp_path / "d.lrgseg.txt.json").unlink()
+    (tmp_path / "d.lrgseg.txt.json").symlink_to(tmp_path / "missing.json")  # a dangling link is refused too
+    code, _, err = run(capsys, "segment", tmp_path / "d.txt", "--method", "normal", "-q")
+    assert code == 2 and "d.lrgseg.txt.json: a link to a missing file" in one_error_line(err)
     assert not (tmp_path / "d.lrgseg.txt").exists()
     for name in ("a.las", "b.ply", "c.txt"):
         code, out, _ = run(capsys, "info", tmp_path / "out" / name)

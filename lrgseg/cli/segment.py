@@ -24,7 +24,6 @@ from lrgseg.cli.common import (
     stderr,
     with_segment_options,
 )
-from lrgseg.errors import OutputError
 from lrgseg.io.outputs import check_outputs
 from lrgseg.pipeline import VOXEL_LOG, SegmentOptions, Segmenter
 from lrgseg.provenance import record, sidecar_for
@@ -68,10 +67,8 @@ def segment(
     outputs, folder = plan_outputs(inputs, output)
     new_folder = folder if folder is not None and not folder.exists() else None
     check_point_outputs(inputs, outputs, force, new_folder)
-    for dst in outputs:
-        side = sidecar_for(dst)
-        if side is not None and side.exists() and not force:
-            raise OutputError(f"{side}: already exists (the provenance of {dst.name}; use --force to replace it)")
+    # the provenance sidecars are outputs too: the same check (a dangling link, a read-only folder, ...)
+    check_outputs(inputs, [s for s in map(sidecar_for, outputs) if s is not None], force=force, new_folder=new_folder)
     previews, preview_folder = plan_previews(preview, [plain_stem(dst) for dst in outputs])
     if previews is not None:
         check_outputs(inputs, previews, force=force, new_folder=preview_folder)

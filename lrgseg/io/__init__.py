@@ -142,7 +142,7 @@ def write(
     Refuses (``OutputError``) when the input already has a field ``field`` unless ``replace_field``,
     and, with ``replace=False`` (the CLI without ``--force``), when ``path`` exists when the write ends.
     ``provenance`` (see :mod:`lrgseg.provenance`) goes into a LAS VLR, a PLY comment, or else a
-    ``NAME.EXT.json`` sidecar.
+    ``NAME.EXT.json`` sidecar (under the same ``replace`` rule).
     """
     path = Path(path)
     target = format_of(path)
@@ -167,7 +167,7 @@ def write(
         from lrgseg.provenance import sidecar_for, write_sidecar
 
         if sidecar_for(path) is not None:
-            write_sidecar(path, provenance)
+            write_sidecar(path, provenance, replace=replace)
 
 
 def check_label_field(cloud: PointCloud, field: str, *, replace_field: bool = False) -> None:
