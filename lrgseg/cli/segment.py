@@ -25,7 +25,7 @@ from lrgseg.cli.common import (
     with_segment_options,
 )
 from lrgseg.io.outputs import check_outputs
-from lrgseg.pipeline import VOXEL_LOG, SegmentOptions, Segmenter
+from lrgseg.pipeline import VOXEL_LOG, Segmenter, SegmentOptions
 from lrgseg.provenance import record, sidecar_for
 from lrgseg.tiling import SUGGEST_TILING_POINTS
 
