@@ -8,11 +8,12 @@ import pytest
 
 from lrgseg.synth import SCENE_KINDS, SEMANTIC_CLASSES, generate_scene
 
-SMALL = {"tabletop": 0.3, "clutter": 0.3, "room": 0.1, "outdoor": 0.05}
+SMALL = {"tabletop": 0.3, "clutter": 0.3, "room": 0.1, "scannet": 0.1, "outdoor": 0.05}
+FEW_FRAMES = {"scannet": {"n_frames": 12}}  # the camera's frames dominate its time
 
 
 def small(kind: str, seed: int, **kw):
-    return generate_scene(kind, seed, points_scale=SMALL[kind], **kw)
+    return generate_scene(kind, seed, points_scale=SMALL[kind], **{**FEW_FRAMES.get(kind, {}), **kw})
 
 
 @pytest.mark.parametrize("kind", SCENE_KINDS)
@@ -26,7 +27,7 @@ def test_same_seed_same_scene_other_seed_other_scene(kind):
     assert len(a) != len(c) or not np.array_equal(a.xyz, c.xyz)
 
 
-@pytest.mark.parametrize("kind", SCENE_KINDS)
+@pytest.mark.parametrize("kind", [k for k in SCENE_KINDS if k != "scannet"])
 @pytest.mark.parametrize("seed", [0, 1])
 def test_labels_are_contiguous_and_every_point_is_labelled(kind, seed):
     cloud = small(kind, seed)
@@ -88,6 +89,33 @@ def test_outdoor_sensors_and_offset(sensor):
     xy = cloud.xyz[:, :2] - [500000.0, 4000000.0]
     assert xy.min() >= -1e-6 and xy.max() <= 60.0 + 1e-6
     assert (cloud.fields["semantic"] == 20).any()  # ground
+
+
+def test_scannet_room_is_a_fused_mesh_sample_with_unannotated_points():
+    pytest.importorskip("open3d")
+    cloud = small("scannet", 0)
+    inst, sem = cloud.fields["instance"], cloud.fields["semantic"]
+    assert len(cloud) == 5000 and cloud.colors is not None and cloud.intensity is None
+    annotated = inst >= 0
+    assert np.array_equal(annotated, sem >= 0)  # unannotated in both fields
+    assert 0 < (~annotated).sum() < 0.5 * len(cloud)
+    k = int(inst.max()) + 1
+    assert k >= 5 and np.all(np.bincount(inst[annotated], minlength=k) > 0)
+    assert len(np.unique(np.column_stack([inst, sem])[annotated], axis=0)) == k
+    # z up, floor near 0, walls as several instances (piers are separate pieces)
+    z = cloud.xyz[:, 2]
+    assert np.median(z[sem == 0]) == pytest.approx(0.0, abs=0.05) and z.max() > 2.0
+    assert len(np.unique(inst[sem == 2])) >= 2
+
+
+def test_scannet_without_open3d_is_one_clear_error(monkeypatch):
+    import sys
+
+    from lrgseg.errors import LrgsegError
+
+    monkeypatch.setitem(sys.modules, "open3d", None)  # import open3d now raises ImportError
+    with pytest.raises(LrgsegError, match="needs Open3D"):
+        generate_scene("scannet", 0)
 
 
 def test_color_and_intensity_options_are_honoured():

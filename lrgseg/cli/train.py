@@ -54,7 +54,7 @@ def train(
 @app.command()
 @guarded
 def synth(
-    kind: str = typer.Argument(..., help="tabletop | clutter | room | outdoor"),
+    kind: str = typer.Argument(..., help="tabletop | clutter | room | scannet | outdoor"),
     out_dir: Path = typer.Argument(..., help="Folder for the scenes."),
     seeds: str = typer.Option("0", help="Seed or range FIRST-LAST."),
     fmt: str = typer.Option("ply", "--format", help="ply | las | laz | npz | txt"),

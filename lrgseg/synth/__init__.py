@@ -2,7 +2,8 @@
 
 ``generate_scene(kind, seed, **options)`` builds a random scene of analytic primitives and scans it
 with a simulated sensor (see :mod:`.scanner`), returning a :class:`~lrgseg.cloud.PointCloud` with
-two int32 fields: ``instance`` (0..K-1, one id per object, every point labelled, ids contiguous) and
+two int32 fields: ``instance`` (0..K-1, one id per object, ids contiguous; every point labelled
+except in ``scannet``, where unannotated points are -1) and
 ``semantic`` (class codes, see :mod:`.semantics`). Coordinates are metres, float64. The same kind,
 seed and options give identical output; all randomness comes from ``np.random.default_rng(seed)``.
 
@@ -14,6 +15,9 @@ Scene kinds
               plates), mostly touching and often in similar colours. See :mod:`.tabletop`.
 ``room``      S3DIS-like room (walls, doors, windows, beams, columns, furniture, clutter) scanned by
               1-3 terrestrial scanners; z up, floor at 0; ~100k-300k points. See :mod:`.room`.
+``scannet``   a furnished home room reconstructed from hand-held RGB-D video with Open3D's TSDF fusion
+              (needs Open3D), its mesh vertices randomly subsampled to 50,000 like ScanNet's evaluation
+              rooms; z up; unannotated points are -1 in both fields. See :mod:`.scannet`.
 ``outdoor``   a 60-100 m lidar tile (terrain, buildings, trees, cars, poles, fences, bushes) from a
               mobile, terrestrial or airborne scanner; z up; ~190k-550k points. See :mod:`.outdoor`.
 
@@ -36,6 +40,8 @@ Kind-specific options
 tabletop, clutter: ``n_objects`` (default random 1-12; clutter 8-24), ``frame`` ("camera" default, or "world": z up, table
 top at z = 0), ``voxel`` (thinning voxel in m, default 0.005; None keeps every pixel).
 room: ``n_scanners`` (default random 1-3).
+scannet: ``n_points`` (points kept of the fused mesh, default 50,000, times ``points_scale``),
+``n_frames`` (camera frames, default random 90-139).
 outdoor: ``sensor`` ("mobile", "terrestrial", "airborne"; default random), ``offset`` (None default,
 a 3-tuple added to every coordinate, or "random" for a UTM-like offset), ``size`` (tile edge in m,
 default random 60-100).
@@ -49,11 +55,11 @@ from lrgseg.cloud import PointCloud
 
 from .semantics import SEMANTIC_CLASSES
 
-SCENE_KINDS = ("tabletop", "clutter", "room", "outdoor")
+SCENE_KINDS = ("tabletop", "clutter", "room", "scannet", "outdoor")
 
 # chance that color / intensity is present when the option is None, per kind
-_COLOR_ODDS = {"tabletop": 0.95, "clutter": 0.95, "room": 0.85, "outdoor": 0.5}
-_INTENSITY_ODDS = {"tabletop": 0.0, "clutter": 0.0, "room": 0.4, "outdoor": 0.7}
+_COLOR_ODDS = {"tabletop": 0.95, "clutter": 0.95, "room": 0.85, "scannet": 1.0, "outdoor": 0.5}
+_INTENSITY_ODDS = {"tabletop": 0.0, "clutter": 0.0, "room": 0.4, "scannet": 0.0, "outdoor": 0.7}
 
 __all__ = ["SCENE_KINDS", "SEMANTIC_CLASSES", "generate_scene", "seed_range"]
 
@@ -85,6 +91,8 @@ def generate_scene(
             options["crowding"] = CLUTTER
     elif kind == "room":
         from .room import generate
+    elif kind == "scannet":
+        from .scannet import generate
     else:
         from .outdoor import generate
     return generate(rng, color=bool(color), intensity=bool(intensity), points_scale=points_scale, noise=noise, **options)
