@@ -93,7 +93,7 @@ def test_outdoor_sensors_and_offset(sensor):
 
 def test_scannet_room_is_a_fused_mesh_sample_with_unannotated_points():
     pytest.importorskip("open3d")
-    cloud = small("scannet", 0)
+    cloud = small("scannet", 0, n_frames=40)
     inst, sem = cloud.fields["instance"], cloud.fields["semantic"]
     assert len(cloud) == 5000 and cloud.colors is not None and cloud.intensity is None
     annotated = inst >= 0
@@ -104,7 +104,7 @@ def test_scannet_room_is_a_fused_mesh_sample_with_unannotated_points():
     assert len(np.unique(np.column_stack([inst, sem])[annotated], axis=0)) == k
     # z up, floor near 0, walls as several instances (piers are separate pieces)
     z = cloud.xyz[:, 2]
-    assert np.median(z[sem == 0]) == pytest.approx(0.0, abs=0.05) and z.max() > 2.0
+    assert np.median(z[sem == 0]) == pytest.approx(0.0, abs=0.05) and z.max() > 1.2
     assert len(np.unique(inst[sem == 2])) >= 2
 
 

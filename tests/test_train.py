@@ -226,7 +226,7 @@ def test_fine_tuning_starts_from_a_network_and_keeps_its_settings(tmp_path):
     blended_path = train(tiny_config(source, tmp_path / "blend", init=str(base_path), learning_rate=1e-2,
                                      init_share=0.25, init_settings={"colour_scale": 0.5, "min_points": 25}), **quiet)
     plain_path = train(tiny_config(source, tmp_path / "plain", init=str(base_path), learning_rate=1e-2,
-                                   init_settings={"colour_scale": 0.5, "min_points": 25}), **quiet)
+                                   init_share=0.0, init_settings={"colour_scale": 0.5, "min_points": 25}), **quiet)
     blended, plain = load_checkpoint(blended_path).model, load_checkpoint(plain_path).model
     assert (blended.config.colour_scale, blended.config.min_points) == (0.5, 25)
     for k, v in blended.state_dict().items():
@@ -235,6 +235,16 @@ def test_fine_tuning_starts_from_a_network_and_keeps_its_settings(tmp_path):
         train(tiny_config(source, tmp_path / "bad", init_share=0.5), **quiet)
     with pytest.raises(LrgsegError, match=r"unknown network settings \['colour'\]"):
         train(tiny_config(source, tmp_path / "bad", init=str(base_path), init_settings={"colour": 1}), **quiet)
+
+
+def test_fine_tuning_defaults_are_the_gentle_ones_and_a_config_file_leaves_them_to_init(tmp_path):
+    plain, tuned = TrainConfig(sources=[]), TrainConfig(sources=[], init="default")
+    assert (plain.learning_rate, plain.simulation_reach, plain.init_share) == (1e-3, plain.reach, 0.0)
+    assert (tuned.learning_rate, tuned.simulation_reach, tuned.init_share) == (3e-4, 1, 0.3)
+    assert TrainConfig(sources=[], init="default", learning_rate=1e-3, init_share=0.0).learning_rate == 1e-3
+    (tmp_path / "c.json").write_text(json.dumps({"sources": ["synth:room:0-1"]}))
+    from_file = TrainConfig.read(tmp_path / "c.json")
+    assert TrainConfig(**{**from_file, "init": "default"}).init_share == 0.3  # what `train --config --init` does
 
 
 def test_average_epochs_ships_the_mean_of_the_last_epochs_weights(tmp_path):

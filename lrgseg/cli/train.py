@@ -23,7 +23,8 @@ def train(
     validation: list[str] | None = typer.Option(None, "--val", help="Validation sources (repeatable)."),
     epochs: int | None = typer.Option(None, min=1),
     batch_size: int | None = typer.Option(None, "--batch", min=1),
-    learning_rate: float | None = typer.Option(None, "--lr"),
+    learning_rate: float | None = typer.Option(None, "--lr", help="Default 1e-3, or 3e-4 with --init (which also "
+                                               "simulates with reach 1 and blends 0.3 of the start back in)."),
     anneal_epochs: int | None = typer.Option(None, min=0, help="Lower --lr to 0 along a half cosine over the "
                                              "last N epochs."),
     device: str | None = typer.Option(None, help="auto | cpu | cuda"),
@@ -38,7 +39,7 @@ def train(
     from lrgseg.training.train import TrainConfig
     from lrgseg.training.train import train as run_training
 
-    base = TrainConfig.load(config).__dict__ if config else {"sources": []}
+    base = TrainConfig.read(config) if config else {"sources": []}
     overrides = {"sources": sources or None, "out": str(out) if out else None, "validation": validation or None,
                  "epochs": epochs, "batch_size": batch_size, "learning_rate": learning_rate,
                  "anneal_epochs": anneal_epochs, "device": device, "voxel_size": voxel_size, "field": field,

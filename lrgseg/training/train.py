@@ -29,6 +29,13 @@ from lrgseg.io.atomic import atomic_output
 from lrgseg.training.simulate import Augmentation, Samples, SimulationSettings, simulate_cloud
 
 
+#: Fine-tuning defaults (``init`` given): the rgbd recipe's. With plain training settings (lr 1e-3,
+#: simulation at the network's reach 2, no blending) two epochs on 13 real rooms made the default
+#: network worse on those same rooms (mIoU .345 -> .211) and on 10 others (.282 -> .164); with these
+#: it held mIoU (.280) and raised ARI (.528 -> .612) and precision (.173 -> .233) on the 10 others.
+FINE_TUNE = {"learning_rate": 3e-4, "simulation_reach": 1, "init_share": 0.3}
+
+
 @dataclass
 class TrainConfig:
     sources: list[str]
@@ -36,7 +43,7 @@ class TrainConfig:
     out: str = "runs/lrgnet"
     epochs: int = 10
     batch_size: int = 64
-    learning_rate: float = 1e-3
+    learning_rate: float | None = None  #: None: 1e-3 from random weights, FINE_TUNE["learning_rate"] with ``init``
     anneal_epochs: int = 0  #: the last N epochs lower the learning rate to 0 along a half cosine (0: constant)
     average_epochs: int = 1  #: the network written is the mean of the weights after each of the last N epochs
     device: str = "auto"
@@ -51,7 +58,8 @@ class TrainConfig:
     neighbor_points: int = 256
     region_radius: float = 16.0  #: see lrgseg.grow.network.LRGNet.region_frame (0: off)
     reach: int = 2  #: growing neighbourhood in voxels the model runs with (stored in it; see lrgseg.grow.engine)
-    simulation_reach: int | None = None  #: the neighbourhood the simulation grows with (None: ``reach``)
+    #: the neighbourhood the simulation grows with (None: ``reach``, FINE_TUNE["simulation_reach"] with ``init``)
+    simulation_reach: int | None = None
     plane_distance: bool = True  #: the plane-distance input (see lrgseg.grow.network.RegionFrame)
     normal_reach: int = 1  #: the normals' voxel block (see lrgseg.core.features.voxel_block_normals)
     max_samples_per_scene: int = 4000
@@ -65,17 +73,31 @@ class TrainConfig:
     init_settings: dict = dataclasses.field(default_factory=dict)  # (the name ``field`` is the label setting here)
     #: the network written is this share of init's weights plus the rest of the trained ones (WiSE-FT:
     #: interpolating keeps what the init network did well while adding what fine-tuning learnt)
-    init_share: float = 0.0
+    init_share: float | None = None  #: None: 0 from random weights, FINE_TUNE["init_share"] with ``init``
+
+    def __post_init__(self) -> None:
+        """Resolve the settings left to None, so that a saved config names what ran."""
+        tuned = FINE_TUNE if self.init is not None else {"learning_rate": 1e-3, "simulation_reach": self.reach,
+                                                         "init_share": 0.0}
+        for name, value in tuned.items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
 
     @classmethod
-    def load(cls, path: str | Path) -> TrainConfig:
+    def read(cls, path: str | Path) -> dict:
+        """The settings a JSON config file gives (unresolved: command-line options may still change
+        ``init``, on which the defaults depend)."""
         try:
             data = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise LrgsegError(f"{path}: cannot read training config ({exc})") from None
         if unknown := _unknown(data, cls):
             raise LrgsegError(f"{path}: unknown training config keys {unknown}")
-        return cls(**data)
+        return data
+
+    @classmethod
+    def load(cls, path: str | Path) -> TrainConfig:
+        return cls(**cls.read(path))
 
     def save(self, path: str | Path) -> None:
         with atomic_output(path) as stream:
