@@ -7,11 +7,12 @@ pillows separate), beds with a duvet and pillows, desks with a monitor and a key
 chair pushed under, cabinets with doors, bookcases full of books, tables with chairs, lamps, and bags,
 clothes, boxes and bins on the floor.
 
+1-3 ceiling lamps light the room (inverse-square falloff: bright near a lamp, dim in the corners).
 A camera (160x120 depth frames, 58 degrees wide) is carried around the room at head height, looking
 at the walls and down at the furniture. Each depth frame has a structured-light sensor's faults:
 noise growing with z^2 (partly correlated over the image), disparity quantisation, no return beyond
 3.5-4.5 m, at grazing incidence, on glass and on dark surfaces. Colour frames change exposure and
-white balance from frame to frame, some are motion-blurred, and colour is registered a pixel or two
+white balance from frame to frame (auto-exposure brightens frames of dim corners), some are motion-blurred, and colour is registered a pixel or two
 off the depth. The poses given to the fusion drift by a few millimetres per frame, as visual
 odometry does. Open3D's TSDF fusion (``open3d.t.geometry.VoxelBlockGrid``: the legacy
 ``ScalableTSDFVolume`` extracts empty meshes in Open3D 0.20) fuses the frames into a mesh (2 cm voxels); its
@@ -33,11 +34,12 @@ from lrgseg.errors import LrgsegError
 from . import scanner
 from .room import _chair, _rot2, _framed, _leg, _part, _Room, _shell, _tables_and_chairs, _wall_furniture
 from .semantics import BOARD, BOOKCASE, CLUTTER, DOOR, SOFA, TABLE, WALL, WINDOW
-from .shapes import Scene, box, cylinder, footprint, mul, palette, random_color
+from .shapes import Scene, box, cylinder, dot, footprint, mul, palette, random_color
 from .tabletop import FOCAL_BASELINE, SMOOTH, WHITE, _depth_error
 
 WIDTH, HEIGHT, FOV = 160, 120, 58.0
 TSDF_VOXEL = 0.02
+BLOCKS = 60_000  #: TSDF blocks of 8^3 voxels the fusion may allocate (a 10 x 7 m room uses up to ~25,000)
 MIN_WEIGHT = 1.5  #: surfaces seen in fewer frames are not extracted (single-frame noise)
 UNLABELLED_CLUTTER = 0.25  #: share of small clutter objects annotators leave out
 
@@ -155,6 +157,20 @@ def _bed(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
         _part(pillow, xy, yaw, (x, -length / 2 + 0.3, top + 0.07), (min(0.35, width / 4 + 0.1), 0.2, 0.07))
 
 
+def _things_on(scene: Scene, rng: np.random.Generator, xy: np.ndarray, yaw: float, half: tuple, top: float) -> None:
+    """0-4 small objects (books, cups, boxes) on a surface ``half`` = (x, y) half extents at height ``top``."""
+    for _ in range(int(rng.integers(0, 5))):
+        thing = scene.add(CLUTTER, palette(rng, random_color(rng, val=(0.1, 0.95)), 3, 0.05), rng, texture=0.03, mix=0.4)
+        local = (rng.uniform(-0.8, 0.8) * half[0], rng.uniform(-0.7, 0.7) * half[1])
+        if rng.random() < 0.5:
+            d = np.array([rng.uniform(0.05, 0.25), rng.uniform(0.05, 0.2), rng.uniform(0.02, 0.2)])
+            _part(thing, xy, yaw + rng.uniform(-0.5, 0.5), (*local, top + d[2] / 2), tuple(d / 2))
+        else:
+            r, h = rng.uniform(0.03, 0.06), rng.uniform(0.08, 0.25)
+            c = xy + _rot2(yaw) @ np.asarray(local)
+            thing.prims.append(cylinder([*c, top + h / 2], r, h / 2))
+
+
 def _desk(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     """A desk against a wall with a monitor and a keyboard on it and a chair pushed under."""
     w = int(rng.integers(4))
@@ -177,6 +193,7 @@ def _desk(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     keyboard = scene.add(CLUTTER, palette(rng, random_color(rng, sat=(0, 0.1), val=(0.05, 0.9)), 2, 0.02), rng,
                          texture=0.02, mix=0.5)
     _part(keyboard, xy, yaw, (rng.uniform(-0.1, 0.1), 0.05, h + 0.012), (0.22, 0.07, 0.012))
+    _things_on(scene, rng, xy + _rot2(yaw) @ np.array([0.0, 0.1]), yaw, (width / 2 - 0.1, 0.15), h)
     style = {"pal": palette(rng, random_color(rng, sat=(0.1, 0.8), val=(0.05, 0.6)), 3, 0.03), "w": 0.48, "d": 0.48,
              "h": 0.46, "back": rng.uniform(0.35, 0.5), "office": True}
     cxy = xy + _rot2(yaw) @ np.array([rng.uniform(-0.2, 0.2), depth / 2 + rng.uniform(-0.1, 0.25)])
@@ -206,6 +223,8 @@ def _cabinets_and_lamps(scene: Scene, room: _Room, rng: np.random.Generator) -> 
             _part(cab, xy, yaw, (x, depth / 2 - 0.005, height / 2), (width / n / 2 - 0.005, 0.008, height / 2 - 0.02))
             _part(cab, xy, yaw, (x + (width / n / 2 - 0.05) * (1 if k % 2 else -1), depth / 2 + 0.02, height * 0.6),
                   (0.01, 0.015, 0.06), np.array([[0.6, 0.6, 0.6]]))
+        if height < 1.0:
+            _things_on(scene, rng, xy, yaw, (width / 2, depth / 2), height)
     for _ in range(int(rng.integers(0, 3))):
         w = int(rng.integers(4))
         xy, _ = room.frame(w, rng.uniform(0.3, room.walls[w][3] - 0.3), rng.uniform(0.25, 0.5))
@@ -276,14 +295,32 @@ def _camera_path(room: _Room, rng: np.random.Generator, n_frames: int) -> list[t
         pos = centre + radius * [np.cos(a), np.sin(a)] + rng.normal(0, 0.1, 2)
         if not room.floor_free(footprint(pos, np.array([0.15, 0.15]), 0), 0.0):
             continue
-        yaw = a + rng.normal(0, 0.6) if rng.random() < 0.8 else a + np.pi  # mostly towards the walls
-        pitch = -np.radians(rng.uniform(5, 55))
+        yaw = a + rng.normal(0, 0.6) if rng.random() < 0.6 else rng.uniform(0, 2 * np.pi)  # mostly at the walls
+        pitch = -np.radians(rng.uniform(10, 65))
         forward = np.array([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), np.sin(pitch)])
         poses.append((np.array([*pos, rng.uniform(1.1, 1.6)]), _look_at(forward)))
     return poses
 
 
-def _frame(scene, pos, rot, rng, noise, light, ambient, max_range):
+def _lamps(room: _Room, rng: np.random.Generator) -> list[tuple[np.ndarray, float]]:
+    """1-3 ceiling lights (position, power): indoor light falls off with distance, so one wall is
+    bright near a lamp and dim in the far corner, and surfaces under furniture are dark."""
+    return [(np.array([rng.uniform(0.5, room.L - 0.5), rng.uniform(0.5, room.W - 0.5), room.H - 0.15]),
+             rng.uniform(1.5, 3.5)) for _ in range(int(rng.integers(1, 4)))]
+
+
+def _irradiance(xyz, normal, dirs, lamps, ambient) -> np.ndarray:
+    """Light reaching each point: ambient plus Lambertian inverse-square terms of the lamps (no shadows)."""
+    n = np.where((dot(normal, dirs) > 0)[:, None], -normal, normal)  # towards the camera
+    total = np.full(len(xyz), ambient)
+    for lamp, power in lamps:
+        to_lamp = lamp - xyz
+        d2 = np.maximum(dot(to_lamp, to_lamp), 0.25)
+        total += power * np.clip(dot(n, to_lamp), 0, None) / d2 ** 1.5
+    return total
+
+
+def _frame(scene, pos, rot, rng, noise, lamps, ambient, max_range):
     """One depth frame (HEIGHT, WIDTH) with the sensor's faults, its colour image and its true hits."""
     rays = scanner.pinhole_rays(WIDTH, HEIGHT, FOV)
     dirs = mul(rays, rot.T)
@@ -300,8 +337,10 @@ def _frame(scene, pos, rot, rng, noise, light, ambient, max_range):
         zn = z + err[:, 0] * (WHITE[0] + WHITE[1] * z * z) * 2 + err[:, 1] * SMOOTH * z * z * 2
         z = np.where(keep, FOCAL_BASELINE / (np.round(FOCAL_BASELINE / np.maximum(zn, 0.1) * 8) / 8), 0)
     depth = np.where(keep, z, 0).reshape(HEIGHT, WIDTH).astype(np.float32)
-    rgb = scanner.shade(base, hits.normal, dirs, light, ambient)
-    rgb = rgb * rng.lognormal(0, 0.15) * (1 + rng.normal(0, 0.05, 3))  # exposure and white balance per frame
+    rgb = base * _irradiance(xyz_true, hits.normal, dirs, lamps, ambient)[:, None]
+    level = np.median(rgb[hit].mean(axis=1)) if hit.any() else 0.4
+    exposure = np.clip(0.4 / max(level, 1e-3), 0.5, 3.0) * rng.lognormal(0, 0.1)  # auto-exposure, per frame
+    rgb = rgb * exposure * (1 + rng.normal(0, 0.05, 3))  # and white balance
     rgb = (rgb + rng.normal(0, 0.02 * noise, rgb.shape)).reshape(HEIGHT, WIDTH, 3)
     if rng.random() < 0.3:  # motion blur along the image rows or columns
         rgb = ndimage.uniform_filter1d(rgb, int(rng.integers(2, 6)), axis=int(rng.integers(2)))
@@ -327,18 +366,17 @@ def generate(
         raise LrgsegError("scene kind 'scannet' needs Open3D: pip install open3d") from None
     scene, room = build_room(rng)
     n_frames = int(n_frames or rng.integers(90, 140))
-    light = np.array([*rng.normal(0, 0.4, 2), 1.0])
-    light /= np.linalg.norm(light)
-    ambient, max_range = rng.uniform(0.45, 0.75), rng.uniform(3.5, 4.5)
+    lamps = _lamps(room, rng)
+    ambient, max_range = rng.uniform(0.15, 0.35), rng.uniform(3.5, 4.5)
     shift = rng.integers(-2, 3, 2)  # colour registered a pixel or two off the depth
     f = (WIDTH / 2) / np.tan(np.radians(FOV) / 2)
     intrinsic = o3c.Tensor([[f, 0, WIDTH / 2 - 0.5], [0, f, HEIGHT / 2 - 0.5], [0, 0, 1]], o3c.float64)
     volume = o3d.t.geometry.VoxelBlockGrid(("tsdf", "weight", "color"), (o3c.float32, o3c.float32, o3c.float32),
-                                           (1, 1, 3), voxel_size=TSDF_VOXEL, block_resolution=16, block_count=4000)
+                                           (1, 1, 3), voxel_size=TSDF_VOXEL, block_resolution=8, block_count=BLOCKS)
     drift_t, drift_r = np.zeros(3), np.zeros(3)
     true_xyz, true_obj = [], []
     for pos, rot in _camera_path(room, rng, n_frames):
-        depth, rgb, xyz, obj = _frame(scene, pos, rot, rng, noise, light, ambient, max_range)
+        depth, rgb, xyz, obj = _frame(scene, pos, rot, rng, noise, lamps, ambient, max_range)
         true_xyz.append(xyz[::3])
         true_obj.append(obj[::3])
         rgb = np.roll(rgb, tuple(shift), axis=(0, 1))
