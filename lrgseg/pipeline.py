@@ -65,6 +65,8 @@ class SegmentOptions:
         (None: the network's own; 0 keeps every segment).
     join_min_points : touching segments of at least this many voxel points that the network would
         grow into each other are joined after growing (None: the network's own; 0 never).
+    merge_planes : after growing, join nearby coplanar segments of one colour
+        (:func:`lrgseg.grow.merge.merge_coplanar`; lrgnet only).
     restarts, beam_width : the sizes of the ``restart-*`` and ``beam-*`` searches.
     tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer``
         overlap (file units; default 10 % of the tile) to bound memory (None: no tiling).
@@ -90,6 +92,9 @@ class SegmentOptions:
     join_min_points: int | None = field(default=None, metadata={"help": (
         "After growing, join touching segments of at least this many voxel points that the network would "
         "grow into each other (default: the network's own, see 'lrgseg models'; 0 never).")})
+    merge_planes: bool = field(default=False, metadata={"help": (
+        "After growing, join nearby segments that are one plane in one colour (pieces of a wall split by "
+        "lighting or by an object in front of it).")})
     restarts: int = field(default=10, metadata={"help": "Stochastic runs per seed of the restart-* searches."})
     beam_width: int = field(default=3, metadata={"help": "Regions kept, and candidates per region, of the beam-* searches."})
     tile_size: float | None = field(default=None, metadata={"help": (
@@ -123,6 +128,8 @@ class SegmentOptions:
                 _check_int(getattr(self, name), name)
         for name in ("restarts", "beam_width"):
             _check_int(getattr(self, name), name, least=1)
+        if not isinstance(self.merge_planes, (bool, np.bool_)):
+            raise LrgsegError(f"merge_planes {self.merge_planes!r}: expected true or false", param="merge_planes")
         check_length(self.tile_size, "tile_size", zero_is_none=True)
         if self.tile_size:
             buffer = DEFAULT_BUFFER_FRACTION * self.tile_size if self.tile_buffer is None else self.tile_buffer
@@ -184,6 +191,10 @@ def _parse(name: str, value: Any) -> Any:
         return value  # parsed by SegmentOptions: "none" there means no class, not the default
     if "None" in annotation and value.strip().lower() in ("", "none", "null"):
         return None
+    if annotation == "bool":
+        if value.strip().lower() not in ("true", "false", "1", "0"):
+            raise LrgsegError(f"{name} {value!r}: expected true or false", param=name)
+        return value.strip().lower() in ("true", "1")
     kind = float if "float" in annotation else int if "int" in annotation else str
     try:
         return kind(value)
@@ -360,7 +371,12 @@ class Segmenter:
         if self.join_min_points:
             labels = join_split_regions(ctx, policy, labels, self.join_min_points,
                                         rng=np.random.default_rng(self.options.seed))
-        return fill_unlabelled(scan, labels, min_size=self.min_points)
+        labels = fill_unlabelled(scan, labels, min_size=self.min_points)
+        if self.options.merge_planes:
+            from lrgseg.grow.merge import merge_coplanar
+
+            labels = merge_coplanar(scan, labels)
+        return labels
 
     def segment(self, cloud: PointCloud | np.ndarray, colors: np.ndarray | None = None, *,
                 truth_field: str | None = None, progress: bool = False) -> np.ndarray:

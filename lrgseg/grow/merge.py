@@ -1,0 +1,92 @@
+"""Region-level merge after growing: join touching segments that are one plane in one colour.
+
+Growing decides point by point at a region's frontier, so a large surface whose colour drifts
+(a wall lit by one lamp) or whose fused geometry ripples can end in several pure pieces. Seen whole,
+two such pieces are one plane: their normals agree, their common border lies on both planes, and
+the colours on either side of it match. :func:`merge_coplanar` joins exactly those pairs, so it never joins two
+surfaces at an angle (seat and back of a sofa, wall and floor), nor a picture or a door that stands
+proud of its wall or differs in colour.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from lrgseg.core.features import Scan
+
+
+def _plane_fits(points: np.ndarray, labels: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centre (n, 3), unit normal (n, 3) and rms distance from the plane (n,) of each segment 0..n-1."""
+    count = np.maximum(np.bincount(labels, minlength=n), 1).astype(np.float64)
+    centre = np.stack([np.bincount(labels, points[:, a], minlength=n) for a in range(3)], axis=1) / count[:, None]
+    d = points - centre[labels]
+    cov = np.empty((n, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            cov[:, a, b] = cov[:, b, a] = np.bincount(labels, d[:, a] * d[:, b], minlength=n) / count
+    values, vectors = np.linalg.eigh(cov)
+    return centre, vectors[:, :, 0], np.sqrt(np.maximum(values[:, 0], 0.0))
+
+
+def merge_coplanar(scan: Scan, labels: np.ndarray, *, min_points: int = 30, max_angle: float = 10.0,
+                   max_offset: float = 0.3, max_rms: float = 0.6, max_colour: float = 0.12,
+                   max_gap: float = 8.0, min_pairs: int = 5, per_segment: int = 400, seed: int = 0) -> np.ndarray:
+    """Labels with nearby coplanar, same-coloured segments joined (-1 kept; ids may have gaps).
+
+    Segments of at least ``min_points`` voxel points whose points lie within ``max_rms`` voxels (rms)
+    of their plane are candidates; up to ``per_segment`` of each one's points stand for it. Two
+    candidates with at least ``min_pairs`` pairs of such points within ``max_gap`` voxels (1.8: touching;
+    more bridges the gap an occluding object leaves in a wall) are joined when their normals differ by
+    at most ``max_angle`` degrees, those close points lie within ``max_offset`` voxels (mean) of both
+    planes, and the mean colours (RGB or intensity in [0, 1]) of the close points on the two sides
+    differ by at most ``max_colour`` (Euclidean); scans without colour skip that test.
+    """
+    labels = np.asarray(labels)
+    valid = labels >= 0
+    if not valid.any():
+        return labels
+    n = int(labels.max()) + 1
+    points = scan.points / scan.voxel_size
+    lab = labels[valid]
+    centre, normal, rms = _plane_fits(points[valid], lab, n)
+    candidate = (np.bincount(lab, minlength=n) >= min_points) & (rms <= max_rms)
+    members = np.flatnonzero(valid & candidate[np.where(valid, labels, 0)])
+    rng = np.random.default_rng(seed)
+    members = rng.permutation(members)
+    rank = np.empty(len(members), np.int64)  # each point's rank among its segment's (shuffled) points
+    order = np.argsort(labels[members], kind="stable")
+    starts = np.searchsorted(labels[members][order], labels[members][order])
+    rank[order] = np.arange(len(members)) - starts
+    picked = members[rank < per_segment]
+    if len(picked) < 2:
+        return labels
+    close = cKDTree(points[picked]).query_pairs(max_gap, output_type="ndarray")
+    p, q = picked[close[:, 0]], picked[close[:, 1]]
+    a, b = labels[p], labels[q]
+    cross = a != b
+    p, q, a, b = p[cross], q[cross], a[cross], b[cross]
+    swap = a > b
+    p[swap], q[swap], a[swap], b[swap] = q[swap], p[swap], b[swap], a[swap]
+    if not len(a):
+        return labels
+    pair, which, count = np.unique(a.astype(np.int64) * n + b, return_inverse=True, return_counts=True)
+    # how far each side's close points lie from the other's plane, on average per pair
+    off = np.maximum(np.abs(np.einsum("ij,ij->i", normal[a], points[q] - centre[a])),
+                     np.abs(np.einsum("ij,ij->i", normal[b], points[p] - centre[b])))
+    pa, pb = np.divmod(pair, n)
+    ok = (count >= min_pairs) & (np.bincount(which, off) / count <= max_offset)
+    ok &= np.abs(np.einsum("ij,ij->i", normal[pa], normal[pb])) >= np.cos(np.radians(max_angle))
+    if scan.colors is not None:  # the colours on the two sides (a drift across a wall is gradual)
+        side_a = np.stack([np.bincount(which, scan.colors[p, c]) for c in range(3)], axis=1)
+        side_b = np.stack([np.bincount(which, scan.colors[q, c]) for c in range(3)], axis=1)
+        ok &= np.linalg.norm(side_a - side_b, axis=1) / count <= max_colour
+    if not ok.any():
+        return labels
+    graph = coo_matrix((np.ones(int(ok.sum())), (pa[ok], pb[ok])), shape=(n, n))
+    _, component = connected_components(graph, directed=False)
+    out = labels.copy()
+    out[valid] = component[lab]
+    return out
