@@ -65,6 +65,7 @@ class SegmentOptions:
         (None: the network's own; 0 keeps every segment).
     join_min_points : touching segments of at least this many voxel points that the network would
         grow into each other are joined after growing (None: the network's own; 0 never).
+    normals_k : > 0: normals over the k nearest raw points before thinning instead of the voxel block.
     merge_planes : after growing, join nearby coplanar segments of one colour
         (:func:`lrgseg.grow.merge.merge_coplanar`; lrgnet only).
     restarts, beam_width : the sizes of the ``restart-*`` and ``beam-*`` searches.
@@ -92,6 +93,9 @@ class SegmentOptions:
     join_min_points: int | None = field(default=None, metadata={"help": (
         "After growing, join touching segments of at least this many voxel points that the network would "
         "grow into each other (default: the network's own, see 'lrgseg models'; 0 never).")})
+    normals_k: int = field(default=0, metadata={"help": (
+        "Estimate normals over this many nearest raw points (before thinning, as PCL does) instead of the "
+        "network's voxel block (0).")})
     merge_planes: bool = field(default=False, metadata={"help": (
         "After growing, join nearby segments that are one plane in one colour (pieces of a wall split by "
         "lighting or by an object in front of it).")})
@@ -126,6 +130,7 @@ class SegmentOptions:
         for name in ("min_points", "join_min_points"):
             if getattr(self, name) is not None:
                 _check_int(getattr(self, name), name)
+        _check_int(self.normals_k, "normals_k")
         for name in ("restarts", "beam_width"):
             _check_int(getattr(self, name), name, least=1)
         if not isinstance(self.merge_planes, (bool, np.bool_)):
@@ -331,7 +336,7 @@ class Segmenter:
             voxel_size = self.voxel_size_for(name, lambda: cloud.local_xyz()[finite])
         try:
             scan = prepare_scan(cloud, voxel_size, points_mask=finite, normal_reach=self.normal_reach,
-                                origin=origin)
+                                origin=origin, normals_k=self.options.normals_k)
         except ValueError as exc:  # voxel keys out of range: a voxel far too small for the extent
             raise InputError(f"{name}: {exc}") from None
         return Prepared(scan, finite, float(voxel_size))

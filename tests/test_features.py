@@ -6,6 +6,8 @@ import pytest
 from lrgseg.cloud import PointCloud
 from lrgseg.core.features import (
     FEATURE_COLUMNS,
+    MIN_BLOCK_OCCUPANCY,
+    block_occupancy,
     knn_normals,
     prepare_scan,
     suggest_voxel_size,
@@ -123,3 +125,23 @@ def test_suggest_voxel_size_follows_spacing():
     rng = np.random.default_rng(5)
     grid = np.stack(np.meshgrid(np.arange(100), np.arange(100), [0]), -1).reshape(-1, 3) * 0.01
     assert suggest_voxel_size(grid + rng.normal(0, 1e-4, grid.shape)) == pytest.approx(0.02)
+
+
+def test_suggest_voxel_size_grows_until_a_random_sample_fills_the_grid():
+    rng = np.random.default_rng(6)
+    # a random sample of a 4 m x 4 m floor, 400 points per m^2: nearest neighbours at ~2.3 cm, yet a
+    # 5 cm voxel is empty in a third of the cells; at 10 cm nearly every cell is occupied
+    floor = np.column_stack([rng.uniform(0, 4, 6400), rng.uniform(0, 4, 6400), np.zeros(6400)])
+    assert block_occupancy(floor, 0.02) < MIN_BLOCK_OCCUPANCY <= block_occupancy(floor, 0.1)
+    assert suggest_voxel_size(floor, max_steps=0) < suggest_voxel_size(floor) == pytest.approx(0.1)
+
+
+def test_knn_normals_option_takes_the_normals_from_the_raw_points():
+    rng = np.random.default_rng(7)
+    cloud = PointCloud.from_arrays(_sphere(rng) + rng.normal(0, 0.005, (30000, 3)))
+    block, knn = prepare_scan(cloud, 0.05), prepare_scan(cloud, 0.05, normals_k=15)
+    assert np.array_equal(block.grid.kept, knn.grid.kept)
+    direct, _ = knn_normals(cloud.local_xyz(), 15, query=knn.points)
+    assert np.allclose(knn.normals, direct)
+    assert not np.allclose(knn.normals, block.normals)
+    assert np.allclose(knn.features[:, 6:9], np.abs(direct))

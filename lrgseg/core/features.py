@@ -171,12 +171,15 @@ class Scan:
 
 
 def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarray | None = None,
-                 normal_reach: int = 1, origin: np.ndarray | None = None) -> Scan:
+                 normal_reach: int = 1, origin: np.ndarray | None = None, normals_k: int = 0) -> Scan:
     """Thin ``cloud`` to one point per voxel and compute everything growing needs.
 
     ``points_mask`` restricts the work to some points (e.g. the finite ones); the grid's ``inverse``
     then indexes the masked points.  ``normal_reach``: see :func:`voxel_block_normals`.  ``origin``
     (default: the cloud's own) fixes the voxel grid, so that tiles of one cloud share its grid.
+    ``normals_k`` > 0 takes each kept point's normal over its ``normals_k`` nearest raw points instead
+    (:func:`knn_normals`, before thinning, as PCL does): a neighbourhood that follows the scan's own
+    density rather than the voxel block.
     """
     xyz = cloud.xyz - (cloud.origin if origin is None else origin)
     colors = colour_channels(cloud)
@@ -184,7 +187,10 @@ def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarra
         xyz = xyz[points_mask]
         colors = None if colors is None else colors[points_mask]
     grid = voxel_thin(xyz, voxel_size)
-    normals, curvature = voxel_block_normals(xyz, grid, normal_reach)
+    if normals_k > 0:
+        normals, curvature = knn_normals(xyz, normals_k, query=xyz[grid.kept])
+    else:
+        normals, curvature = voxel_block_normals(xyz, grid, normal_reach)
     points = xyz[grid.kept]
     kept_colors = None if colors is None else colors[grid.kept]
     features = feature_matrix(points / voxel_size, kept_colors, normals, curvature)
@@ -192,9 +198,42 @@ def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarra
                 features=features, voxel_size=float(voxel_size), normal_reach=int(normal_reach))
 
 
-def suggest_voxel_size(xyz: np.ndarray, sample: int = 20_000, seed: int = 0) -> float:
+#: The least median number of occupied voxels in the 3x3x3 block around an occupied voxel for a
+#: voxel size to be kept: a surface cut by the grid fills 9 or more, a sparse random sample far fewer.
+MIN_BLOCK_OCCUPANCY = 7
+
+
+def block_occupancy(xyz: np.ndarray, voxel_size: float, sample: int = 20_000, seed: int = 0) -> float:
+    """Median count of occupied voxels in the 3x3x3 block around an occupied voxel (itself included)."""
+    xyz = np.asarray(xyz, dtype=np.float64)
+    packed = np.unique(pack_keys(voxel_keys(xyz - np.median(xyz, axis=0), voxel_size)))
+    rng = np.random.default_rng(seed)
+    probe = packed[rng.choice(len(packed), min(sample, len(packed)), replace=False)]
+    zero = int(pack_keys(np.zeros((1, 3), np.int64))[0])
+    count = np.zeros(len(probe))
+    for off in cube_offsets(1, centre=True):
+        shifted = probe + int(pack_keys(off[None])[0]) - zero
+        pos = np.minimum(np.searchsorted(packed, shifted), len(packed) - 1)
+        count += packed[pos] == shifted
+    return float(np.median(count))
+
+
+def _one_two_five(value: float) -> float:
+    """The 1-2-5 step nearest ``value`` (on a log scale)."""
+    exponent = np.floor(np.log10(value))
+    steps = np.array([1.0, 2.0, 5.0, 10.0]) * 10.0 ** exponent
+    return float(steps[np.argmin(np.abs(np.log(steps / value)))])
+
+
+def suggest_voxel_size(xyz: np.ndarray, sample: int = 20_000, seed: int = 0, max_steps: int = 3) -> float:
     """A voxel size from the cloud's own spacing: about 1.5 times the median nearest-neighbour distance,
-    rounded to a 1-2-5 step, so that voxel neighbours are the points' natural neighbours."""
+    rounded to a 1-2-5 step, so that voxel neighbours are the points' natural neighbours.
+
+    A randomly subsampled mesh (a reconstructed room) has clumped points: its nearest-neighbour
+    distance is half its mean spacing, and at that voxel its surfaces are full of empty voxels, which
+    the network reads as boundaries. The size is then raised by 1-2-5 steps (at most ``max_steps``)
+    until surfaces fill the grid (:data:`MIN_BLOCK_OCCUPANCY`); regular scans keep the first size.
+    """
     xyz = np.asarray(xyz, dtype=np.float64)
     rng = np.random.default_rng(seed)
     probe = xyz[rng.choice(len(xyz), min(sample, len(xyz)), replace=False)]
@@ -205,16 +244,20 @@ def suggest_voxel_size(xyz: np.ndarray, sample: int = 20_000, seed: int = 0) -> 
     spacing = float(np.median(dist)) if len(dist) else 0.0
     if not np.isfinite(spacing) or spacing <= 0:
         raise ValueError("cannot estimate a voxel size: the points have no spacing (all identical?)")
-    target = 1.5 * spacing
-    exponent = np.floor(np.log10(target))
-    steps = np.array([1.0, 2.0, 5.0, 10.0]) * 10.0 ** exponent
-    return float(steps[np.argmin(np.abs(np.log(steps / target)))])
+    size = _one_two_five(1.5 * spacing)
+    for _ in range(max_steps):
+        if block_occupancy(xyz, size, sample, seed) >= MIN_BLOCK_OCCUPANCY:
+            break
+        size = _one_two_five(size * 2.2)  # the next 1-2-5 step up
+    return size
 
 
 __all__ = [
     "FEATURE_COLUMNS",
+    "MIN_BLOCK_OCCUPANCY",
     "NUM_FEATURES",
     "Scan",
+    "block_occupancy",
     "feature_matrix",
     "knn_normals",
     "neighborhood_normals",
