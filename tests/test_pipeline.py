@@ -21,7 +21,8 @@ def test_options_are_frozen_and_validated_by_parameter_name() -> None:
     for bad, param in [({"voxel_size": -1}, "voxel_size"), ({"search": "sideways"}, "search"),
                        ({"method": "magic"}, "method"), ({"seed": -1}, "seed"), ({"min_points": 1.5}, "min_points"),
                        ({"device": "tpu"}, "device"), ({"tile_buffer": 3}, "tile_buffer"),
-                       ({"model": "no-such.pt"}, "model")]:
+                       ({"model": "no-such.pt"}, "model"), ({"normals_k": -1}, "normals_k"),
+                       ({"merge_planes": "yes"}, "merge_planes")]:
         with pytest.raises(LrgsegError) as info:
             SegmentOptions(**bad)
         assert info.value.param == param and isinstance(info.value, ValueError)
@@ -42,6 +43,9 @@ def test_strings_from_pipeline_files_are_read_as_the_fields_types() -> None:
     assert (options.voxel_size, options.seed, options.min_points, options.tile_buffer) == (0.25, 7, None, 4.0)
     with pytest.raises(LrgsegError, match="seed 'x': expected a int"):
         SegmentOptions.from_mapping({"seed": "x"}, parse_strings=True)
+    flags = [SegmentOptions.from_mapping({"merge_planes": v}, parse_strings=True).merge_planes
+             for v in ("true", "False", "1", "0")]
+    assert flags == [True, False, True, False]
 
 
 def test_segment_takes_arrays_as_well_as_clouds() -> None:
@@ -53,6 +57,18 @@ def test_segment_takes_arrays_as_well_as_clouds() -> None:
     assert len(lrgseg.segment(cloud.xyz, rgb, method="color", voxel_size=0.05)) == len(cloud)
     with pytest.raises(LrgsegError, match=r"\(N, 3\) array"):
         lrgseg.segment(np.zeros((4, 2)))
+
+
+def test_room_settings_knn_normals_and_plane_merge_run_through_the_segmenter() -> None:
+    cloud = boxes_on_floor()
+    plain = Segmenter(voxel_size=0.05, device="cpu")
+    tuned = Segmenter(voxel_size=0.05, device="cpu", normals_k=15, merge_planes=True)
+    scan = tuned.prepare(cloud).scan
+    assert not np.allclose(scan.normals, plain.prepare(cloud).scan.normals)
+    labels = tuned.segment(cloud)
+    assert labels.dtype == np.int32 and len(labels) == len(cloud) and labels.min() >= 0
+    knn_only = Segmenter(voxel_size=0.05, device="cpu", normals_k=15).segment(cloud)
+    assert len(np.unique(labels)) <= len(np.unique(knn_only))  # the merge only joins segments
 
 
 def test_segmenter_pickles_as_its_options_and_reloads_its_network() -> None:

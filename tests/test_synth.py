@@ -114,7 +114,7 @@ def test_scannet_without_open3d_is_one_clear_error(monkeypatch):
     from lrgseg.errors import LrgsegError
 
     monkeypatch.setitem(sys.modules, "open3d", None)  # import open3d now raises ImportError
-    with pytest.raises(LrgsegError, match="needs Open3D"):
+    with pytest.raises(LrgsegError, match=r"scene kind 'scannet' needs open3d.*lrgseg\[open3d\]"):
         generate_scene("scannet", 0)
 
 

@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
+from lrgseg.optional import optional_import
 
 from . import scanner
 from .room import _chair, _rot2, _framed, _leg, _part, _Room, _shell, _tables_and_chairs, _wall_furniture
@@ -359,11 +360,8 @@ def generate(
     n_frames: int | None = None,
 ) -> PointCloud:
     """Build a room, film it and fuse the frames; see :func:`lrgseg.synth.generate_scene` for the options."""
-    try:
-        import open3d as o3d
-        import open3d.core as o3c
-    except ImportError:
-        raise LrgsegError("scene kind 'scannet' needs Open3D: pip install open3d") from None
+    o3d = optional_import("open3d", "open3d", "scene kind 'scannet'")
+    o3c = o3d.core
     scene, room = build_room(rng)
     n_frames = int(n_frames or rng.integers(90, 140))
     lamps = _lamps(room, rng)
