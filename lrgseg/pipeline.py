@@ -60,7 +60,8 @@ class SegmentOptions:
     device : ``auto`` | ``cpu`` | ``cuda`` | ``cuda:N``.
     seed : makes the stochastic strategies reproducible (greedy ignores it).
     voxel_size : the cloud is thinned to one point per voxel of this size (file units); None picks
-        1.5 times the median point spacing, rounded to a 1-2-5 step.
+        1.5 times the median point spacing, rounded to a 1-2-5 step, and larger where the points are
+        too sparse to fill that grid (:func:`lrgseg.core.features.suggest_voxel_size`).
     min_points : segments of at most this many voxel points are dissolved into their neighbours
         (None: the network's own; 0 keeps every segment).
     join_min_points : touching segments of at least this many voxel points that the network would
