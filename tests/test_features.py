@@ -134,6 +134,9 @@ def test_suggest_voxel_size_grows_until_a_random_sample_fills_the_grid():
     floor = np.column_stack([rng.uniform(0, 4, 6400), rng.uniform(0, 4, 6400), np.zeros(6400)])
     assert block_occupancy(floor, 0.02) < MIN_BLOCK_OCCUPANCY <= block_occupancy(floor, 0.1)
     assert suggest_voxel_size(floor, max_steps=0) < suggest_voxel_size(floor) == pytest.approx(0.1)
+    # a handful of scattered points has no surface to fill: the first size stays
+    few = np.array([[0.0, 0, 0], [1, 0, 0], [5, 0, 0], [6, 0, 0]])
+    assert suggest_voxel_size(few) == suggest_voxel_size(few, max_steps=0) == pytest.approx(2.0)
 
 
 def test_knn_normals_option_takes_the_normals_from_the_raw_points():

@@ -201,12 +201,19 @@ def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarra
 #: The least median number of occupied voxels in the 3x3x3 block around an occupied voxel for a
 #: voxel size to be kept: a surface cut by the grid fills 9 or more, a sparse random sample far fewer.
 MIN_BLOCK_OCCUPANCY = 7
+#: The voxel size is raised only while the cloud keeps at least this many occupied voxels (a handful
+#: of scattered points has no surfaces to fill).
+MIN_VOXELS = 1000
+
+
+def _occupied(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
+    """Sorted packed keys of the occupied voxels."""
+    return np.unique(pack_keys(voxel_keys(xyz - np.median(xyz, axis=0), voxel_size)))
 
 
 def block_occupancy(xyz: np.ndarray, voxel_size: float, sample: int = 20_000, seed: int = 0) -> float:
     """Median count of occupied voxels in the 3x3x3 block around an occupied voxel (itself included)."""
-    xyz = np.asarray(xyz, dtype=np.float64)
-    packed = np.unique(pack_keys(voxel_keys(xyz - np.median(xyz, axis=0), voxel_size)))
+    packed = _occupied(np.asarray(xyz, dtype=np.float64), voxel_size)
     rng = np.random.default_rng(seed)
     probe = packed[rng.choice(len(packed), min(sample, len(packed)), replace=False)]
     zero = int(pack_keys(np.zeros((1, 3), np.int64))[0])
@@ -232,7 +239,8 @@ def suggest_voxel_size(xyz: np.ndarray, sample: int = 20_000, seed: int = 0, max
     A randomly subsampled mesh (a reconstructed room) has clumped points: its nearest-neighbour
     distance is half its mean spacing, and at that voxel its surfaces are full of empty voxels, which
     the network reads as boundaries. The size is then raised by 1-2-5 steps (at most ``max_steps``)
-    until surfaces fill the grid (:data:`MIN_BLOCK_OCCUPANCY`); regular scans keep the first size.
+    until surfaces fill the grid (:data:`MIN_BLOCK_OCCUPANCY`), as long as :data:`MIN_VOXELS` stay
+    occupied; regular scans keep the first size.
     """
     xyz = np.asarray(xyz, dtype=np.float64)
     rng = np.random.default_rng(seed)
@@ -248,7 +256,10 @@ def suggest_voxel_size(xyz: np.ndarray, sample: int = 20_000, seed: int = 0, max
     for _ in range(max_steps):
         if block_occupancy(xyz, size, sample, seed) >= MIN_BLOCK_OCCUPANCY:
             break
-        size = _one_two_five(size * 2.2)  # the next 1-2-5 step up
+        bigger = _one_two_five(size * 2.2)  # the next 1-2-5 step up
+        if len(_occupied(xyz, bigger)) < MIN_VOXELS:
+            break
+        size = bigger
     return size
 
 
