@@ -167,7 +167,7 @@ def grow(strategy: str, ctx: GrowContext, seed: int, policy, rng, *, restarts: i
 
 
 #: Greedy regions grown in lockstep, one forward pass per step for all of them (see :func:`grow_greedy`).
-BATCH_REGIONS = 32
+BATCH_REGIONS = 8
 #: How far down the seed order :func:`grow_greedy` looks for seeds to start beside the head.
 _SEED_LOOKAHEAD = 1024
 
