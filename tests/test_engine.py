@@ -166,6 +166,8 @@ def test_greedy_in_lockstep():
     assert np.array_equal(labels, segment_scan(GrowContext(scan, reach=2), policy, seed=3, batch_regions=32)[0])
     members = np.concatenate([r.members for r in regions])
     assert len(np.unique(members)) == len(members) and np.all(labels[members] >= 0)
+    with pytest.raises(ValueError, match="batch_regions 0"):
+        segment_scan(GrowContext(scan), policy, batch_regions=0)
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)

@@ -282,6 +282,8 @@ def segment_scan(ctx: GrowContext, policy, *, strategy: str = "greedy", seed: in
     (small ones are dropped and filled in afterwards, :func:`lrgseg.baselines.fill_unlabelled`).
     Greedy grows ``batch_regions`` regions in lockstep (:func:`grow_greedy`; 1: one after another).
     Returns labels per kept point and every region grown, for diagnostics."""
+    if batch_regions < 1:
+        raise ValueError(f"batch_regions {batch_regions}: must be 1 or more")
     if strategy == "greedy":
         regions = grow_greedy(ctx, policy, seed=seed, batch=batch_regions, progress=progress)
     else:
