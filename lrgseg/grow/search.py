@@ -166,8 +166,10 @@ def grow(strategy: str, ctx: GrowContext, seed: int, policy, rng, *, restarts: i
     raise ValueError(f"unknown search strategy {strategy!r}; choose from {', '.join(STRATEGIES)}")
 
 
-#: Greedy regions grown in lockstep, one forward pass per step for all of them (see :func:`grow_greedy`).
-BATCH_REGIONS = 8
+#: Greedy regions grown in lockstep by default, one forward pass per step for all of them (see
+#: :func:`grow_greedy`).  1 (one after another): with 8, measured on 20 mOSD test scans with ``rgbd``,
+#: PRC fell from .64-.67 (three sampling seeds) to .56 and mIoU from .90-.91 to .88.
+BATCH_REGIONS = 1
 #: How far down the seed order :func:`grow_greedy` looks for seeds to start beside the head.
 _SEED_LOOKAHEAD = 1024
 
