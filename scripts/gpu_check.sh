@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import lrgseg
 from lrgseg.io import read
-from lrgseg.metrics import scores
+from lrgseg.evaluation.scores import scores
 
 work = Path(sys.argv[1])
 for kind, voxel, model in (("room", 0.1, None), ("tabletop", 0.005, "rgbd")):

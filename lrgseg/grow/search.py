@@ -24,7 +24,7 @@ import torch
 from lrgseg.grow.engine import GrowContext, Region, _contains, centre, sample_positions
 from lrgseg.grow.network import LRGNet
 
-from lrgseg.grow import STRATEGIES
+from lrgseg.grow import BATCH_REGIONS, STRATEGIES
 _EPS = 1e-6
 
 
@@ -166,10 +166,6 @@ def grow(strategy: str, ctx: GrowContext, seed: int, policy, rng, *, restarts: i
     raise ValueError(f"unknown search strategy {strategy!r}; choose from {', '.join(STRATEGIES)}")
 
 
-#: Greedy regions grown in lockstep by default, one forward pass per step for all of them (see
-#: :func:`grow_greedy`).  1 (one after another): with 8, measured on 20 mOSD test scans with ``rgbd``,
-#: PRC fell from .64-.67 (three sampling seeds) to .56 and mIoU from .90-.91 to .88.
-BATCH_REGIONS = 1
 #: How far down the seed order :func:`grow_greedy` looks for seeds to start beside the head.
 _SEED_LOOKAHEAD = 1024
 
