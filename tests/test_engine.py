@@ -170,6 +170,18 @@ def test_greedy_in_lockstep():
         segment_scan(GrowContext(scan), policy, batch_regions=0)
 
 
+def test_batch_regions_option_reaches_growing():
+    """``batch_regions`` is a segmentation option: checked, and the oracle still finds every instance."""
+    from lrgseg.pipeline import SegmentOptions
+
+    with pytest.raises(LrgsegError, match="batch_regions 0"):
+        SegmentOptions(batch_regions=0)
+    cloud = boxes_on_floor()
+    labels = segment(cloud, voxel_size=0.05, method="oracle", truth_field="instance", batch_regions=8)
+    s = evaluate_scan(cloud.xyz, cloud.fields["instance"], labels, 0.05)
+    assert s["ari"] > 0.999 and s["prc"] == 1.0 and s["rcl"] == 1.0
+
+
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_strategies_run_and_are_reproducible(strategy):
     scan = prepare_scan(boxes_on_floor(), 0.1)
