@@ -390,31 +390,33 @@ class Segmenter:
         return labels
 
     def segment(self, cloud: PointCloud | np.ndarray, colors: np.ndarray | None = None, *,
-                truth_field: str | None = None, progress: bool = False) -> np.ndarray:
+                truth_field: str | None = None, progress: bool = False, **tiling: Any) -> np.ndarray:
         """Instance labels for every point: (N,) int32, -1 for points with non-finite coordinates
         (or that no segment took), instances 0..K-1 numbered by first point.
 
         ``cloud`` is a :class:`PointCloud` or (N, 3) coordinates with optional (N, 3) ``colors``;
         ``truth_field`` names the ground truth the ``oracle`` method reads. Points of an ignored class
-        (and withheld ones) take no part (:mod:`lrgseg.classes`)."""
+        (and withheld ones) take no part (:mod:`lrgseg.classes`).  ``tiling``: how tiles run
+        (``workers``, ``scheduler``, ``scratch`` of :func:`lrgseg.tiling.segment_tiled`)."""
         cloud = as_cloud(cloud, colors)
         keep, ground = selection(cloud, self.options.ignored_classes, self.options.ground_instance,
                                  required=self.options.ignore_classes is not None or self.options.ground_instance)
         if keep is None:
-            return self._segment_points(cloud, truth_field, progress)
+            return self._segment_points(cloud, truth_field, progress, tiling)
         if not keep.any():
             raise InputError(f"{_name(cloud)}: every point is of an ignored class (or withheld); nothing to segment",
                              param="ignore_classes")
         from lrgseg.io import subset
 
-        return put_back(self._segment_points(subset(cloud, keep), truth_field, progress), keep, ground, len(cloud))
+        return put_back(self._segment_points(subset(cloud, keep), truth_field, progress, tiling), keep, ground,
+                        len(cloud))
 
-    def _segment_points(self, cloud: PointCloud, truth_field: str | None, progress: bool) -> np.ndarray:
+    def _segment_points(self, cloud: PointCloud, truth_field: str | None, progress: bool, tiling: dict) -> np.ndarray:
         """:meth:`segment` on every point of ``cloud`` (the class selection made)."""
         if self.options.tiled:
             from lrgseg.tiling import segment_tiled
 
-            return segment_tiled(self, cloud, truth_field=truth_field, progress=progress)
+            return segment_tiled(self, cloud, truth_field=truth_field, progress=progress, **tiling)
         scan, finite, voxel_size = self.prepare(cloud)
         if len(scan) < 2:
             raise InputError(f"{_name(cloud)}: all points fall into one {voxel_size:g} voxel; "

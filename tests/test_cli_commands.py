@@ -21,11 +21,36 @@ def test_info_human_and_json(tmp_path: Path, capsys) -> None:
     assert "tile.laz: LAS, 600 points, LAS 1.4 point format 7 (compressed)" in out
     assert "crs        EPSG:32632 WGS 84 / UTM zone 32N" in out
     assert "a.ply: PLY, 500 points, binary_little_endian" in out and "x float64" in out
-    code, out, _ = run(capsys, "info", "--json", las, ply)
+    code, out, _ = run(capsys, "info", "--json", "--full", las, ply)
     info = json.loads(out)
     assert code == 0 and [i["points"] for i in info] == [600, 500]
     assert info[0]["color"] and info[0]["intensity"] and info[0]["las"]["scales"] == [0.001, 0.001, 0.001]
     assert info[0]["bounds"]["min"][1] > 4_999_999
+
+
+@pytest.mark.parametrize("suffix", [".las", ".laz"])
+def test_info_reads_only_the_header_unless_full(tmp_path: Path, capsys, suffix: str) -> None:
+    """The default describes a LAS/LAZ file from its header: the same count, fields, bounds and CRS as
+    --full, while its point records (here cut short) are never read; --full reads them and refuses."""
+    las = make_las(tmp_path / f"tile{suffix}", point_format=7)
+    code, out, _ = run(capsys, "info", "--json", "--full", las)
+    full = json.loads(out)[0]
+    code_header, out, _ = run(capsys, "info", "--json", las)
+    header = json.loads(out)[0]
+    assert code == code_header == 0 and header["color"] is None and full["color"]
+    for key in ("points", "fields", "bounds", "crs", "las"):
+        assert header[key] == full[key], key
+    data = las.read_bytes()
+    offset = laspy.open(las).header.offset_to_point_data
+    cut = tmp_path / f"cut{suffix}"
+    cut.write_bytes(data[: offset + (len(data) - offset) // 2])
+    code, out, _ = run(capsys, "info", cut)
+    if suffix == ".laz":  # points unread: described from the header
+        assert code == 0 and "600 points" in out and "not scanned" in out
+    else:  # an uncompressed file's size shows the cut without reading it
+        assert code == 2
+    code, _, err = run(capsys, "info", "--full", cut)
+    assert code == 2 and "truncated" in one_error_line(err)
 
 
 def test_info_bad_file_among_good(tmp_path: Path, capsys) -> None:

@@ -15,7 +15,8 @@ from lrgseg.errors import LrgsegError
 from lrgseg.evaluation.scores import scores
 from lrgseg.grow.postprocess import renumber_by_first_point
 from lrgseg.pipeline import SegmentOptions, Segmenter, segment
-from lrgseg.tiling import overlap_pairs, segment_tiled
+from lrgseg.scale.stitch import continuity_pairs
+from lrgseg.tiling import segment_tiled
 
 VOXEL = 0.2
 TILE, BUFFER = 7.0, 1.5  # the scene spans 20 m: tile borders at x, y = 7 and 14 from the minimum
@@ -78,7 +79,7 @@ def test_crossing_objects_are_split_without_stitching(scene: PointCloud) -> None
     come out in pieces (one per tile they touch), and the others stay whole."""
     gt = scene.fields["instance"]
     oracle = Segmenter(tile_size=TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="oracle")
-    labels = segment_tiled(oracle, scene, truth_field="instance", min_iou=1.0)
+    labels = segment_tiled(oracle, scene, truth_field="instance", min_share=1.0)
     pieces = [len(np.unique(labels[gt == k])) for k in range(gt.max() + 1)]
     assert pieces[:4] == [9, 3, 3, 4]  # the ground over 3 x 3 tiles; the slab over the corner's 4
     assert set(pieces[4:]) == {1}
@@ -113,13 +114,14 @@ def test_stray_points_in_their_own_tile() -> None:
     assert labels[-1] == -1 and (labels[:-1] == 0).all()
 
 
-def test_overlap_pairs_takes_iou_above_half() -> None:
-    a = np.array([0, 0, 0, 0, 1, 1, 1, 2, 2, -1])
-    b = np.array([5, 5, 5, 6, 7, 7, -1, 8, 9, 9])
-    # IoU: (0,5) 3/4, (1,7) 2/3, (0,6) 1/4, (2,8) 1/2 (not above), (2,9) 1/3; -1 never pairs
-    assert overlap_pairs(a, b).tolist() == [[0, 5], [1, 7]]
-    assert overlap_pairs(a[:0], b[:0]).shape == (0, 2)
-
+def test_continuity_pairs_join_each_segment_to_its_majority() -> None:
+    a = np.array([0, 0, 0, 0, 1, 1, 1, 2, 2, -1, 3, 3])
+    b = np.array([5, 5, 5, 6, 7, 7, -1, 8, 9, 9, 4, 4])
+    # 0: 3 of 4 in 5; 1: 2 of 3 in 7 (-1 counts in the total); 2: 1 of 2 each, not above half; 3: all in 4
+    assert continuity_pairs(a, b).tolist() == [[0, 5], [1, 7], [3, 4]]
+    assert continuity_pairs(a, b, min_share=0.7).tolist() == [[0, 5], [3, 4]]
+    assert continuity_pairs(np.array([1, 1]), np.array([9, 8]), min_share=0.4).tolist() == [[1, 8]]  # tie: smaller
+    assert continuity_pairs(a[:0], b[:0]).shape == (0, 2)
 
 def test_tiling_options_are_checked() -> None:
     assert not SegmentOptions().tiled and not SegmentOptions(tile_size=0).tiled

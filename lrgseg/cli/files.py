@@ -38,7 +38,10 @@ def _human_info(info: dict) -> str:
         lines.append(f"  non-finite {info['non_finite_points']:,} points with NaN/Inf coordinates")
     lines.append(f"  crs        {info['crs'] or '(none)'}")
     lines.append(f"  unit       {info.get('unit') or '(not stated; lengths are in the file units)'}")
-    lines.append(f"  colour     {'yes' if info['color'] else 'no'}    intensity {'yes' if info['intensity'] else 'no'}")
+    if info["color"] is None:  # described from the header
+        lines.append("  colour     (not scanned: --full reads the points)")
+    else:
+        lines.append(f"  colour     {'yes' if info['color'] else 'no'}    intensity {'yes' if info['intensity'] else 'no'}")
     lines.append("  fields     " + ", ".join(f"{name} {dtype}" for name, dtype in info["fields"].items()))
     if las:
         lines.append(f"  scales     {las['scales']}  offsets {las['offsets']}")
@@ -66,6 +69,9 @@ def info(
     files: Annotated[list[Path], typer.Argument(help="Point files (.ply .las .laz .npy .npz .txt .xyz .pts).")],
     as_json: Annotated[bool, typer.Option("--json", help="Print a JSON list, one object per file.")] = False,
     columns: ColumnsOption = None,
+    full: Annotated[bool, typer.Option(
+        "--full", help="Read every point of LAS/LAZ files too (bounds from the points, colour and intensity "
+                       "checked); by default they are described from the header alone.")] = False,
 ) -> None:
     """Show points, fields and their types, bounds, CRS, colour and intensity of each file."""
     if columns is not None:
@@ -73,7 +79,7 @@ def info(
     results: list[dict] = []
 
     def one(_: int, path: Path) -> None:
-        described = lio.describe(lio.read(path, columns=columns))
+        described = lio.describe_file(path, columns=columns, full=full)
         if as_json:
             results.append(described)
         else:

@@ -24,10 +24,10 @@ from lrgseg.cli.common import (
     stderr,
     with_segment_options,
 )
+from lrgseg.errors import LrgsegError
 from lrgseg.io.outputs import check_outputs
 from lrgseg.pipeline import VOXEL_LOG, Segmenter, SegmentOptions
 from lrgseg.provenance import record, sidecar_for
-from lrgseg.tiling import SUGGEST_TILING_POINTS
 
 
 @app.command()
@@ -47,6 +47,15 @@ def segment(
     preview: Annotated[Path | None, typer.Option(
         "--preview", help="Also draw each result (top and oblique view, axes in file units, a scale bar): a "
                           ".png file for one input, a folder (NAME.png each) for several.")] = None,
+    workers: Annotated[int | None, typer.Option(
+        "--workers", min=1, help="Processes segmenting tiles at once (default: every core).")] = None,
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", help="Run the tiles as Dask tasks: 'local' (a LocalCluster of --workers processes) or a "
+                            "scheduler address, e.g. tcp://HOST:8786 (the folder of the output must be on storage "
+                            "every worker can read).")] = None,
+    catalog: Annotated[bool, typer.Option(
+        "--catalog", help="Treat the LAS/LAZ inputs as adjacent tiles of one merge: buffers reach into "
+                          "neighbouring files and instance ids are unique across all of them.")] = False,
     quiet: QuietOption = False,
     columns: ColumnsOption = None,
     *,
@@ -58,9 +67,18 @@ def segment(
     The output records how it was made (version, network, search, seed, voxel size; see lrgseg info).
     Every input field is kept bit for bit. Inputs are never overwritten; existing outputs, and inputs that
     already have the label field, are refused without --force. A bad input prints one line and the others
-    still run. Exit status: 0 done, 2 bad usage or input, 1 unexpected error.
+    still run. Files too big for one pass are tiled (LAS/LAZ streamed in chunks) without --tile-size.
+    Exit status: 0 done, 2 bad usage or input, 1 unexpected error.
     """
+    from lrgseg.scale import tiled as scale
+
     lio.check_field_name(field)
+    if scheduler is not None and scheduler != "local" and "://" not in scheduler:
+        raise LrgsegError(f"--scheduler {scheduler!r}: use 'local' or a Dask scheduler address like tcp://HOST:8786")
+    if catalog and any(lio.format_of(src) != "las" for src in inputs):
+        raise LrgsegError("--catalog takes LAS/LAZ files only")
+    workers = workers or scale.default_workers()
+    auto = options.tile_size != 0
     if columns is not None:
         lio.parse_columns(columns)
     check_inputs(inputs)
@@ -77,29 +95,65 @@ def segment(
             made.mkdir()
     segmenter = Segmenter(options)
 
+    def report(k: int, dst: Path, count: int, unlabelled: int, start: float) -> None:
+        if not quiet:
+            stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {dst}: {count} instances, "
+                         f"{unlabelled:,} unlabelled points, {time.perf_counter() - start:.1f} s")
+
+    def streamed(indices: list[int], tiles: Segmenter, headers: list) -> None:
+        start = time.perf_counter()
+        unit = lio.las.linear_unit(headers[0])
+        if not quiet:
+            points = sum(int(h.point_count) for h in headers)
+            stderr.print(f"lrgseg: {', '.join(str(inputs[k]) for k in indices)}: {points:,} points in tiles of "
+                         f"{tiles.options.tile_size:g} (buffer {tiles.options.tile_buffer:g}), {workers} worker(s)"
+                         f"{f', Dask {scheduler}' if scheduler else ''}")
+        with _VoxelReport(unit, quiet):
+            summary = scale.segment_las([inputs[k] for k in indices], [outputs[k] for k in indices], headers,
+                                        tiles, field=field, workers=workers, scheduler=scheduler,
+                                        progress=not quiet, provenance=lambda voxel: record(
+                                            tiles.options, voxel_size=voxel, unit=unit, field=field))
+        for k, (count, unlabelled) in zip(indices, summary):
+            report(k, outputs[k], count, unlabelled, start)
+
+    if catalog:
+        headers = scale.las_headers(inputs, field, force)
+        lo, hi = scale.header_extent(headers)
+        tiles = scale.choose_tiling(segmenter, sum(int(h.point_count) for h in headers), lo, hi, workers,
+                                    auto=auto, tiled=True)
+        streamed(list(range(len(inputs))), tiles, headers)
+        return
+
     def one(k: int, src: Path) -> None:
         dst = outputs[k]
         start = time.perf_counter()
+        if lio.format_of(src) == "las" and previews is None:  # streamed when tiled: the header says how big
+            header = scale.las_headers([src], field, force)[0]
+            tiles = scale.choose_tiling(segmenter, int(header.point_count), header.mins, header.maxs, workers,
+                                        auto=auto, tiled=scheduler is not None)
+            if tiles.options.tiled:
+                return streamed([k], tiles, [header])
         cloud = lio.read(src, columns=columns)
         lio.check_writable(cloud, dst, field, replace_field=force)
         unit = lio.linear_unit(cloud)
+        from lrgseg.scale.binning import finite_bounds
+
+        tiles = scale.choose_tiling(segmenter, len(cloud), *finite_bounds(cloud.xyz), workers, auto=auto,
+                                    tiled=scheduler is not None)
         if not quiet:
-            stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {src}: {len(cloud):,} points")
-            if not options.tiled and len(cloud) > SUGGEST_TILING_POINTS:
-                stderr.print("lrgseg: hint: for clouds this large, --tile-size (in file units, about 150 voxels) "
-                             "bounds the memory")
+            how = (f", tiles of {tiles.options.tile_size:g} (buffer {tiles.options.tile_buffer:g}), {workers} "
+                   "worker(s)") if tiles.options.tiled else ""
+            stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {src}: {len(cloud):,} points{how}")
         with _VoxelReport(unit, quiet) as chosen:
-            labels = segmenter.segment(cloud, progress=not quiet)
-        made = record(options, voxel_size=chosen.voxel_size, unit=unit, field=field)
+            run = {"workers": workers, "scheduler": scheduler, "scratch": dst.parent} if tiles.options.tiled else {}
+            labels = tiles.segment(cloud, progress=not quiet, **run)
+        made = record(tiles.options, voxel_size=chosen.voxel_size, unit=unit, field=field)
         lio.write(cloud, dst, labels=labels, field=field, replace_field=force, replace=force, provenance=made)
         if previews is not None:
             from lrgseg.evaluation.preview import render_preview
 
             render_preview(cloud.xyz, labels, previews[k], title=dst.name, unit=unit, replace=force)
-        if not quiet:
-            count = len(set(labels[labels >= 0].tolist())) if len(labels) else 0
-            stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {dst}: {count} instances, "
-                         f"{int((labels < 0).sum()):,} unlabelled points, {time.perf_counter() - start:.1f} s")
+        report(k, dst, int(labels.max(initial=-1)) + 1, int((labels < 0).sum()), start)
 
     for_each(inputs, one)
 

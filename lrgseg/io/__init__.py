@@ -30,7 +30,9 @@ __all__ = [
     "check_label_field",
     "check_writable",
     "describe",
+    "describe_file",
     "format_of",
+    "las_header",
     "linear_unit",
     "provenance_of",
     "parse_columns",
@@ -90,13 +92,10 @@ def read(path: str | os.PathLike, *, columns: str | None = None) -> PointCloud:
         cloud = reader(path, columns)
     except LrgsegError:
         raise
-    except PermissionError:
-        raise InputError(f"{path}: permission denied") from None
     except MemoryError:
         raise
     except Exception as exc:  # the parsers raise many types for truncated or corrupt files
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputError(f"{path}: cannot read as {name.upper()} (corrupt or truncated?): {detail}") from None
+        raise _unreadable(path, name, exc) from None
     if len(cloud) == 0:
         raise InputError(f"{path}: file has 0 points")
     return cloud
@@ -114,6 +113,29 @@ def check_input_file(path: Path) -> None:
         raise InputError(f"{path}: is a folder, not a point file")
     if not stat.S_ISREG(st.st_mode):
         raise InputError(f"{path}: is not a regular file (a pipe, socket or device); save the points to a file first")
+
+
+def _unreadable(path: Path, name: str, exc: Exception) -> InputError:
+    """The one-line error for a file a parser failed on (truncated, corrupt, unreadable)."""
+    if isinstance(exc, PermissionError):
+        return InputError(f"{path}: permission denied")
+    detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return InputError(f"{path}: cannot read as {name.upper()} (corrupt or truncated?): {detail}")
+
+
+def las_header(path: str | os.PathLike):
+    """The header of a LAS/LAZ file and an empty array per field (see :func:`lrgseg.io.las.header_summary`),
+    without reading a point; a bad file is one :class:`InputError`."""
+    path = Path(path)
+    check_input_file(path)
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: file is empty (0 bytes)")
+    try:
+        return las.header_summary(path)
+    except LrgsegError:
+        raise
+    except Exception as exc:
+        raise _unreadable(path, "las", exc) from None
 
 
 def _check_labels(cloud: PointCloud, labels: np.ndarray | None) -> np.ndarray | None:
@@ -197,6 +219,34 @@ _DESCRIBERS = {"ply": ply.describe, "las": las.describe, "npy": arrays.describe_
                "txt": text.describe}
 
 
+def _field_types(fields: dict[str, np.ndarray]) -> dict[str, str]:
+    return {name: str(v.dtype) + (str(list(v.shape[1:])) if v.ndim > 1 else "") for name, v in fields.items()}
+
+
+def describe_file(path: str | os.PathLike, *, columns: str | None = None, full: bool = False) -> dict:
+    """:func:`describe` of the file at ``path``.  A LAS/LAZ file is described from its header alone
+    (point count, bounds, CRS, fields) unless ``full``: colour and intensity are then ``None`` (the
+    header says which fields exist, not whether they hold values)."""
+    path = Path(path)
+    if full or format_of(path) != "las":
+        return describe(read(path, columns=columns))
+    header, fields = las_header(path)
+    return {
+        "path": str(path),
+        "format": "las",
+        "points": int(header.point_count),
+        "fields": _field_types(fields),
+        "bounds": {"min": header.mins.tolist(), "max": header.maxs.tolist()},
+        "non_finite_points": 0,  # LAS coordinates are scaled integers
+        "crs": las.crs_description(header),
+        "color": None,
+        "intensity": None,
+        "unit": las.linear_unit(header),
+        "provenance": las.provenance(header),
+        "las": las.describe_header(header),
+    }
+
+
 def describe(cloud: PointCloud) -> dict:
     """A JSON-friendly summary for ``lrgseg info``: points, fields and types, bounds, CRS, colour, intensity."""
     finite = cloud.finite_mask()
@@ -205,8 +255,7 @@ def describe(cloud: PointCloud) -> dict:
         "path": str(cloud.path) if cloud.path else None,
         "format": cloud.format,
         "points": len(cloud),
-        "fields": {name: str(v.dtype) + (str(list(v.shape[1:])) if v.ndim > 1 else "")
-                   for name, v in cloud.fields.items()},
+        "fields": _field_types(cloud.fields),
         "bounds": {"min": good.min(axis=0).tolist(), "max": good.max(axis=0).tolist()} if len(good) else None,
         "non_finite_points": int((~finite).sum()),
         "crs": cloud.crs,

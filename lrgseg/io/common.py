@@ -85,31 +85,36 @@ def check_field_name(name: str) -> str:
     return name
 
 
-def normalise_colors(rgb: np.ndarray) -> np.ndarray | None:
+def normalise_colors(rgb: np.ndarray, top: float | None = None) -> np.ndarray | None:
     """(N,3) colour values of any type -> float32 in [0,1].
 
     Integers (and integral floats above 1) are 8-bit when their maximum is <= 255 (also 8-bit values
-    stored in 16-bit LAS fields), else 16-bit. Floats already in [0,1] are kept.
+    stored in 16-bit LAS fields), else 16-bit. Floats already in [0,1] are kept.  ``top`` is the
+    maximum of the whole input when ``rgb`` is only part of it (a tile).
     """
     rgb = np.asarray(rgb)
     if rgb.size == 0:
         return rgb.astype(np.float32).reshape(-1, 3)
-    finite = rgb[np.isfinite(rgb)] if rgb.dtype.kind == "f" else rgb
-    top = float(finite.max(initial=0))
+    if top is None:
+        finite = rgb[np.isfinite(rgb)] if rgb.dtype.kind == "f" else rgb
+        top = float(finite.max(initial=0))
     if rgb.dtype.kind == "f" and top <= 1.0:
         return np.clip(rgb, 0.0, 1.0).astype(np.float32)
     scale = 255.0 if top <= 255 else 65535.0
     return np.clip(rgb.astype(np.float64) / scale, 0.0, 1.0).astype(np.float32)
 
 
-def normalise_intensity(values: np.ndarray) -> np.ndarray:
-    """Intensity -> float32 in [0,1]: by 255 when it looks 8-bit, by 65535 for 16-bit, else by its maximum."""
+def normalise_intensity(values: np.ndarray, top: float | None = None, low: float | None = None) -> np.ndarray:
+    """Intensity -> float32 in [0,1]: by 255 when it looks 8-bit, by 65535 for 16-bit, else by its maximum.
+
+    ``top`` and ``low`` are the whole input's maximum and minimum when ``values`` is only part of it."""
     values = np.asarray(values)
     if values.size == 0:
         return values.astype(np.float32)
-    finite = values[np.isfinite(values)] if values.dtype.kind == "f" else values
-    top = float(finite.max(initial=0))
-    low = float(finite.min(initial=0))
+    if top is None or low is None:
+        finite = values[np.isfinite(values)] if values.dtype.kind == "f" else values
+        top = float(finite.max(initial=0))
+        low = float(finite.min(initial=0))
     if values.dtype.kind == "f" and 0.0 <= low and top <= 1.0:
         return values.astype(np.float32)
     scale = 255.0 if top <= 255 else 65535.0 if top <= 65535 else top

@@ -12,6 +12,7 @@ import math
 import re
 import struct
 import warnings
+from collections.abc import Iterable
 from pathlib import Path
 from typing import BinaryIO
 
@@ -53,10 +54,7 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
     if n == 0:
         raise InputError(f"{path}: LAS file has 0 points")
     _check_extent(path, las.header)
-    fields: dict[str, np.ndarray] = {"x": np.asarray(las.x), "y": np.asarray(las.y), "z": np.asarray(las.z)}
-    for name in las.point_format.dimension_names:
-        if name not in ("X", "Y", "Z"):
-            fields[name] = np.asarray(las[name])
+    fields = point_fields(las)
     xyz = np.stack([fields["x"], fields["y"], fields["z"]], axis=1)
     colors = None
     if all(c in fields for c in COLOR_NAMES):
@@ -67,6 +65,40 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
     intensity = normalise_intensity(fields["intensity"]) if fields["intensity"].any() else None
     return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=las, format="las",
                       path=path, crs=crs_description(las.header), no_data=declared_no_data(las.header))
+
+
+def point_fields(las: laspy.LasData) -> dict[str, np.ndarray]:
+    """Every dimension of ``las`` by name as :func:`read` keeps it (scaled x, y, z instead of X, Y, Z)."""
+    fields: dict[str, np.ndarray] = {"x": np.asarray(las.x), "y": np.asarray(las.y), "z": np.asarray(las.z)}
+    for name in las.point_format.dimension_names:
+        if name not in ("X", "Y", "Z"):
+            fields[name] = np.asarray(las[name])
+    return fields
+
+
+def read_header(path: Path) -> laspy.LasHeader:
+    """The header (VLRs and EVLRs included) of a LAS/LAZ file, without decompressing a point.
+
+    An uncompressed file shorter than its header's point records is refused as truncated here; a
+    LAZ file's points are only checked when they are read.
+    """
+    with laspy.open(path) as reader:
+        header = reader.header
+    if header.point_count == 0:
+        raise InputError(f"{path}: LAS file has 0 points")
+    if not header.are_points_compressed:
+        holds = max(Path(path).stat().st_size - header.offset_to_point_data, 0) // header.point_format.size
+        if holds < header.point_count:
+            raise InputError(f"{path}: LAS file is truncated: its header says {header.point_count:,} points, "
+                             f"it holds {holds:,}")
+    return header
+
+
+def header_summary(path: Path) -> tuple[laspy.LasHeader, dict[str, np.ndarray]]:
+    """The header of ``path`` and an empty array per field (the names and types :func:`read` gives)."""
+    header = read_header(path)
+    empty = laspy.LasData(header=header, points=laspy.ScaleAwarePointRecord.zeros(0, header=header))
+    return header, point_fields(empty)
 
 
 def declared_no_data(header: laspy.LasHeader) -> dict[str, float]:
@@ -200,8 +232,11 @@ def _geokey_summary(directory, vlrs) -> str:
 
 def describe(cloud: PointCloud) -> dict:
     """LAS details for ``lrgseg info``."""
-    las: laspy.LasData = cloud.source
-    h = las.header
+    return describe_header(cloud.source.header)
+
+
+def describe_header(h: laspy.LasHeader) -> dict:
+    """LAS details for ``lrgseg info`` from the header alone."""
     return {
         "version": str(h.version),
         "point_format": h.point_format.id,
@@ -210,7 +245,8 @@ def describe(cloud: PointCloud) -> dict:
         "scales": h.scales.tolist(),
         "offsets": h.offsets.tolist(),
         "extra_dimensions": list(h.point_format.extra_dimension_names),
-        "vlrs": [f"{v.user_id}/{v.record_id} {type(v).__name__}" for v in h.vlrs],
+        "vlrs": [f"{v.user_id}/{v.record_id} {type(v).__name__}" for v in h.vlrs
+                 if type(v).__name__ != "LasZipVlr"],  # the compressor's own, dropped on read
         "evlrs": [f"{v.user_id}/{v.record_id} {type(v).__name__}" for v in (h.evlrs or [])],
     }
 
@@ -306,44 +342,74 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
 
     ``provenance`` (how the labels were made) goes into an ``lrgseg`` VLR as JSON.
     """
-    exact = cloud.format == "las" and isinstance(cloud.source, laspy.LasData)
-    out = _exact(cloud.source, labels, field, cloud.path) if exact else _generic(cloud, labels, field)
-    vlrs, evlrs = _records(out, cloud if exact else None, labels, field, new_provenance=provenance is not None)
+    if cloud.format == "las" and isinstance(cloud.source, laspy.LasData):
+        src = cloud.source
+        header = _exact_header(src.header, labels is not None, field, cloud.path)
+        record = _exact_records(src.points.array, header, labels, field)
+        _write_records(stream, header, [record], cloud.path, record, labels, field, compress, provenance,
+                       src.header)
+    else:
+        out = _generic(cloud, labels, field)
+        _write_records(stream, out.header, [out.points], None, out.points, labels, field, compress, provenance)
+
+
+def write_exact(stream: BinaryIO, src: laspy.LasHeader, path: Path,
+                chunks: Iterable[tuple[np.ndarray, np.ndarray]], label_range: np.ndarray, field: str,
+                compress: bool, provenance: dict | None = None) -> None:
+    """Write the LAS file at ``path`` again from chunks of its raw point records (``src``'s structured
+    arrays, each with its labels), as :func:`write` writes it whole: every record byte kept under a
+    copy of its header, VLRs and EVLRs, the label added.  ``label_range``: the labels' values, or any
+    array with their minimum and maximum (the descriptor's statistics)."""
+    header = _exact_header(src, True, field, path)
+    records = (_exact_records(raw, header, labels, field) for raw, labels in chunks)
+    _write_records(stream, header, records, path, None, label_range, field, compress, provenance, src)
+
+
+def _write_records(stream: BinaryIO, header: laspy.LasHeader, records: Iterable, path: Path | None,
+                   points, labels: np.ndarray | None, field: str, compress: bool, provenance: dict | None,
+                   src: laspy.LasHeader | None = None) -> None:
+    """The point records under ``header`` with the VLRs and EVLRs :func:`_records` chooses; ``src``: the
+    input header whose summary fields are put back."""
+    vlrs, evlrs = _records(header, points, path, labels, field, new_provenance=provenance is not None)
     if provenance is not None:
         vlrs.append(lr.make_record(lr.PROVENANCE, "lrgseg provenance", json.dumps(provenance).encode()))
     # laspy writes the payloads (in place: assigning header.vlrs re-syncs extra bytes), then the
     # headers are put back as they were
-    out.header.vlrs[:] = [laspy.VLR(*r.key, "", r.data) for r in vlrs]
-    if out.header.evlrs is not None:
-        out.header.evlrs[:] = [laspy.VLR(*r.key, "", r.data) for r in evlrs]
-    out.write(stream, do_compress=compress)
-    if exact:
-        _restore_summary(stream, cloud.source.header)
-    lr.restore_headers(stream, vlrs, evlrs if out.header.evlrs is not None else [])
+    header.vlrs[:] = [laspy.VLR(*r.key, "", r.data) for r in vlrs]
+    if header.evlrs is not None:
+        header.evlrs[:] = [laspy.VLR(*r.key, "", r.data) for r in evlrs]
+    with laspy.LasWriter(stream, header, do_compress=compress, closefd=False) as writer:
+        for record in records:
+            writer.write_points(record)
+        if header.version.minor >= 4 and header.evlrs is not None:
+            writer.write_evlrs(header.evlrs)
+    if src is not None:
+        _restore_summary(stream, src)
+    lr.restore_headers(stream, vlrs, evlrs if header.evlrs is not None else [])
 
 
-def _records(out: laspy.LasData, cloud: PointCloud | None, labels: np.ndarray | None, field: str, *,
+def _records(header: laspy.LasHeader, points, path: Path | None, labels: np.ndarray | None, field: str, *,
              new_provenance: bool) -> tuple[list[lr.Record], list[lr.Record]]:
     """The VLRs and EVLRs to write: the input file's as stored where the cloud still has them
     unchanged (its Extra Bytes descriptors byte for byte; COPC's index records dropped, an older
     provenance record too when a new one comes), the label's descriptor appended to the Extra Bytes
     VLR, and what laspy makes of any record added or changed in Python."""
     stored: tuple[list[lr.Record], list[lr.Record]] = ([], [])
-    if cloud is not None and cloud.path is not None and Path(cloud.path).is_file():
-        stored = lr.read_file_records(Path(cloud.path))
+    if path is not None and Path(path).is_file():
+        stored = lr.read_file_records(Path(path))
     else:  # a cloud built in Python or a non-LAS input: laspy's extra-bytes statistics, once
-        for made in out.header.vlrs.get("ExtraBytesVlr"):
+        for made in header.vlrs.get("ExtraBytesVlr"):
             for descriptor in made.extra_bytes_structs:
-                descriptor.grow(out.points)
+                descriptor.grow(points)
     drop = {lr.LASZIP, *lr.COPC} | ({lr.PROVENANCE} if new_provenance else set())
-    vlrs = _as_stored([v for v in out.header.vlrs if not isinstance(v, laspy.vlrs.known.ExtraBytesVlr)],
+    vlrs = _as_stored([v for v in header.vlrs if not isinstance(v, laspy.vlrs.known.ExtraBytesVlr)],
                       stored[0], drop, extra_bytes=True)
-    evlrs = _as_stored(list(out.header.evlrs or []), stored[1], drop, extra_bytes=False)
+    evlrs = _as_stored(list(header.evlrs or []), stored[1], drop, extra_bytes=False)
     if labels is None:
         return vlrs, evlrs
     index = next((k for k, r in enumerate(vlrs) if r.key == lr.EXTRA_BYTES), None)
     if index is None:  # extra bytes laspy found without a description (if any), then the label
-        made = out.header.vlrs.get("ExtraBytesVlr")
+        made = header.vlrs.get("ExtraBytesVlr")
         kept = b"".join(bytes(s) for s in (made[0].extra_bytes_structs if made else [])
                         if s.name.rstrip(b"\0").decode() != field)
         vlrs.append(lr.make_record(lr.EXTRA_BYTES, "Extra Bytes Record", kept))
@@ -408,24 +474,29 @@ def _restore_summary(stream: BinaryIO, src: laspy.LasHeader) -> None:
     stream.seek(end)
 
 
-def _exact(src: laspy.LasData, labels: np.ndarray | None, field: str, path: Path | None) -> laspy.LasData:
-    header = src.header.copy()
+def _exact_header(src: laspy.LasHeader, labelled: bool, field: str, path: Path | None) -> laspy.LasHeader:
+    header = src.copy()
     if is_copc(header):
         warnings.warn(f"{path}: COPC input is written as plain LAZ (not COPC: points are not re-indexed)",
-                      stacklevel=3)
-    if labels is not None:
+                      stacklevel=4)
+    if labelled:
         if field in STANDARD_NAMES:
             raise OutputError(f"{path}: {field!r} is a standard LAS dimension; choose another --field")
         if field in header.point_format.extra_dimension_names:
             header.remove_extra_dims([field])
         header.add_extra_dims([_label_params(field)])
-    record = laspy.ScaleAwarePointRecord.zeros(len(src.points), header=header)
-    for name in src.points.array.dtype.names:
+    return header
+
+
+def _exact_records(raw: np.ndarray, header: laspy.LasHeader, labels: np.ndarray | None,
+                   field: str) -> laspy.ScaleAwarePointRecord:
+    record = laspy.ScaleAwarePointRecord.zeros(len(raw), header=header)
+    for name in raw.dtype.names:
         if name in record.array.dtype.names and not (labels is not None and name == field):
-            record.array[name] = src.points.array[name]
+            record.array[name] = raw[name]
     if labels is not None:
         record.array[field] = labels
-    return laspy.LasData(header=header, points=record)
+    return record
 
 
 def _choose_scale(xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
