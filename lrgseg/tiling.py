@@ -18,9 +18,12 @@ not fit in memory.
   tile's border into a neighbour's core is joined to the neighbour's segment holding most of that
   run-on (see :mod:`lrgseg.scale.stitch`), both ways; the joins' connected components are the
   instances, numbered 0..K-1 by first point; non-finite points stay -1.
-* **Differences from the untiled result** come only from near tile borders: growing from each
-  tile's own seeds, unlabelled points filled from a tile's own segments, and a tile whose points
-  fall into fewer than two voxels (labelled -1).
+* **Differences from the untiled result**: unlabelled points filled from a tile's own segments, a
+  tile whose points fall into fewer than two voxels (labelled -1), and growing from each tile's own
+  seeds: greedy region growing takes seeds in curvature order over the whole scan, so a region
+  larger than the buffer can come out in different pieces inside a tile too, not only at its
+  border (see docs/notes/issue18.md); methods whose segments are connected components
+  (smoothness, DBSCAN) come out the same.
 
 Tiling is opt-in here (``tile_size`` None: the whole cloud at once); the command line chooses a
 tile size itself for files too big for one pass (:func:`lrgseg.scale.tiled.auto_tile_size`).

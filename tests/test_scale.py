@@ -23,7 +23,7 @@ TILE = ["--tile-size", "7", "--tile-buffer", "1.5", "--voxel-size", "0.2", "--me
 
 
 @pytest.fixture(scope="module")
-def scene_las(tmp_path_factory, scene) -> Path:
+def scene_las(tmp_path_factory, scene) -> Path:  # noqa: F811 (the imported fixture)
     """The tiling tests' 20 m scene (ground, walls, a slab and boxes across tile borders) as LAS 1.4
     point format 7 with a CRS, a VLR, an EVLR, colour and GPS time, points in random order."""
     header = laspy.LasHeader(point_format=7, version="1.4")

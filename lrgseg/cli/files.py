@@ -41,7 +41,8 @@ def _human_info(info: dict) -> str:
     if info["color"] is None:  # described from the header
         lines.append("  colour     (not scanned: --full reads the points)")
     else:
-        lines.append(f"  colour     {'yes' if info['color'] else 'no'}    intensity {'yes' if info['intensity'] else 'no'}")
+        lines.append(f"  colour     {'yes' if info['color'] else 'no'}    "
+                     f"intensity {'yes' if info['intensity'] else 'no'}")
     lines.append("  fields     " + ", ".join(f"{name} {dtype}" for name, dtype in info["fields"].items()))
     if las:
         lines.append(f"  scales     {las['scales']}  offsets {las['offsets']}")

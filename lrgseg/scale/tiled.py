@@ -239,7 +239,6 @@ def segment_las(inputs: Sequence[Path], outputs: Sequence[Path], headers: Sequen
                             None if provenance is None else provenance(voxel))
             summary.append((int((seen[1:] > 0).sum()), int(seen[0])))
             start += count
-        del nodes
         return summary
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
