@@ -32,7 +32,7 @@ def test_info_human_and_json(tmp_path: Path, capsys) -> None:
 def test_info_reads_only_the_header_unless_full(tmp_path: Path, capsys, suffix: str) -> None:
     """The default describes a LAS/LAZ file from its header: the same count, fields, bounds and CRS as
     --full, while its point records (here cut short) are never read; --full reads them and refuses."""
-    las = make_las(tmp_path / f"tile{suffix}", point_format=7)
+    las = make_las(tmp_path / f"tile{suffix}", point_format=7, evlr=False)  # the cut below hits points only
     code, out, _ = run(capsys, "info", "--json", "--full", las)
     full = json.loads(out)[0]
     code_header, out, _ = run(capsys, "info", "--json", las)

@@ -91,6 +91,7 @@ def read_header(path: Path) -> laspy.LasHeader:
         if holds < header.point_count:
             raise InputError(f"{path}: LAS file is truncated: its header says {header.point_count:,} points, "
                              f"it holds {holds:,}")
+    _check_extent(Path(path), header)
     return header
 
 
