@@ -402,16 +402,16 @@ class Segmenter:
         keep, ground = selection(cloud, self.options.ignored_classes, self.options.ground_instance,
                                  required=self.options.ignore_classes is not None or self.options.ground_instance)
         if keep is None:
-            return self._segment_points(cloud, truth_field, progress, tiling)
+            return self._segment_points(cloud, truth_field, progress, **tiling)
         if not keep.any():
             raise InputError(f"{_name(cloud)}: every point is of an ignored class (or withheld); nothing to segment",
                              param="ignore_classes")
         from lrgseg.io import subset
 
-        return put_back(self._segment_points(subset(cloud, keep), truth_field, progress, tiling), keep, ground,
+        return put_back(self._segment_points(subset(cloud, keep), truth_field, progress, **tiling), keep, ground,
                         len(cloud))
 
-    def _segment_points(self, cloud: PointCloud, truth_field: str | None, progress: bool, tiling: dict) -> np.ndarray:
+    def _segment_points(self, cloud: PointCloud, truth_field: str | None, progress: bool, **tiling: Any) -> np.ndarray:
         """:meth:`segment` on every point of ``cloud`` (the class selection made)."""
         if self.options.tiled:
             from lrgseg.tiling import segment_tiled
