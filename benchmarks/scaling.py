@@ -6,9 +6,8 @@ Both compare side by side within one run, so that the figures mean something on 
     python benchmarks/scaling.py features --points 1000000
     python benchmarks/scaling.py scaling --tiles 1,10,100 [--model rgbd] [--search greedy] [--device cpu]
 
-``scaling`` times :meth:`lrgseg.Segmenter.segment`, the very pipeline ``lrgseg segment`` runs
-(voxelising, features, growing, join and fill-in), on tiled synthetic rooms, in wall and process CPU
-time (the machine may be shared).
+``scaling`` times :meth:`lrgseg.Segmenter.segment_scan`, the very pipeline ``lrgseg segment`` runs
+(growing, join and fill-in), on tiled synthetic rooms.
 """
 
 from __future__ import annotations
@@ -23,7 +22,6 @@ import numpy as np
 
 from lrgseg.cloud import PointCloud
 from lrgseg.core.features import knn_normals, prepare_scan
-from lrgseg.core.voxel import voxel_thin
 from lrgseg.evaluation.benchmark import maxrss_mib
 from lrgseg.pipeline import Segmenter
 from lrgseg.synth import generate_scene
@@ -43,23 +41,17 @@ def machine() -> str:
     return f"{cpu}, {cores} cores, torch {torch.__version__} ({torch.get_num_threads()} threads)"
 
 
-def tiled_scene(tiles: int, *, kind: str = "room", seed: int = 7, gap: float = 2.0,
-                thin: float | None = None) -> PointCloud:
+def tiled_scene(tiles: int, *, kind: str = "room", seed: int = 7, gap: float = 2.0) -> PointCloud:
     """``tiles`` copies of one synthetic scene on a square grid: every tile costs the same work, so
-    the total time must grow linearly if no step of the engine depends on the size of the scan.
-    ``thin``: first keep one point per voxel of this size, so that a million voxel points do not
-    need 30 million raw ones in memory."""
+    the total time must grow linearly if no step of the engine depends on the size of the scan."""
     base = generate_scene(kind, seed)
-    xyz, colors, instance = base.local_xyz(), base.colors, base.fields["instance"]
-    if thin:
-        keep = voxel_thin(xyz, thin).kept
-        xyz, colors, instance = xyz[keep], None if colors is None else colors[keep], instance[keep]
+    xyz = base.local_xyz()
     span = xyz.max(axis=0) - xyz.min(axis=0) + gap
     side = int(np.ceil(np.sqrt(tiles)))
     offsets = np.array([(i % side, i // side, 0) for i in range(tiles)], dtype=np.float64) * span * [1, 1, 0]
     all_xyz = (xyz[None] + offsets[:, None]).reshape(-1, 3)
-    colors = None if colors is None else np.tile(colors, (tiles, 1))
-    instance = instance[None] + np.arange(tiles)[:, None] * (instance.max() + 1)
+    colors = None if base.colors is None else np.tile(base.colors, (tiles, 1))
+    instance = (base.fields["instance"][None] + np.arange(tiles)[:, None] * (base.fields["instance"].max() + 1))
     return PointCloud.from_arrays(all_xyz, colors=colors, instance=instance.reshape(-1))
 
 
@@ -100,20 +92,21 @@ def _scaling_job(args) -> dict:
     tiles, model, search, device, voxel = args
     segmenter = Segmenter(model=model, search=search, device=device, voxel_size=voxel)
     segmenter.network  # noqa: B018 - load before timing
-    cloud = tiled_scene(tiles, thin=voxel)
-    voxel_points = len(voxel_thin(cloud.local_xyz(), voxel).kept)
-    wall, cpu = time.perf_counter(), time.process_time()
-    labels = segmenter.segment(cloud)
-    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    return {"tiles": tiles, "points": len(cloud), "voxel_points": voxel_points, "instances": int(labels.max()) + 1,
-            "wall_s": wall, "cpu_s": cpu, "us_per_point": 1e6 * wall / voxel_points,
-            "cpu_us_per_point": 1e6 * cpu / voxel_points, "peak_mb": maxrss_mib()}
+    cloud = tiled_scene(tiles)
+    t = time.perf_counter()
+    scan = segmenter.prepare(cloud).scan
+    prep = time.perf_counter() - t
+    t = time.perf_counter()
+    labels = segmenter.segment_scan(scan)
+    grow = time.perf_counter() - t
+    return {"tiles": tiles, "points": len(cloud), "voxel_points": len(scan), "instances": int(labels.max()) + 1,
+            "prepare_s": prep, "grow_s": grow, "us_per_point": 1e6 * (prep + grow) / len(scan),
+            "peak_mb": maxrss_mib()}
 
 
 def bench_scaling(tiles: list[int], *, model=None, search: str = "greedy", device: str = "cpu",
                   voxel: float = 0.13) -> list[dict]:
-    """Segment tiled scenes of growing size with :meth:`lrgseg.Segmenter.segment`, each in a fresh
-    process (so peak memory is its own)."""
+    """Segment tiled scenes of growing size, each in a fresh process (so peak memory is its own)."""
     ctx = mp.get_context("spawn")
     rows = []
     for t in tiles:
@@ -143,14 +136,13 @@ def main() -> None:
         print(f"  Open3D estimate_normals KNN(30) on all points:                           {r['open3d_knn30_s']:.2f} s")
         return
     print(f"search {args.search}; device {args.device}; model {args.model or 'default'}")
-    print(f"{'tiles':>6} {'points':>11} {'voxel pts':>10} {'instances':>9} {'wall s':>8} {'cpu s':>8} "
-          f"{'us/pt':>7} {'cpu us/pt':>9} {'peak MB':>8}")
+    print(f"{'tiles':>6} {'points':>11} {'voxel pts':>10} {'instances':>9} {'prepare s':>9} {'grow s':>8} "
+          f"{'us/pt':>7} {'peak MB':>8}")
     rows = bench_scaling([int(t) for t in args.tiles.split(",")], model=args.model, search=args.search,
                          device=args.device, voxel=args.voxel_size)
     for r in rows:
         print(f"{r['tiles']:>6} {r['points']:>11,} {r['voxel_points']:>10,} {r['instances']:>9} "
-              f"{r['wall_s']:>8.2f} {r['cpu_s']:>8.2f} {r['us_per_point']:>7.0f} {r['cpu_us_per_point']:>9.0f} "
-              f"{r['peak_mb']:>8.0f}", flush=True)
+              f"{r['prepare_s']:>9.2f} {r['grow_s']:>8.2f} {r['us_per_point']:>7.0f} {r['peak_mb']:>8.0f}", flush=True)
 
 
 if __name__ == "__main__":

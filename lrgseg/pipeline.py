@@ -33,7 +33,7 @@ from lrgseg.cloud import PointCloud
 from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size
 from lrgseg.core.voxel import isolated_share
 from lrgseg.errors import InputError, LrgsegError
-from lrgseg.grow import BATCH_REGIONS, STRATEGIES
+from lrgseg.grow import STRATEGIES
 from lrgseg.grow.models import check_device, load_model, model_file
 from lrgseg.grow.postprocess import MIN_SEGMENT, fill_unlabelled, join_split_regions, renumber_by_first_point
 
@@ -70,8 +70,6 @@ class SegmentOptions:
     merge_planes : after growing, join nearby coplanar segments of one colour
         (:func:`lrgseg.grow.merge.merge_coplanar`; lrgnet only).
     restarts, beam_width : the sizes of the ``restart-*`` and ``beam-*`` searches.
-    batch_regions : greedy regions grown in lockstep, one forward pass per step for all of them
-        (:func:`lrgseg.grow.search.grow_greedy`); 1 grows them one after another.
     tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer``
         overlap (file units; default 10 % of the tile) to bound memory (None: no tiling).
     ignore_classes : ASPRS classes that take no part in growing and are labelled -1: "2,7,18" or a
@@ -104,9 +102,6 @@ class SegmentOptions:
         "lighting or by an object in front of it).")})
     restarts: int = field(default=10, metadata={"help": "Stochastic runs per seed of the restart-* searches."})
     beam_width: int = field(default=3, metadata={"help": "Regions kept, and candidates per region, of the beam-* searches."})
-    batch_regions: int = field(default=BATCH_REGIONS, metadata={"help": (
-        "Greedy regions grown in lockstep, one forward pass per step for all (faster; where regions meet the "
-        "earlier seed wins). 1: one after another.")})
     tile_size: float | None = field(default=None, metadata={"help": (
         "Segment in square XY tiles of this edge (file units, about 150 voxels or more) so that memory stays "
         "bounded on huge clouds; instances crossing tile borders are stitched. Default (or 0): no tiling.")})
@@ -137,7 +132,7 @@ class SegmentOptions:
             if getattr(self, name) is not None:
                 _check_int(getattr(self, name), name)
         _check_int(self.normals_k, "normals_k")
-        for name in ("restarts", "beam_width", "batch_regions"):
+        for name in ("restarts", "beam_width"):
             _check_int(getattr(self, name), name, least=1)
         if not isinstance(self.merge_planes, (bool, np.bool_)):
             raise LrgsegError(f"merge_planes {self.merge_planes!r}: expected true or false", param="merge_planes")
@@ -378,7 +373,7 @@ class Segmenter:
         ctx = GrowContext(scan, reach=policy.reach)
         labels, _ = segment_scan(ctx, policy, strategy=self.options.search, seed=self.options.seed,
                                  restarts=self.options.restarts, beam_width=self.options.beam_width,
-                                 batch_regions=self.options.batch_regions, progress=progress)
+                                 progress=progress)
         if self.join_min_points:
             labels = join_split_regions(ctx, policy, labels, self.join_min_points,
                                         rng=np.random.default_rng(self.options.seed))

@@ -139,49 +139,6 @@ def test_segment_joins_with_the_given_size():
         segment(cloud, voxel_size=0.05, method="oracle", truth_field="instance", join_min_points=-1)
 
 
-def test_greedy_in_lockstep():
-    """Batch 1 is growing one region after another; a batch grows several regions per policy call,
-    reproducibly, and every point ends in at most one region."""
-    from lrgseg.grow.search import _advance
-
-    scan = prepare_scan(boxes_on_floor(), 0.05)
-    policy = _policy(scan)
-    ctx = GrowContext(scan, reach=2)
-    expected = []
-    for s in ctx.seeds():
-        if ctx.visited[s]:
-            continue
-        region, rng = ctx.start(int(s)), np.random.default_rng((3, int(s)))
-        while not region.done:
-            region = _advance(ctx, [region], policy, [rng], stochastic=False)[0]
-        ctx.finish(region)
-        expected.append(region)
-    one = segment_scan(GrowContext(scan, reach=2), policy, seed=3, batch_regions=1)[1]
-    assert [(r.seed, r.steps, len(r.members)) for r in one] == [(r.seed, r.steps, len(r.members)) for r in expected]
-    calls = []
-    counting = lambda ctx, regions, rngs: calls.append(len(regions)) or policy(ctx, regions, rngs)  # noqa: E731
-    counting.reach = policy.reach
-    labels, regions = segment_scan(GrowContext(scan, reach=2), counting, seed=3, batch_regions=32)
-    assert max(calls) > 1 and len(calls) < sum(r.steps for r in regions)
-    assert np.array_equal(labels, segment_scan(GrowContext(scan, reach=2), policy, seed=3, batch_regions=32)[0])
-    members = np.concatenate([r.members for r in regions])
-    assert len(np.unique(members)) == len(members) and np.all(labels[members] >= 0)
-    with pytest.raises(ValueError, match="batch_regions 0"):
-        segment_scan(GrowContext(scan), policy, batch_regions=0)
-
-
-def test_batch_regions_option_reaches_growing():
-    """``batch_regions`` is a segmentation option: checked, and the oracle still finds every instance."""
-    from lrgseg.pipeline import SegmentOptions
-
-    with pytest.raises(LrgsegError, match="batch_regions 0"):
-        SegmentOptions(batch_regions=0)
-    cloud = boxes_on_floor()
-    labels = segment(cloud, voxel_size=0.05, method="oracle", truth_field="instance", batch_regions=8)
-    s = evaluate_scan(cloud.xyz, cloud.fields["instance"], labels, 0.05)
-    assert s["ari"] > 0.999 and s["prc"] == 1.0 and s["rcl"] == 1.0
-
-
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_strategies_run_and_are_reproducible(strategy):
     scan = prepare_scan(boxes_on_floor(), 0.1)
@@ -243,39 +200,19 @@ def test_checkpoint_refuses_foreign_and_mismatched_files(tmp_path):
 
 @pytest.mark.parametrize("plane", [False, True])
 def test_split_head_equals_concatenated_layer(plane):
-    """The split first head layer is exactly a linear layer on [global, point feature]."""
+    """The split first head layer is exactly a linear layer on [global, point feature], and scoring
+    any points with a sample's frame gives what the batched forward pass gives."""
     model = LRGNet(dataclasses.replace(TINY, plane_distance=plane)).eval()
     x, y = torch.randn(3, 32, TINY.num_features), torch.randn(3, 32, TINY.num_features)
     g, _, nb_early, frame = model.global_feature(x, y)
     head = model.add_head
     weight = torch.cat([head.global_proj.weight, head.point_proj.weight], dim=1)
     joined = torch.cat([g[:, None].expand(-1, 32, -1), nb_early], dim=-1) @ weight.T + head.global_proj.bias
-    assert torch.allclose(model(x, y)[1], head.rest(joined).squeeze(-1), atol=1e-5)
-
-
-@pytest.mark.parametrize("plane", [False, True])
-def test_step_logits_are_the_forward_pass_on_distinct_points(plane):
-    """Scoring rows of several samples with ``step_logits`` gives what the padded forward pass gives
-    (plus the priors): encoding each sampled point once changes no max-pooled feature."""
-    model = LRGNet(dataclasses.replace(TINY, plane_distance=plane, add_prior=0.8, remove_prior=0.1)).eval()
-    gen = torch.Generator().manual_seed(0)
-    sizes = [32, 5, 17]  # distinct points per sample: one full pool, two padded with duplicates
-    pools = [torch.randn(n, TINY.num_features, generator=gen) for n in sizes]
-    fronts = [torch.randn(n, TINY.num_features, generator=gen) for n in (40, 3, 32)]
-    pad = lambda p: torch.cat([p, p[torch.randint(0, len(p), (32 - len(p),), generator=gen)]])  # noqa: E731
-    x = torch.stack([pad(p) for p in pools])
-    picked = [torch.arange(32), torch.arange(3), torch.arange(32)]
-    picked[0] = torch.randperm(40, generator=gen)[:32]
-    y = torch.stack([pad(f[k]) for f, k in zip(fronts, picked)])
-    remove, add = model(x, y)
-    owner = lambda parts: torch.arange(len(parts)).repeat_interleave(torch.tensor([len(p) for p in parts]))  # noqa: E731
-    starts = np.cumsum([0] + [len(f) for f in fronts])[:-1]
-    sampled = torch.cat([k + int(s) for k, s in zip(picked, starts)])
-    rem, add_all = model.step_logits(model.region_frame(x), torch.cat(pools), owner(pools), torch.cat(fronts),
-                                     owner(fronts), sampled, x.reshape(-1, TINY.num_features), owner(list(x)))
-    assert torch.allclose(rem.reshape(3, 32), remove + model.prior_logit("remove"), atol=1e-5)
-    assert torch.allclose(add_all[sampled], torch.cat([add[i, :len(k)] for i, k in enumerate(picked)])
-                          + model.prior_logit("add"), atol=1e-5)
+    expected = head.rest(joined).squeeze(-1)
+    assert torch.allclose(model(x, y)[1], expected, atol=1e-5)
+    owner = torch.arange(3).repeat_interleave(32)
+    scored = model.score_points(g, frame, y.reshape(-1, TINY.num_features), owner, "add").reshape(3, 32)
+    assert torch.allclose(scored, expected, atol=1e-5)
 
 
 def test_colour_scale_is_the_same_network_on_lower_contrast_colour(tmp_path):

@@ -11,7 +11,7 @@ Every step costs O(size of the region and its frontier), never O(points in the s
 * a region is a sorted index array; its frontier (neighbours not in the region, not in a finished
   region, not rejected by this region) is maintained incrementally from the points added each step;
 * the add decision is taken for **every** frontier point, not only the J sampled ones: the sampled
-  sets only form the global feature (:meth:`lrgseg.grow.network.LRGNet.step_logits`).  The reference can
+  sets only form the global feature (:meth:`lrgseg.grow.network.LRGNet.score_points`).  The reference can
   add at most J points a step, so a large wall takes hundreds of steps; here a region grows by its
   whole frontier ring per step (steps ~ region radius in voxels);
 * removal is decided for the points added in the last ``remove_window`` steps (older members have
@@ -56,6 +56,8 @@ class Region:
     rejected: np.ndarray  #: sorted indices removed from this region (never re-added by it)
     seed: int = -1  #: the point the region grew from
     recent: list = field(default_factory=list)  #: indices added in each of the last steps
+    box_min: np.ndarray = None
+    box_max: np.ndarray = None
     stuck: int = 0
     steps: int = 0
     loglik: float = 0.0
@@ -67,13 +69,14 @@ class Region:
 
 
 class GrowContext:
-    """Per-scan state shared by all regions: adjacency and finished points."""
+    """Per-scan state shared by all regions: adjacency, voxel keys, finished points."""
 
     def __init__(self, scan: Scan, *, reach: int = 1, remove_window: int = 2, max_steps: int = 2000):
         self.scan = scan
         graph = scan.neighbors if reach == 1 else adjacency(scan.grid.keys, cube_offsets(reach))
         self.indptr = graph.indptr.astype(np.int64)
         self.indices = graph.indices.astype(np.int64)
+        self.keys = scan.grid.keys
         self.visited = np.zeros(len(scan), dtype=bool)
         self.remove_window = remove_window
         self.max_steps = max_steps
@@ -90,7 +93,7 @@ class GrowContext:
     def start(self, seed: int) -> Region:
         members = np.array([seed], dtype=np.int64)
         region = Region(members=members, frontier=np.zeros(0, np.int64), rejected=np.zeros(0, np.int64),
-                        seed=int(seed), recent=[members])
+                        seed=int(seed), recent=[members], box_min=self.keys[seed].copy(), box_max=self.keys[seed].copy())
         region.frontier = self._available(csr_neighbours(self.indptr, self.indices, members), region)
         if len(region.frontier) == 0:
             region.stop = "noneighbor"
@@ -101,30 +104,32 @@ class GrowContext:
         return np.concatenate(region.recent) if region.recent else region.members[:0]
 
     def apply(self, region: Region, add: np.ndarray, remove: np.ndarray, loglik: float = 0.0) -> Region:
-        """A new region after adding frontier points ``add`` and removing members ``remove``.
-
-        ``add`` must be sorted (a masked frontier is); the sorted arrays are merged by insertion, so
-        a step costs O(region) memory moves and O(added + frontier) sorting, not a sort of the region."""
+        """A new region after adding frontier points ``add`` and removing members ``remove``."""
+        add = np.unique(add)
         remove = np.unique(remove)
         members = region.members
         if len(remove) >= len(members):  # never remove every point (the seed region must survive)
             remove = remove[:0]
-        recent = ([add] + region.recent)[: self.remove_window]
-        rejected = region.rejected
         if len(remove):
             members = members[~_contains(remove, members)]
-            rejected = _merge(rejected, remove)
+        members = np.union1d(members, add)
+        rejected = np.union1d(region.rejected, remove) if len(remove) else region.rejected
+        recent = ([add] + region.recent)[: self.remove_window]
+        if len(remove):
             recent = [r[~_contains(remove, r)] for r in recent]
-        members = _merge(members, add)
         new = Region(members=members, frontier=region.frontier, rejected=rejected, seed=region.seed, recent=recent,
-                     stuck=region.stuck, steps=region.steps + 1, loglik=region.loglik + loglik)
+                     box_min=region.box_min, box_max=region.box_max, stuck=region.stuck,
+                     steps=region.steps + 1, loglik=region.loglik + loglik)
+        # Frontier: old frontier minus what was added, plus the available neighbours of the added points.
+        keep = region.frontier[~_contains(add, region.frontier)] if len(add) else region.frontier
+        fresh = self._available(csr_neighbours(self.indptr, self.indices, add), new) if len(add) else keep[:0]
+        new.frontier = np.union1d(keep, fresh)
         if len(add) == 0:
             new.stop = "noexpand"
             return new
-        # Frontier: old frontier minus what was added, plus the available neighbours of the added points.
-        keep = region.frontier[~_contains(add, region.frontier)]
-        fresh = self._available(csr_neighbours(self.indptr, self.indices, add), new)
-        new.frontier = _merge(keep, fresh[~_contains(keep, fresh)])
+        lo = np.minimum(region.box_min, self.keys[add].min(axis=0))
+        hi = np.maximum(region.box_max, self.keys[add].max(axis=0))
+        new.box_min, new.box_max = lo, hi
         new.stuck = 0 if len(members) > len(region.members) else region.stuck + 1
         if new.stuck >= 2:
             new.stop = "stuck"
@@ -143,11 +148,6 @@ class GrowContext:
         return np.lexsort((np.arange(len(self.scan)), self.scan.curvature))
 
 
-def _merge(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The sorted union of two sorted arrays with no value in common."""
-    return np.insert(a, np.searchsorted(a, b), b) if len(b) else a
-
-
 def _contains(sorted_array: np.ndarray, values: np.ndarray) -> np.ndarray:
     """Vectorised membership test of ``values`` in a sorted unique array."""
     if len(sorted_array) == 0:
@@ -157,18 +157,13 @@ def _contains(sorted_array: np.ndarray, values: np.ndarray) -> np.ndarray:
     return sorted_array[pos] == values
 
 
-def sample_positions(n: int, size: int, rng: np.random.Generator) -> np.ndarray:
-    """``size`` positions in a pool of ``n``: without replacement when it is large enough, otherwise
-    every position once (first) and the rest drawn with replacement (max-pooling is blind to the
-    duplicates, so the engine encodes only the first ``min(n, size)``)."""
-    if n >= size:
-        return rng.choice(n, size, replace=False)
-    return np.concatenate([np.arange(n), rng.integers(0, n, size - n)])
-
-
 def sample_indices(pool: np.ndarray, size: int, rng: np.random.Generator) -> np.ndarray:
-    """``size`` indices from ``pool`` drawn as :func:`sample_positions` draws them."""
-    return pool[sample_positions(len(pool), size, rng)]
+    """``size`` indices from ``pool``: without replacement when it is large enough, otherwise every
+    point once and the rest drawn with replacement (max-pooling is blind to the duplicates)."""
+    if len(pool) >= size:
+        return pool[rng.choice(len(pool), size, replace=False)]
+    extra = pool[rng.integers(0, len(pool), size - len(pool))]
+    return np.concatenate([pool, extra])
 
 
 def centre(features: np.ndarray, members: np.ndarray) -> np.ndarray:

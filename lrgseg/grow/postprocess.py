@@ -95,7 +95,7 @@ def join_split_regions(ctx: GrowContext, policy, labels: np.ndarray, min_points:
         for a, b in chunk:
             members = order[starts[a]:starts[a + 1]]
             regions.append(Region(members=members, frontier=borders[(a, b)], rejected=members[:0], recent=[]))
-        for pair, decision in zip(chunk, policy(ctx, regions, [rng] * len(regions))):
+        for pair, decision in zip(chunk, policy(ctx, regions, rng)):
             means[pair] = float(decision.p_add.mean())
     joined = np.array([(a, b) for (a, b) in pairs if a < b and min(means[(a, b)], means.get((b, a), 0.0)) > 0.5])
     if len(joined) == 0:
