@@ -55,12 +55,12 @@ def memory_budget() -> int:
 def auto_tile_size(points: int, area: float, workers: int, budget: int | None = None) -> float | None:
     """A tile edge (file units) for ``points`` over ``area`` (square file units), or None for one pass.
 
-    One pass when it fits the memory budget and leaves no core idle; otherwise tiles of about
-    :data:`TILE_POINTS` points (fewer when ``workers`` such tiles would not fit the budget), their
-    edge from the mean density, rounded to two significant figures."""
+    One pass whenever it fits the memory budget: greedy growing is not local, so tiles change the
+    network's labels inside tiles too, and a user's default must not depend on the core count.
+    Otherwise tiles of about :data:`TILE_POINTS` points (fewer when ``workers`` such tiles would not
+    fit the budget), their edge from the mean density, rounded to two significant figures."""
     budget = memory_budget() if budget is None else budget
-    one_pass = points * ONE_PASS_BYTES_PER_POINT <= budget
-    if one_pass and (workers <= 1 or points < 4 * TILE_POINTS) or area <= 0:
+    if points * ONE_PASS_BYTES_PER_POINT <= budget or area <= 0:
         return None
     per_tile = min(TILE_POINTS, budget // (workers * ONE_PASS_BYTES_PER_POINT * 2))
     edge = math.sqrt(area * per_tile / points)
