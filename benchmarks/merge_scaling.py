@@ -88,12 +88,13 @@ def main(argv: list[str] | None = None) -> None:
     args.work.mkdir(parents=True, exist_ok=True)
     per_copy = laspy.open(args.sample).header.point_count
     cores = len(os.sched_getaffinity(0))
-    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")),
-               "?")
+    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), "?")
     memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2**30
     print(f"machine: {cpu}, {cores} cores, {memory:.0f} GiB; load average at start {os.getloadavg()}")
-    print(f"{'points':>12} {'method':>11} {'wall s':>8} {'CPU s':>8} {'points/s':>10} {'peak MiB':>9} "
-          f"{'instances':>9} {'load':>5}")
+    print(
+        f"{'points':>12} {'method':>11} {'wall s':>8} {'CPU s':>8} {'points/s':>10} {'peak MiB':>9} "
+        f"{'instances':>9} {'load':>5}"
+    )
     for target in (float(p) for p in args.points.split(",")):
         side = max(1, round(math.sqrt(target / per_copy)))
         nx, ny = side, max(1, round(target / per_copy / side))
@@ -103,14 +104,27 @@ def main(argv: list[str] | None = None) -> None:
         points = per_copy * nx * ny
         for method in args.methods.split(","):
             out = args.work / f"merge_{nx}x{ny}.{method}.laz"
-            command = [str(Path(sys.executable).parent / "lrgseg"), "segment", str(merge), "-o", str(out), "--method",
-                       method, "-f", "-q", *args.extra.split()]
+            command = [
+                str(Path(sys.executable).parent / "lrgseg"),
+                "segment",
+                str(merge),
+                "-o",
+                str(out),
+                "--method",
+                method,
+                "-f",
+                "-q",
+                *args.extra.split(),
+            ]
             wall, cpu, peak, code = run_measured(command)
             if code:
                 print(f"{points:>12,} {method:>11} failed with exit status {code}", flush=True)
                 continue
-            print(f"{points:>12,} {method:>11} {wall:>8.1f} {cpu:>8.1f} {points / wall:>10,.0f} "
-                  f"{peak / 2**20:>9,.0f} {instances(out):>9,} {os.getloadavg()[0]:>5.1f}", flush=True)
+            print(
+                f"{points:>12,} {method:>11} {wall:>8.1f} {cpu:>8.1f} {points / wall:>10,.0f} "
+                f"{peak / 2**20:>9,.0f} {instances(out):>9,} {os.getloadavg()[0]:>5.1f}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

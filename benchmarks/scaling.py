@@ -51,7 +51,7 @@ def tiled_scene(tiles: int, *, kind: str = "room", seed: int = 7, gap: float = 2
     offsets = np.array([(i % side, i // side, 0) for i in range(tiles)], dtype=np.float64) * span * [1, 1, 0]
     all_xyz = (xyz[None] + offsets[:, None]).reshape(-1, 3)
     colors = None if base.colors is None else np.tile(base.colors, (tiles, 1))
-    instance = (base.fields["instance"][None] + np.arange(tiles)[:, None] * (base.fields["instance"].max() + 1))
+    instance = base.fields["instance"][None] + np.arange(tiles)[:, None] * (base.fields["instance"].max() + 1)
     return PointCloud.from_arrays(all_xyz, colors=colors, instance=instance.reshape(-1))
 
 
@@ -99,13 +99,21 @@ def _scaling_job(args) -> dict:
     t = time.perf_counter()
     labels = segmenter.segment_scan(scan)
     grow = time.perf_counter() - t
-    return {"tiles": tiles, "points": len(cloud), "voxel_points": len(scan), "instances": int(labels.max()) + 1,
-            "prepare_s": prep, "grow_s": grow, "us_per_point": 1e6 * (prep + grow) / len(scan),
-            "peak_mb": maxrss_mib()}
+    return {
+        "tiles": tiles,
+        "points": len(cloud),
+        "voxel_points": len(scan),
+        "instances": int(labels.max()) + 1,
+        "prepare_s": prep,
+        "grow_s": grow,
+        "us_per_point": 1e6 * (prep + grow) / len(scan),
+        "peak_mb": maxrss_mib(),
+    }
 
 
-def bench_scaling(tiles: list[int], *, model=None, search: str = "greedy", device: str = "cpu",
-                  voxel: float = 0.13) -> list[dict]:
+def bench_scaling(
+    tiles: list[int], *, model=None, search: str = "greedy", device: str = "cpu", voxel: float = 0.13
+) -> list[dict]:
     """Segment tiled scenes of growing size, each in a fresh process (so peak memory is its own)."""
     ctx = mp.get_context("spawn")
     rows = []
@@ -131,18 +139,31 @@ def main() -> None:
     if args.bench == "features":
         r = bench_features(args.points)
         print(f"{r['points']:,} points -> {r['voxels']:,} voxels of 5 cm")
-        print(f"  lrgseg prepare_scan (thinning, 27-voxel PCA normals, adjacency, features): {r['lrgseg_prepare_s']:.2f} s")
+        print(
+            "  lrgseg prepare_scan (thinning, 27-voxel PCA normals, adjacency, features): "
+            f"{r['lrgseg_prepare_s']:.2f} s"
+        )
         print(f"  lrgseg knn_normals k=30 on all points:                                  {r['lrgseg_knn30_s']:.2f} s")
         print(f"  Open3D estimate_normals KNN(30) on all points:                           {r['open3d_knn30_s']:.2f} s")
         return
     print(f"search {args.search}; device {args.device}; model {args.model or 'default'}")
-    print(f"{'tiles':>6} {'points':>11} {'voxel pts':>10} {'instances':>9} {'prepare s':>9} {'grow s':>8} "
-          f"{'us/pt':>7} {'peak MB':>8}")
-    rows = bench_scaling([int(t) for t in args.tiles.split(",")], model=args.model, search=args.search,
-                         device=args.device, voxel=args.voxel_size)
+    print(
+        f"{'tiles':>6} {'points':>11} {'voxel pts':>10} {'instances':>9} {'prepare s':>9} {'grow s':>8} "
+        f"{'us/pt':>7} {'peak MB':>8}"
+    )
+    rows = bench_scaling(
+        [int(t) for t in args.tiles.split(",")],
+        model=args.model,
+        search=args.search,
+        device=args.device,
+        voxel=args.voxel_size,
+    )
     for r in rows:
-        print(f"{r['tiles']:>6} {r['points']:>11,} {r['voxel_points']:>10,} {r['instances']:>9} "
-              f"{r['prepare_s']:>9.2f} {r['grow_s']:>8.2f} {r['us_per_point']:>7.0f} {r['peak_mb']:>8.0f}", flush=True)
+        print(
+            f"{r['tiles']:>6} {r['points']:>11,} {r['voxel_points']:>10,} {r['instances']:>9} "
+            f"{r['prepare_s']:>9.2f} {r['grow_s']:>8.2f} {r['us_per_point']:>7.0f} {r['peak_mb']:>8.0f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -34,9 +34,7 @@ def score_scans(paths: list[Path], segmenter: Segmenter, *, gt_field: str) -> li
 def main() -> int:
     parser = argparse.ArgumentParser(description="Score lrgseg against ground-truth instance labels.")
     parser.add_argument("inputs", type=Path, nargs="+", help="labelled scans, or folders of them")
-    parser.add_argument(
-        "--gt-field", default="instance", help="ground-truth instance field (default: instance)"
-    )
+    parser.add_argument("--gt-field", default="instance", help="ground-truth instance field (default: instance)")
     parser.add_argument("--voxel-size", type=float, default=None, help="default: lrgseg's choice per scan")
     parser.add_argument("--search", default="greedy")
     parser.add_argument("--method", default="lrgnet")

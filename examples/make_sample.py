@@ -40,9 +40,7 @@ def main() -> None:
     cloud = make_sample(args.seed, args.objects, args.voxel)
     io.write(cloud, args.output)
     objects = len(set(cloud.fields["gt_instance"].tolist()))
-    print(
-        f"{args.output}: {len(cloud)} points, {objects} instances, {args.output.stat().st_size / 1e6:.2f} MB"
-    )
+    print(f"{args.output}: {len(cloud)} points, {objects} instances, {args.output.stat().st_size / 1e6:.2f} MB")
 
 
 if __name__ == "__main__":

@@ -52,16 +52,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description="Segment with lrgseg through Open3D and render instances.")
     parser.add_argument("input", type=Path, help="point cloud file Open3D can read")
     parser.add_argument("-o", "--output", type=Path, required=True, help="PNG to write")
-    parser.add_argument(
-        "--labels-out", type=Path, help="also write the cloud with an 'instance' attribute (PLY)"
-    )
+    parser.add_argument("--labels-out", type=Path, help="also write the cloud with an 'instance' attribute (PLY)")
     parser.add_argument("--voxel-size", type=float, default=None)
     parser.add_argument("--search", default="greedy")
     parser.add_argument("--method", default="lrgnet")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--gt-field", help="attribute with ground-truth instances to draw beside (matplotlib)"
-    )
+    parser.add_argument("--gt-field", help="attribute with ground-truth instances to draw beside (matplotlib)")
     parser.add_argument("--renderer", choices=("auto", "open3d", "matplotlib"), default="auto")
     parser.add_argument(
         "--size",

@@ -58,9 +58,7 @@ def main() -> int:
     parser.add_argument("folder", type=Path, help="folder with .las/.laz tiles")
     parser.add_argument("-o", "--output", type=Path, required=True, help="folder for the labelled tiles")
     parser.add_argument("--field", default="ClusterID", help="label field name (default: ClusterID)")
-    parser.add_argument(
-        "--voxel-size", type=float, default=None, help="voxel size in file units (default: auto)"
-    )
+    parser.add_argument("--voxel-size", type=float, default=None, help="voxel size in file units (default: auto)")
     parser.add_argument("--search", default="greedy")
     parser.add_argument("--method", default="lrgnet", help="lrgnet (default) or a classical baseline")
     parser.add_argument("--seed", type=int, default=0)

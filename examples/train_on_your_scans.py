@@ -20,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lrgseg import io
-from lrgseg import segment
+from lrgseg import io, segment
 from lrgseg.errors import LrgsegError
 from lrgseg.training.train import TrainConfig, train
 
@@ -42,9 +41,7 @@ def main() -> int:
         default=4000,
         help="growth steps recorded per scan (fewer: faster, rougher)",
     )
-    parser.add_argument(
-        "--try-on", type=Path, help="segment this scan with the new model and write NAME.lrgseg.EXT"
-    )
+    parser.add_argument("--try-on", type=Path, help="segment this scan with the new model and write NAME.lrgseg.EXT")
     args = parser.parse_args()
 
     config = TrainConfig(
@@ -63,9 +60,7 @@ def main() -> int:
         print(f"model: {model}")
         if args.try_on:
             cloud = io.read(args.try_on)
-            labels = segment(
-                cloud, voxel_size=args.voxel_size, model=model, device=args.device, seed=args.seed
-            )
+            labels = segment(cloud, voxel_size=args.voxel_size, model=model, device=args.device, seed=args.seed)
             target = args.try_on.with_name(f"{args.try_on.stem}.lrgseg{args.try_on.suffix}")
             io.write(cloud, target, labels=labels)
             print(f"{target}: {len(np.unique(labels[labels >= 0]))} instances")

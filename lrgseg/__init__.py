@@ -26,10 +26,17 @@ if TYPE_CHECKING:  # pragma: no cover
     from lrgseg.cloud import PointCloud
     from lrgseg.evaluation.scores import evaluate
     from lrgseg.io import read, write
-    from lrgseg.pipeline import SegmentOptions, Segmenter, segment
+    from lrgseg.pipeline import Segmenter, SegmentOptions, segment
 
-_LAZY = {"PointCloud": "lrgseg.cloud", "read": "lrgseg.io", "write": "lrgseg.io", "segment": "lrgseg.pipeline",
-         "Segmenter": "lrgseg.pipeline", "SegmentOptions": "lrgseg.pipeline", "evaluate": "lrgseg.evaluation.scores"}
+_LAZY = {
+    "PointCloud": "lrgseg.cloud",
+    "read": "lrgseg.io",
+    "write": "lrgseg.io",
+    "segment": "lrgseg.pipeline",
+    "Segmenter": "lrgseg.pipeline",
+    "SegmentOptions": "lrgseg.pipeline",
+    "evaluate": "lrgseg.evaluation.scores",
+}
 
 
 def __getattr__(name: str):

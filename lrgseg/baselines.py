@@ -39,10 +39,10 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from lrgseg.errors import LrgsegError
-from lrgseg.optional import optional_import
 from lrgseg.core.features import Scan, neighborhood_normals
+from lrgseg.errors import LrgsegError
 from lrgseg.grow.postprocess import MIN_SEGMENT, drop_small_segments, fill_unlabelled
+from lrgseg.optional import optional_import
 
 # ---------------------------------------------------------------------------------------------
 # Edge-based methods
@@ -89,9 +89,7 @@ def color_segments(scan: Scan, *, threshold: float = 0.005) -> np.ndarray:
     return _edge_segments(scan, lambda r, c: np.sum((rgb[r] - rgb[c]) ** 2, axis=1) < threshold)
 
 
-def feature_segments(
-    scan: Scan, *, normal: float = 0.98, curvature: float = 0.1, color: float = 0.1
-) -> np.ndarray:
+def feature_segments(scan: Scan, *, normal: float = 0.98, curvature: float = 0.1, color: float = 0.1) -> np.ndarray:
     """Components of edges that pass the normal, curvature and (when there is colour) colour tests."""
     n = scan.normals.astype(np.float64)
     curv = scan.curvature.astype(np.float64)
@@ -228,9 +226,7 @@ def smoothness_segments(
 def dbscan_segments(scan: Scan, *, eps: float = 2.0, min_samples: int = 5) -> np.ndarray:
     """scikit-learn DBSCAN on the kept points, ``eps`` in voxel units; noise is ``-1``."""
     cluster = optional_import("sklearn.cluster", "baselines", "method 'dbscan'")
-    return (
-        cluster.DBSCAN(eps=eps, min_samples=min_samples).fit_predict(scan.points / scan.voxel_size).astype(np.int64)
-    )
+    return cluster.DBSCAN(eps=eps, min_samples=min_samples).fit_predict(scan.points / scan.voxel_size).astype(np.int64)
 
 
 def fpfh_features(points: np.ndarray, normals: np.ndarray, radius: float, bins: int = 11) -> np.ndarray:
@@ -275,9 +271,9 @@ def fpfh_features(points: np.ndarray, normals: np.ndarray, radius: float, bins: 
     ends = np.concatenate([i, j])
     spfh = np.zeros((m, 3 * bins))
     for k, b in enumerate(binned):
-        spfh[:, k * bins : (k + 1) * bins] = np.bincount(
-            ends * bins + np.tile(b, 2), minlength=m * bins
-        ).reshape(m, bins)
+        spfh[:, k * bins : (k + 1) * bins] = np.bincount(ends * bins + np.tile(b, 2), minlength=m * bins).reshape(
+            m, bins
+        )
     count = np.bincount(ends, minlength=m).astype(np.float64)
     spfh /= np.maximum(count, 1)[:, None]
     weight = 1.0 / np.maximum(np.tile(dist, 2), 0.5)

@@ -35,8 +35,9 @@ def parse_classes(spec: str | Iterable[int] | None) -> tuple[int, ...]:
     try:
         values = tuple(sorted({int(str(part).strip()) for part in spec}))
     except (TypeError, ValueError):
-        raise LrgsegError(f"ignore_classes {spec!r}: give class numbers separated by commas, e.g. 2,7,18",
-                          param="ignore_classes") from None
+        raise LrgsegError(
+            f"ignore_classes {spec!r}: give class numbers separated by commas, e.g. 2,7,18", param="ignore_classes"
+        ) from None
     bad = [v for v in values if not 0 <= v <= 255]
     if bad:
         raise LrgsegError(f"ignore_classes {spec!r}: classes are 0..255, not {bad[0]}", param="ignore_classes")
@@ -47,16 +48,16 @@ def _field(cloud: PointCloud, names: tuple[str, ...]) -> np.ndarray | None:
     return next((np.asarray(cloud.fields[n]) for n in names if n in cloud.fields), None)
 
 
-def selection(cloud: PointCloud, ignore_classes: tuple[int, ...] = NOISE, ground_instance: bool = False,
-              *, required: bool = False) -> tuple[np.ndarray | None, np.ndarray | None]:
+def selection(
+    cloud: PointCloud, ignore_classes: tuple[int, ...] = NOISE, ground_instance: bool = False, *, required: bool = False
+) -> tuple[np.ndarray | None, np.ndarray | None]:
     """(points that take part in growing, ground points given one instance); ``None`` for "all" and
     "none". ``required``: refuse a cloud without a classification (the user asked for classes)."""
     classes = _field(cloud, CLASS_FIELDS)
     withheld = _field(cloud, WITHHELD_FIELDS)
     if classes is None and required:
         name = cloud.path.name if cloud.path is not None else "input cloud"
-        raise LrgsegError(f"{name}: has no classification field, so --ignore-classes / --ground-instance "
-                          "cannot apply")
+        raise LrgsegError(f"{name}: has no classification field, so --ignore-classes / --ground-instance cannot apply")
     withheld = np.zeros(len(cloud), bool) if withheld is None else withheld.astype(bool)
     out = withheld.copy()
     if classes is not None and ignore_classes:

@@ -112,9 +112,12 @@ def as_labels(values: np.ndarray, what: str = "labels", no_data: float | None = 
     if values.dtype.kind == "f":
         missing |= ~np.isfinite(values)
     if missing.any():
-        warnings.warn(f"{what}: {int(missing.sum()):,} points with "
-                      f"{'no_data ' + format(no_data, 'g') + ' or ' if no_data is not None else ''}"
-                      "non-finite values are taken as -1 (no instance)", stacklevel=3)
+        warnings.warn(
+            f"{what}: {int(missing.sum()):,} points with "
+            f"{'no_data ' + format(no_data, 'g') + ' or ' if no_data is not None else ''}"
+            "non-finite values are taken as -1 (no instance)",
+            stacklevel=3,
+        )
         values = np.where(missing, -1, values)
     if np.issubdtype(values.dtype, np.integer):
         return values.astype(np.int64, copy=False)

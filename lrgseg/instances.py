@@ -14,8 +14,24 @@ import numpy as np
 from lrgseg.classes import CLASS_FIELDS
 from lrgseg.cloud import PointCloud
 
-COLUMNS = ("instance", "points", "min_x", "min_y", "min_z", "max_x", "max_y", "max_z", "centroid_x",
-           "centroid_y", "centroid_z", "height", "normal_x", "normal_y", "normal_z", "class_majority")
+COLUMNS = (
+    "instance",
+    "points",
+    "min_x",
+    "min_y",
+    "min_z",
+    "max_x",
+    "max_y",
+    "max_z",
+    "centroid_x",
+    "centroid_y",
+    "centroid_z",
+    "height",
+    "normal_x",
+    "normal_y",
+    "normal_z",
+    "class_majority",
+)
 
 
 def groups(labels: np.ndarray, largest: int | None = None) -> list[tuple[int, np.ndarray]]:

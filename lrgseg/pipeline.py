@@ -78,49 +78,100 @@ class SegmentOptions:
     ground_instance : leave the ground (class 2) out of growing and label it as one instance of its own.
     """
 
-    method: str = field(default="lrgnet", metadata={"help": (
-        f"Segmentation method: {', '.join(m for m in ALL_METHODS if m != 'oracle')}.")})
-    model: str | None = field(default=None, metadata={"help": (
-        "Network: a bundled one by name (see 'lrgseg models') or a .pt written by 'lrgseg train'.")})
+    method: str = field(
+        default="lrgnet",
+        metadata={"help": (f"Segmentation method: {', '.join(m for m in ALL_METHODS if m != 'oracle')}.")},
+    )
+    model: str | None = field(
+        default=None,
+        metadata={"help": ("Network: a bundled one by name (see 'lrgseg models') or a .pt written by 'lrgseg train'.")},
+    )
     search: str = field(default="greedy", metadata={"help": f"Region search strategy: {', '.join(STRATEGIES)}."})
     device: str = field(default="auto", metadata={"help": "Where the network runs: auto, cpu, cuda or cuda:N."})
-    seed: int = field(default=0, metadata={"help": (
-        "Random seed (same input, seed and device give the same labels).")})
-    voxel_size: float | None = field(default=None, metadata={"help": (
-        "Voxel size in file units (default: chosen from the cloud's point spacing).")})
-    min_points: int | None = field(default=None, metadata={"help": (
-        "Segments of at most this many voxel points are merged into their neighbours "
-        "(default: the network's own, see 'lrgseg models'; 0 keeps every segment).")})
-    join_min_points: int | None = field(default=None, metadata={"help": (
-        "After growing, join touching segments of at least this many voxel points that the network would "
-        "grow into each other (default: the network's own, see 'lrgseg models'; 0 never).")})
-    normals_k: int = field(default=0, metadata={"help": (
-        "Estimate normals over this many nearest raw points (before thinning, as PCL does) instead of the "
-        "network's voxel block (0).")})
-    merge_planes: bool = field(default=False, metadata={"help": (
-        "After growing, join nearby segments that are one plane in one colour (pieces of a wall split by "
-        "lighting or by an object in front of it).")})
+    seed: int = field(default=0, metadata={"help": ("Random seed (same input, seed and device give the same labels).")})
+    voxel_size: float | None = field(
+        default=None, metadata={"help": ("Voxel size in file units (default: chosen from the cloud's point spacing).")}
+    )
+    min_points: int | None = field(
+        default=None,
+        metadata={
+            "help": (
+                "Segments of at most this many voxel points are merged into their neighbours "
+                "(default: the network's own, see 'lrgseg models'; 0 keeps every segment)."
+            )
+        },
+    )
+    join_min_points: int | None = field(
+        default=None,
+        metadata={
+            "help": (
+                "After growing, join touching segments of at least this many voxel points that the network would "
+                "grow into each other (default: the network's own, see 'lrgseg models'; 0 never)."
+            )
+        },
+    )
+    normals_k: int = field(
+        default=0,
+        metadata={
+            "help": (
+                "Estimate normals over this many nearest raw points (before thinning, as PCL does) instead of the "
+                "network's voxel block (0)."
+            )
+        },
+    )
+    merge_planes: bool = field(
+        default=False,
+        metadata={
+            "help": (
+                "After growing, join nearby segments that are one plane in one colour (pieces of a wall split by "
+                "lighting or by an object in front of it)."
+            )
+        },
+    )
     restarts: int = field(default=10, metadata={"help": "Stochastic runs per seed of the restart-* searches."})
-    beam_width: int = field(default=3, metadata={"help": "Regions kept, and candidates per region, of the beam-* searches."})
-    tile_size: float | None = field(default=None, metadata={"help": (
-        "Segment in square XY tiles of this edge (file units, about 150 voxels or more) so that memory stays "
-        "bounded on huge clouds; instances crossing tile borders are stitched. Default (or 0): no tiling.")})
-    tile_buffer: float | None = field(default=None, metadata={"help": (
-        "Overlap around each tile (file units, below half the tile; default 10 % of the tile size); "
-        "make it larger than the objects to be kept whole.")})
-    ignore_classes: str | None = field(default=None, metadata={"help": (
-        "ASPRS classes (comma-separated, e.g. 2,7,18: ground and noise) that take no part in growing and are "
-        "labelled -1; 'none' lets every class take part. Default: 7,18 (noise). Withheld points never take part.")})
-    ground_instance: bool = field(default=False, metadata={"help": (
-        "Leave the ground (class 2) out of growing and label it as one instance of its own (the last id).")})
+    beam_width: int = field(
+        default=3, metadata={"help": "Regions kept, and candidates per region, of the beam-* searches."}
+    )
+    tile_size: float | None = field(
+        default=None,
+        metadata={
+            "help": (
+                "Segment in square XY tiles of this edge (file units, about 150 voxels or more) so that memory stays "
+                "bounded on huge clouds; instances crossing tile borders are stitched. Default (or 0): no tiling."
+            )
+        },
+    )
+    tile_buffer: float | None = field(
+        default=None,
+        metadata={
+            "help": (
+                "Overlap around each tile (file units, below half the tile; default 10 % of the tile size); "
+                "make it larger than the objects to be kept whole."
+            )
+        },
+    )
+    ignore_classes: str | None = field(
+        default=None,
+        metadata={
+            "help": (
+                "ASPRS classes (comma-separated, e.g. 2,7,18: ground and noise) that take no part in growing and are "
+                "labelled -1; 'none' lets every class take part. Default: 7,18 (noise). "
+                "Withheld points never take part."
+            )
+        },
+    )
+    ground_instance: bool = field(
+        default=False,
+        metadata={
+            "help": ("Leave the ground (class 2) out of growing and label it as one instance of its own (the last id).")
+        },
+    )
 
     def __post_init__(self) -> None:
         if self.method not in ALL_METHODS:
-            raise LrgsegError(f"method {self.method!r}: unknown; choose from {', '.join(ALL_METHODS)}",
-                              param="method")
+            raise LrgsegError(f"method {self.method!r}: unknown; choose from {', '.join(ALL_METHODS)}", param="method")
         if self.search not in STRATEGIES:
-            raise LrgsegError(f"search {self.search!r}: unknown; choose from {', '.join(STRATEGIES)}",
-                              param="search")
+            raise LrgsegError(f"search {self.search!r}: unknown; choose from {', '.join(STRATEGIES)}", param="search")
         if isinstance(self.model, Path):
             object.__setattr__(self, "model", str(self.model))
         if self.model is not None and self.method == "lrgnet":
@@ -140,8 +191,10 @@ class SegmentOptions:
         if self.tile_size:
             buffer = DEFAULT_BUFFER_FRACTION * self.tile_size if self.tile_buffer is None else self.tile_buffer
             if not (isinstance(buffer, (int, float)) and math.isfinite(buffer) and 0 <= buffer < self.tile_size / 2):
-                raise LrgsegError(f"tile_buffer {buffer}: must be at least 0 and below half of tile_size "
-                                  f"({self.tile_size / 2:g})", param="tile_buffer")
+                raise LrgsegError(
+                    f"tile_buffer {buffer}: must be at least 0 and below half of tile_size ({self.tile_size / 2:g})",
+                    param="tile_buffer",
+                )
             object.__setattr__(self, "tile_buffer", float(buffer))
         elif self.tile_buffer is not None:
             raise LrgsegError("tile_buffer needs tile_size", param="tile_buffer")
@@ -149,8 +202,9 @@ class SegmentOptions:
             canonical = ",".join(map(str, parse_classes(self.ignore_classes)))
             object.__setattr__(self, "ignore_classes", canonical or "none")
         if not isinstance(self.ground_instance, (bool, np.bool_)):
-            raise LrgsegError(f"ground_instance {self.ground_instance!r}: must be true or false",
-                              param="ground_instance")
+            raise LrgsegError(
+                f"ground_instance {self.ground_instance!r}: must be true or false", param="ground_instance"
+            )
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any], *, parse_strings: bool = False) -> SegmentOptions:
@@ -160,8 +214,9 @@ class SegmentOptions:
         arrive from pipeline files and command lines."""
         unknown = sorted(set(options) - set(OPTION_NAMES))
         if unknown:
-            raise LrgsegError(f"unknown option(s) {', '.join(map(repr, unknown))}; known: {', '.join(OPTION_NAMES)}",
-                              param=unknown[0])
+            raise LrgsegError(
+                f"unknown option(s) {', '.join(map(repr, unknown))}; known: {', '.join(OPTION_NAMES)}", param=unknown[0]
+            )
         if parse_strings:
             options = {name: _parse(name, value) for name, value in options.items()}
         return cls(**options)
@@ -217,8 +272,12 @@ def check_length(value: object, name: str, *, zero_is_none: bool = False) -> Non
     """Refuse a length (file units) that is given but not a positive finite number."""
     if value is None or (zero_is_none and value == 0):
         return
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
-            or not math.isfinite(value) or value <= 0:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float, np.floating, np.integer))
+        or not math.isfinite(value)
+        or value <= 0
+    ):
         raise LrgsegError(f"{name} {value!r}: must be a positive number of file units", param=name)
 
 
@@ -238,11 +297,13 @@ def as_cloud(data: PointCloud | np.ndarray, colors: np.ndarray | None = None) ->
         return data
     xyz = np.asarray(data)
     if xyz.ndim != 2 or xyz.shape[1] != 3 or not np.issubdtype(xyz.dtype, np.number):
-        raise LrgsegError(f"expected a PointCloud or an (N, 3) array of coordinates, got shape {xyz.shape}",
-                          param="cloud")
+        raise LrgsegError(
+            f"expected a PointCloud or an (N, 3) array of coordinates, got shape {xyz.shape}", param="cloud"
+        )
     if colors is not None and np.shape(colors) != xyz.shape:
-        raise LrgsegError(f"colors must have the coordinates' shape {xyz.shape}, got {np.shape(colors)}",
-                          param="colors")
+        raise LrgsegError(
+            f"colors must have the coordinates' shape {xyz.shape}, got {np.shape(colors)}", param="colors"
+        )
     return PointCloud.from_arrays(xyz, colors=colors)
 
 
@@ -262,8 +323,11 @@ class Segmenter:
         self.options = options
 
     def __repr__(self) -> str:
-        changed = {f.name: getattr(self.options, f.name) for f in dataclasses.fields(SegmentOptions)
-                   if getattr(self.options, f.name) != f.default}
+        changed = {
+            f.name: getattr(self.options, f.name)
+            for f in dataclasses.fields(SegmentOptions)
+            if getattr(self.options, f.name) != f.default
+        }
         return f"Segmenter({', '.join(f'{k}={v!r}' for k, v in changed.items())})"
 
     def __getstate__(self) -> dict:
@@ -326,8 +390,9 @@ class Segmenter:
         VOXEL_LOG.info("%s: voxel size %g", name, voxel_size, extra={"voxel_size": voxel_size, "chosen": chosen})
         return voxel_size
 
-    def prepare(self, cloud: PointCloud, *, voxel_size: float | None = None,
-                origin: np.ndarray | None = None) -> Prepared:
+    def prepare(
+        self, cloud: PointCloud, *, voxel_size: float | None = None, origin: np.ndarray | None = None
+    ) -> Prepared:
         """Validate ``cloud`` and prepare its finite points for growing.
 
         ``voxel_size`` overrides the option (tiles share the whole cloud's); ``origin`` fixes the voxel
@@ -336,8 +401,14 @@ class Segmenter:
         if voxel_size is None:
             voxel_size = self.voxel_size_for(name, lambda: cloud.local_xyz()[finite])
         try:
-            scan = prepare_scan(cloud, voxel_size, points_mask=finite, normal_reach=self.normal_reach,
-                                origin=origin, normals_k=self.options.normals_k)
+            scan = prepare_scan(
+                cloud,
+                voxel_size,
+                points_mask=finite,
+                normal_reach=self.normal_reach,
+                origin=origin,
+                normals_k=self.options.normals_k,
+            )
         except ValueError as exc:  # voxel keys out of range: a voxel far too small for the extent
             raise InputError(f"{name}: {exc}") from None
         return Prepared(scan, finite, float(voxel_size))
@@ -353,16 +424,19 @@ class Segmenter:
         checkpoint, device = self._loaded
         expected = checkpoint.model.config.normal_reach
         if scan.normal_reach != expected:
-            raise LrgsegError(f"the scan's normals span {2 * scan.normal_reach + 1}^3 voxels but this network "
-                              f"expects {2 * expected + 1}^3; prepare it with Segmenter.prepare")
+            raise LrgsegError(
+                f"the scan's normals span {2 * scan.normal_reach + 1}^3 voxels but this network "
+                f"expects {2 * expected + 1}^3; prepare it with Segmenter.prepare"
+            )
         if device.type == "cpu":
             import torch
 
             torch.set_num_threads(1)  # per-step tensors are small: one thread is fastest
         return NetworkPolicy(checkpoint.model, device, scan.features)
 
-    def segment_scan(self, scan: Scan, *, truth: np.ndarray | None = None,
-                     progress: Callable[[int], None] | None = None) -> np.ndarray:
+    def segment_scan(
+        self, scan: Scan, *, truth: np.ndarray | None = None, progress: Callable[[int], None] | None = None
+    ) -> np.ndarray:
         """(M,) labels of a prepared scan's kept points: growing (or a baseline), join, fill-in."""
         if self.options.method in METHODS:
             return run_baseline(self.options.method, scan, min_size=self.min_points)
@@ -371,12 +445,19 @@ class Segmenter:
 
         policy = self.policy(scan, truth)
         ctx = GrowContext(scan, reach=policy.reach)
-        labels, _ = segment_scan(ctx, policy, strategy=self.options.search, seed=self.options.seed,
-                                 restarts=self.options.restarts, beam_width=self.options.beam_width,
-                                 progress=progress)
+        labels, _ = segment_scan(
+            ctx,
+            policy,
+            strategy=self.options.search,
+            seed=self.options.seed,
+            restarts=self.options.restarts,
+            beam_width=self.options.beam_width,
+            progress=progress,
+        )
         if self.join_min_points:
-            labels = join_split_regions(ctx, policy, labels, self.join_min_points,
-                                        rng=np.random.default_rng(self.options.seed))
+            labels = join_split_regions(
+                ctx, policy, labels, self.join_min_points, rng=np.random.default_rng(self.options.seed)
+            )
         labels = fill_unlabelled(scan, labels, min_size=self.min_points)
         if self.options.merge_planes:
             from lrgseg.grow.merge import merge_coplanar
@@ -384,8 +465,15 @@ class Segmenter:
             labels = merge_coplanar(scan, labels)
         return labels
 
-    def segment(self, cloud: PointCloud | np.ndarray, colors: np.ndarray | None = None, *,
-                truth_field: str | None = None, progress: bool = False, **tiling: Any) -> np.ndarray:
+    def segment(
+        self,
+        cloud: PointCloud | np.ndarray,
+        colors: np.ndarray | None = None,
+        *,
+        truth_field: str | None = None,
+        progress: bool = False,
+        **tiling: Any,
+    ) -> np.ndarray:
         """Instance labels for every point: (N,) int32, -1 for points with non-finite coordinates
         (or that no segment took), instances 0..K-1 numbered by first point.
 
@@ -394,17 +482,24 @@ class Segmenter:
         (and withheld ones) take no part (:mod:`lrgseg.classes`).  ``tiling``: how tiles run
         (``workers``, ``scheduler``, ``scratch`` of :func:`lrgseg.tiling.segment_tiled`)."""
         cloud = as_cloud(cloud, colors)
-        keep, ground = selection(cloud, self.options.ignored_classes, self.options.ground_instance,
-                                 required=self.options.ignore_classes is not None or self.options.ground_instance)
+        keep, ground = selection(
+            cloud,
+            self.options.ignored_classes,
+            self.options.ground_instance,
+            required=self.options.ignore_classes is not None or self.options.ground_instance,
+        )
         if keep is None:
             return self._segment_points(cloud, truth_field, progress, **tiling)
         if not keep.any():
-            raise InputError(f"{_name(cloud)}: every point is of an ignored class (or withheld); nothing to segment",
-                             param="ignore_classes")
+            raise InputError(
+                f"{_name(cloud)}: every point is of an ignored class (or withheld); nothing to segment",
+                param="ignore_classes",
+            )
         from lrgseg.io import subset
 
-        return put_back(self._segment_points(subset(cloud, keep), truth_field, progress, **tiling), keep, ground,
-                        len(cloud))
+        return put_back(
+            self._segment_points(subset(cloud, keep), truth_field, progress, **tiling), keep, ground, len(cloud)
+        )
 
     def _segment_points(self, cloud: PointCloud, truth_field: str | None, progress: bool, **tiling: Any) -> np.ndarray:
         """:meth:`segment` on every point of ``cloud`` (the class selection made)."""
@@ -414,13 +509,18 @@ class Segmenter:
             return segment_tiled(self, cloud, truth_field=truth_field, progress=progress, **tiling)
         scan, finite, voxel_size = self.prepare(cloud)
         if len(scan) < 2:
-            raise InputError(f"{_name(cloud)}: all points fall into one {voxel_size:g} voxel; "
-                             "use a smaller voxel size", param="voxel_size")
+            raise InputError(
+                f"{_name(cloud)}: all points fall into one {voxel_size:g} voxel; use a smaller voxel size",
+                param="voxel_size",
+            )
         if self.options.voxel_size is not None and (isolated := isolated_share(scan.grid.keys)) > 0.5:
-            warnings.warn(f"{_name(cloud)}: {isolated:.0%} of the voxel points have no "
-                          f"neighbour within one {voxel_size:g} voxel, so nearly every point would be its own "
-                          "instance; the voxel size is far smaller than the point spacing (leave it out to have one "
-                          "chosen)", stacklevel=2)
+            warnings.warn(
+                f"{_name(cloud)}: {isolated:.0%} of the voxel points have no "
+                f"neighbour within one {voxel_size:g} voxel, so nearly every point would be its own "
+                "instance; the voxel size is far smaller than the point spacing (leave it out to have one "
+                "chosen)",
+                stacklevel=2,
+            )
         truth = None if truth_field is None else cloud.require_field(truth_field)[finite][scan.grid.kept]
         with progress_bar(len(scan), "growing", enabled=progress) as report:
             voxel_labels = self.segment_scan(scan, truth=truth, progress=report)
@@ -429,8 +529,14 @@ class Segmenter:
         return renumber_by_first_point(labels)
 
 
-def segment(cloud: PointCloud | np.ndarray, colors: np.ndarray | None = None, *, truth_field: str | None = None,
-            progress: bool = False, **options: Any) -> np.ndarray:
+def segment(
+    cloud: PointCloud | np.ndarray,
+    colors: np.ndarray | None = None,
+    *,
+    truth_field: str | None = None,
+    progress: bool = False,
+    **options: Any,
+) -> np.ndarray:
     """Instance labels for every point of ``cloud``: ``Segmenter(**options).segment(cloud, colors)``.
 
     ``options`` are those of :class:`SegmentOptions`.  Returns (N,) int32: -1 for no instance,
@@ -455,8 +561,7 @@ def finite_points(cloud: PointCloud) -> tuple[str, np.ndarray]:
     if dropped == len(cloud):
         raise InputError(f"{name}: no point has finite coordinates")
     if dropped:
-        warnings.warn(f"{name}: {dropped} point(s) with NaN/Inf coordinates are ignored and labelled -1",
-                      stacklevel=3)
+        warnings.warn(f"{name}: {dropped} point(s) with NaN/Inf coordinates are ignored and labelled -1", stacklevel=3)
     return name, finite
 
 
@@ -482,5 +587,14 @@ class progress_bar:
             self._bar.stop()
 
 
-__all__ = ["ALL_METHODS", "OPTION_NAMES", "VOXEL_LOG", "Prepared", "SegmentOptions", "Segmenter", "as_cloud",
-           "check_length", "segment"]
+__all__ = [
+    "ALL_METHODS",
+    "OPTION_NAMES",
+    "VOXEL_LOG",
+    "Prepared",
+    "SegmentOptions",
+    "Segmenter",
+    "as_cloud",
+    "check_length",
+    "segment",
+]

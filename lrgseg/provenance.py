@@ -23,12 +23,24 @@ def record(options, *, voxel_size: float | None, unit: str | None, field: str) -
     lrgnet = options.method == "lrgnet"
     network = None
     if lrgnet:
-        network = "default" if options.model is None else (options.model if Path(options.model).suffix == ""
-                                                            else Path(options.model).name)
-    return {"software": "lrgseg", "version": __version__, "method": options.method, "network": network,
-            "search": options.search if lrgnet else None, "seed": options.seed, "voxel_size": voxel_size,
-            "unit": unit, "field": field, "ignore_classes": list(options.ignored_classes),
-            "ground_instance": options.ground_instance}
+        network = (
+            "default"
+            if options.model is None
+            else (options.model if Path(options.model).suffix == "" else Path(options.model).name)
+        )
+    return {
+        "software": "lrgseg",
+        "version": __version__,
+        "method": options.method,
+        "network": network,
+        "search": options.search if lrgnet else None,
+        "seed": options.seed,
+        "voxel_size": voxel_size,
+        "unit": unit,
+        "field": field,
+        "ignore_classes": list(options.ignored_classes),
+        "ground_instance": options.ground_instance,
+    }
 
 
 #: formats that carry the provenance inside the file; the others get a sidecar
@@ -58,7 +70,7 @@ def ply_comment(provenance: dict) -> str:
 def from_ply_comments(comments: list[str]) -> dict | None:
     for comment in reversed(comments):
         if comment.startswith(PLY_COMMENT + "{"):
-            return _loads(comment[len(PLY_COMMENT):])
+            return _loads(comment[len(PLY_COMMENT) :])
     return None
 
 

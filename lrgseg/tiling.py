@@ -67,8 +67,16 @@ def segment_tiled(
         raise LrgsegError("segment_tiled needs a tile_size", param="tile_size")
     if workers < 1:
         raise LrgsegError(f"workers {workers}: must be at least 1", param="workers")
-    return segment_cloud(segmenter, cloud, truth_field=truth_field, workers=workers, scheduler=scheduler,
-                         progress=progress, min_share=min_share, scratch=scratch)
+    return segment_cloud(
+        segmenter,
+        cloud,
+        truth_field=truth_field,
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
+        min_share=min_share,
+        scratch=scratch,
+    )
 
 
 __all__ = ["segment_tiled"]

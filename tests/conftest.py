@@ -84,13 +84,27 @@ def small_cloud() -> PointCloud:
     return PointCloud.from_arrays(xyz, colors=colors, intensity=np.linspace(0, 1, len(xyz)))
 
 
-def make_ply(path: Path, *, encoding: str = "binary_little_endian", n: int = 500, double: bool = True,
-             faces: bool = True) -> Path:
+def make_ply(
+    path: Path, *, encoding: str = "binary_little_endian", n: int = 500, double: bool = True, faces: bool = True
+) -> Path:
     """A PLY with float64 (or float32) x/y/z, uchar colour, float normals, a face element, comments, obj_info."""
     xyz, colors = two_boxes(n, origin=(500000.0, 5000000.0, 10.0) if double else (0, 0, 0))
     ftype = "f8" if double else "f4"
-    vertex = np.empty(n, dtype=[("x", ftype), ("y", ftype), ("z", ftype), ("nx", "f4"), ("ny", "f4"), ("nz", "f4"),
-                                ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("quality", "i2")])
+    vertex = np.empty(
+        n,
+        dtype=[
+            ("x", ftype),
+            ("y", ftype),
+            ("z", ftype),
+            ("nx", "f4"),
+            ("ny", "f4"),
+            ("nz", "f4"),
+            ("red", "u1"),
+            ("green", "u1"),
+            ("blue", "u1"),
+            ("quality", "i2"),
+        ],
+    )
     for k, c in enumerate("xyz"):
         vertex[c] = xyz[:, k]
     vertex["nx"], vertex["ny"], vertex["nz"] = 0.0, 0.0, 1.0
@@ -102,13 +116,27 @@ def make_ply(path: Path, *, encoding: str = "binary_little_endian", n: int = 500
         tri["vertex_indices"] = np.arange(n // 3 * 3).reshape(-1, 3)
         elements.append(plyfile.PlyElement.describe(tri, "face"))
     order = {"ascii": "=", "binary_little_endian": "<", "binary_big_endian": ">"}[encoding]
-    plyfile.PlyData(elements, text=encoding == "ascii", byte_order=order, comments=["made by lrgseg tests"],
-                    obj_info=["scanner synthetic"]).write(str(path))
+    plyfile.PlyData(
+        elements,
+        text=encoding == "ascii",
+        byte_order=order,
+        comments=["made by lrgseg tests"],
+        obj_info=["scanner synthetic"],
+    ).write(str(path))
     return path
 
 
-def make_las(path: Path, *, point_format: int = 7, version: str = "1.4", n: int = 600, northing: float = 5_000_000.0,
-             crs: bool = True, evlr: bool = True, color_bits: int = 16) -> Path:
+def make_las(
+    path: Path,
+    *,
+    point_format: int = 7,
+    version: str = "1.4",
+    n: int = 600,
+    northing: float = 5_000_000.0,
+    crs: bool = True,
+    evlr: bool = True,
+    color_bits: int = 16,
+) -> Path:
     """A LAS/LAZ tile at UTM-sized coordinates with every dimension filled, a WKT CRS VLR and an EVLR (1.4)."""
     header = laspy.LasHeader(point_format=point_format, version=version)
     header.scales = np.array([0.001, 0.001, 0.001])

@@ -43,9 +43,12 @@ def _module_level_imports(path: Path, name: str) -> set[str]:
 def test_no_import_cycles() -> None:
     modules = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
     # A module's own ancestor packages are already being imported when it runs: not an edge.
-    graph = {name: {m for m in _module_level_imports(path, name)
-                    if m in modules and m != name and not name.startswith(m + ".")}
-             for name, path in modules.items()}
+    graph = {
+        name: {
+            m for m in _module_level_imports(path, name) if m in modules and m != name and not name.startswith(m + ".")
+        }
+        for name, path in modules.items()
+    }
     state: dict[str, int] = {}
     stack: list[str] = []
 
@@ -54,7 +57,7 @@ def test_no_import_cycles() -> None:
         stack.append(node)
         for nxt in graph[node]:
             if state.get(nxt) == 1:
-                raise AssertionError(f"import cycle: {' -> '.join(stack[stack.index(nxt):] + [nxt])}")
+                raise AssertionError(f"import cycle: {' -> '.join(stack[stack.index(nxt) :] + [nxt])}")
             elif nxt not in state:
                 walk(nxt)
         stack.pop()

@@ -10,8 +10,8 @@ import pytest
 
 from lrgseg import baselines as bl
 from lrgseg.cloud import PointCloud
-from lrgseg.errors import LrgsegError
 from lrgseg.core.features import neighborhood_normals, prepare_scan
+from lrgseg.errors import LrgsegError
 from lrgseg.evaluation.scores import scores
 
 STEP = 0.02  # point spacing and voxel size

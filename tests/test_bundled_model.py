@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from lrgseg.pipeline import Segmenter, segment
-from lrgseg.grow.models import BUNDLED_MODELS, bundled_model_path, load_model
 from lrgseg.evaluation.scores import evaluate_scan
+from lrgseg.grow.models import BUNDLED_MODELS, bundled_model_path, load_model
 from lrgseg.grow.network import load_checkpoint
+from lrgseg.pipeline import Segmenter, segment
 
 pytestmark = pytest.mark.skipif(not bundled_model_path("default").is_file(), reason="bundled model not installed")
 
@@ -39,8 +39,9 @@ def test_each_bundled_network_records_the_recipe_shipped_beside_it(name, recipe)
     stored = load_checkpoint(bundled_model_path(name)).meta["train_config"]
     written = asdict(TrainConfig(**json.loads((bundled_model_path(name).parent / recipe).read_text())))
     skip = {"out", *NETWORK_FIELDS} if written["init"] else {"out"}
-    assert {k: v for k, v in written.items() if k not in skip and k in stored} == \
-        {k: v for k, v in stored.items() if k not in skip and k in written}
+    assert {k: v for k, v in written.items() if k not in skip and k in stored} == {
+        k: v for k, v in stored.items() if k not in skip and k in written
+    }
 
 
 def test_bundled_model_on_a_held_out_synthetic_tabletop():

@@ -160,16 +160,20 @@ def _bad_inputs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
 
 @pytest.mark.parametrize("case", ["missing", "truncated", "empty", "no points", "pcd", "e57"])
 @pytest.mark.parametrize("command", ["convert", "segment", "info"])
-def test_bad_input_one_line_exit_2_nothing_written(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch,
-                                                   case: str, command: str) -> None:
+def test_bad_input_one_line_exit_2_nothing_written(
+    tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch, case: str, command: str
+) -> None:
     from lrgseg.pipeline import Segmenter
 
     monkeypatch.setattr(Segmenter, "segment", lambda self, cloud, *a, **kw: np.zeros(len(cloud), np.int32))
     bad, words = _bad_inputs(tmp_path)[case]
     before = sha256(bad) if bad.exists() else None
     listing = sorted(p.name for p in tmp_path.iterdir())
-    args = {"convert": ["convert", bad, tmp_path / "out.ply"], "segment": ["segment", bad, "-o", tmp_path / "out.ply"],
-            "info": ["info", bad]}[command]
+    args = {
+        "convert": ["convert", bad, tmp_path / "out.ply"],
+        "segment": ["segment", bad, "-o", tmp_path / "out.ply"],
+        "info": ["info", bad],
+    }[command]
     code, _, err = run(capsys, *args)
     assert code == 2 and words in one_error_line(err)
     assert sorted(p.name for p in tmp_path.iterdir()) == listing  # nothing written, not even a temporary file

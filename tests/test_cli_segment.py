@@ -14,7 +14,7 @@ from conftest import make_las, make_ply, one_error_line, run, sha256
 
 from lrgseg import io
 from lrgseg.grow.models import bundled_model_path
-from lrgseg.pipeline import SegmentOptions, Segmenter
+from lrgseg.pipeline import Segmenter, SegmentOptions
 
 
 @pytest.fixture
@@ -37,8 +37,20 @@ def fake_segment(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
 def test_default_output_and_api_arguments(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:
     src = make_las(tmp_path / "tile.laz", point_format=7)
     before = sha256(src)
-    code, _, err = run(capsys, "segment", src, "--voxel-size", "0.05", "--search", "beam-ml", "--device", "cpu",
-                       "--seed", "7", "--quiet")
+    code, _, err = run(
+        capsys,
+        "segment",
+        src,
+        "--voxel-size",
+        "0.05",
+        "--search",
+        "beam-ml",
+        "--device",
+        "cpu",
+        "--seed",
+        "7",
+        "--quiet",
+    )
     assert code == 0 and err == ""
     expected = SegmentOptions(voxel_size=0.05, search="beam-ml", device="cpu", seed=7)
     assert fake_segment == [{**dataclasses.asdict(expected), "progress": False}]
@@ -134,21 +146,25 @@ def test_refusals_leave_everything_untouched(tmp_path: Path, capsys, fake_segmen
     assert sha256(src) == before
 
 
-@pytest.mark.parametrize(("option", "message"), [
-    (["--search", "sideways"], "--search 'sideways': unknown; choose from greedy"),
-    (["--device", "tpu"], "unknown device 'tpu'"),
-    (["--voxel-size", "0"], "--voxel-size 0.0: must be a positive"),
-    (["--voxel-size", "nan"], "must be a positive"),
-    (["--seed", "-3"], "--seed -3: must be a whole number, 0 or more"),
-    (["--field", "my field"], "--field 'my field'"),
-    (["--columns", "xyzq"], "unknown letter 'q'"),
-    (["--model", "missing.pt"], "--model 'missing.pt': no such file"),
-    (["--model", "Default"], "--model 'Default': no such file (bundled: default, rgbd)"),
-    (["--method", "magic"], "--method 'magic': unknown"),
-    (["--min-points", "-1"], "--min-points -1: must be a whole number, 0 or more"),
-])
-def test_options_are_checked_before_reading(tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch,
-                                            fake_segment: list[dict], option: list[str], message: str) -> None:
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (["--search", "sideways"], "--search 'sideways': unknown; choose from greedy"),
+        (["--device", "tpu"], "unknown device 'tpu'"),
+        (["--voxel-size", "0"], "--voxel-size 0.0: must be a positive"),
+        (["--voxel-size", "nan"], "must be a positive"),
+        (["--seed", "-3"], "--seed -3: must be a whole number, 0 or more"),
+        (["--field", "my field"], "--field 'my field'"),
+        (["--columns", "xyzq"], "unknown letter 'q'"),
+        (["--model", "missing.pt"], "--model 'missing.pt': no such file"),
+        (["--model", "Default"], "--model 'Default': no such file (bundled: default, rgbd)"),
+        (["--method", "magic"], "--method 'magic': unknown"),
+        (["--min-points", "-1"], "--min-points -1: must be a whole number, 0 or more"),
+    ],
+)
+def test_options_are_checked_before_reading(
+    tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch, fake_segment: list[dict], option: list[str], message: str
+) -> None:
     src = make_ply(tmp_path / "scan.ply")
 
     def no_read(*args, **kwargs):

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from plyfile import PlyData, PlyElement
 
+from lrgseg.errors import InputError
 from lrgseg.training.datasets import (
     S3DIS_CLASSES,
     iter_scans,
@@ -18,7 +19,6 @@ from lrgseg.training.datasets import (
     read_s3dis_room,
     read_scannet_scene,
 )
-from lrgseg.errors import InputError
 
 # ------------------------------------------------------------------------------------------ S3DIS
 
@@ -77,16 +77,20 @@ def _scannet_scene(root: Path, scene: str, seg_indices: list[int], groups: list[
     folder = root / scene
     folder.mkdir(parents=True)
     n = len(seg_indices)
-    vertex = np.zeros(n, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"),
-                                ("blue", "u1"), ("alpha", "u1")])
+    vertex = np.zeros(
+        n,
+        dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")],
+    )
     vertex["x"] = np.arange(n)
     vertex["red"] = 200
     vertex["alpha"] = 255
     face = np.array([([0, 1, 2],)], dtype=[("vertex_indices", "i4", (3,))])
     PlyData([PlyElement.describe(vertex, "vertex"), PlyElement.describe(face, "face")]).write(
-        str(folder / f"{scene}_vh_clean_2.ply"))
+        str(folder / f"{scene}_vh_clean_2.ply")
+    )
     (folder / f"{scene}_vh_clean_2.0.010000.segs.json").write_text(
-        json.dumps({"sceneId": scene, "segIndices": seg_indices}))
+        json.dumps({"sceneId": scene, "segIndices": seg_indices})
+    )
     seg_groups = [{"id": i, "objectId": o, "label": lab, "segments": segs} for i, (o, lab, segs) in enumerate(groups)]
     (folder / f"{scene}.aggregation.json").write_text(json.dumps({"sceneId": scene, "segGroups": seg_groups}))
     return folder
@@ -94,8 +98,12 @@ def _scannet_scene(root: Path, scene: str, seg_indices: list[int], groups: list[
 
 def test_scannet_scene_objects_overlap_and_unannotated(tmp_path: Path) -> None:
     # Segment 12 is claimed by two objects: the first listed (table) keeps it; segment 77 is in none.
-    folder = _scannet_scene(tmp_path, "scene0000_00", [5, 5, 9, 9, 12, 12, 40, 77],
-                            [(1, "chair", [9]), (0, "table", [5, 12]), (2, "chair", [12, 40])])
+    folder = _scannet_scene(
+        tmp_path,
+        "scene0000_00",
+        [5, 5, 9, 9, 12, 12, 40, 77],
+        [(1, "chair", [9]), (0, "table", [5, 12]), (2, "chair", [12, 40])],
+    )
     label_map = {"table": 7}
     cloud = read_scannet_scene(folder, label_map=label_map)
     np.testing.assert_array_equal(cloud.fields["instance"], [0, 0, 1, 1, 0, 0, 2, -1])
@@ -141,8 +149,9 @@ def _grid(x0: float, y0: float, nx: int, ny: int, v: float = 0.3) -> np.ndarray:
     """One point near the centre of each voxel of an nx-by-ny patch at z = -1.5."""
     i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     jitter = np.random.default_rng(nx * 100 + ny).uniform(-0.03, 0.03, (i.size, 2))
-    return np.column_stack([x0 + v * i.ravel() + jitter[:, 0], y0 + v * j.ravel() + jitter[:, 1],
-                            np.full(i.size, -1.5)])
+    return np.column_stack(
+        [x0 + v * i.ravel() + jitter[:, 0], y0 + v * j.ravel() + jitter[:, 1], np.full(i.size, -1.5)]
+    )
 
 
 def _label(semantic: int, instance: int, n: int) -> np.ndarray:
@@ -158,17 +167,21 @@ def kitti_sequence(tmp_path: Path) -> tuple[Path, dict]:
     road = _grid(0.0, 0.0, 12, 12)  # 144 voxels, split over both scans: one component
     half = road[:, 0] < 1.7
     parts = {  # tag -> (points in the frame of scan 1, label)
-        1: [("car5", np.array([[5.0, 5.0, 0.0], [5.2, 5.0, 0.0]]), (10, 5)),
+        1: [
+            ("car5", np.array([[5.0, 5.0, 0.0], [5.2, 5.0, 0.0]]), (10, 5)),
             ("road", road[half], (40, 0)),
             ("building_small", _grid(9.0, 0.0, 3, 3), (50, 0)),  # 9 voxels
-            ("person5", np.array([[6.0, -4.0, 0.0]]), (30, 5))],
-        2: [("road", road[~half], (40, 0)),
+            ("person5", np.array([[6.0, -4.0, 0.0]]), (30, 5)),
+        ],
+        2: [
+            ("road", road[~half], (40, 0)),
             ("car5", np.array([[5.4, 5.0, 0.0]]), (10, 5)),
             ("veg51", np.vstack([_grid(0.0, 3.6, 5, 10), [[1.5, 3.6, -1.5]]]), (70, 0)),  # touches road
             ("terrain50", _grid(-9.0, 0.0, 5, 10), (72, 0)),  # exactly 50 voxels: not > 50
             ("road_far", _grid(-20.0, 0.0, 2, 2), (40, 0)),  # road class, but disconnected and small
             ("car7", np.array([[7.0, 7.0, 0.0]]), (10, 7)),
-            ("moving", np.array([[8.0, 8.0, 0.0]]), (252, 9))],
+            ("moving", np.array([[8.0, 8.0, 0.0]]), (252, 9)),
+        ],
         0: [("unread", np.array([[1.0, 1.0, 1.0]]), (10, 3))],
     }
     calib = "P0: " + " ".join(["0"] * 12) + "\nTr: " + " ".join(f"{v:.6e}" for v in _TR[:3].ravel()) + "\n"
@@ -194,8 +207,16 @@ def test_kitti_merge_things_stuff_and_moving(kitti_sequence: tuple[Path, dict]) 
     expected_ids = {"car5": 0, "road": 1, "person5": 2, "veg51": 3, "car7": 4}
     np.testing.assert_array_equal(cloud.fields["instance"], [expected_ids.get(t, -1) for t in tags])
     assert cloud.fields["instance"].dtype == np.int32
-    sem = {"car5": 10, "road": 40, "building_small": 50, "person5": 30, "veg51": 70, "terrain50": 72,
-           "road_far": 40, "car7": 10}
+    sem = {
+        "car5": 10,
+        "road": 40,
+        "building_small": 50,
+        "person5": 30,
+        "veg51": 70,
+        "terrain50": 72,
+        "road_far": 40,
+        "car7": 10,
+    }
     np.testing.assert_array_equal(cloud.fields["semantic"], [sem[t] for t in tags])
     # Poses and calibration put every scan back where it was made; the moving point is gone.
     expected_xyz = np.vstack([world[1][1], world[2][1][:-1]])
@@ -228,8 +249,9 @@ def test_kitti_errors(kitti_sequence: tuple[Path, dict]) -> None:
 # ------------------------------------------------------------------------------------ iter_scans
 
 
-def test_iter_scans_detects_s3dis_scannet_kitti(tmp_path: Path, s3dis_area: Path,
-                                                kitti_sequence: tuple[Path, dict]) -> None:
+def test_iter_scans_detects_s3dis_scannet_kitti(
+    tmp_path: Path, s3dis_area: Path, kitti_sequence: tuple[Path, dict]
+) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # the damaged S3DIS file
         assert [n for n, _ in iter_scans(s3dis_area)] == ["Area_1/hallway_2", "Area_1/office_1"]

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 import torch
 
-from lrgseg.grow.postprocess import renumber_by_first_point
-from lrgseg.pipeline import Segmenter, segment
 from lrgseg.cloud import PointCloud
-from lrgseg.grow.engine import GrowContext, csr_neighbours
-from lrgseg.errors import LrgsegError
 from lrgseg.core.features import prepare_scan
+from lrgseg.errors import LrgsegError
 from lrgseg.evaluation.scores import evaluate_scan
+from lrgseg.grow.engine import GrowContext, csr_neighbours
 from lrgseg.grow.network import LRGNet, ModelConfig, load_checkpoint, save_checkpoint
+from lrgseg.grow.postprocess import renumber_by_first_point
 from lrgseg.grow.search import STRATEGIES, NetworkPolicy, segment_scan
+from lrgseg.pipeline import Segmenter, segment
 
 TINY = ModelConfig(encoder_widths=(16, 16, 32), head_widths=(16,), inlier_points=32, neighbor_points=32)
 
@@ -31,8 +31,13 @@ def boxes_on_floor(seed: int = 0) -> PointCloud:
     labels = [np.zeros(12000, np.int32)]
     for k, (x, y, s) in enumerate([(0.3, 0.3, 0.4), (1.2, 1.0, 0.5)]):
         o = np.array([x, y, 0.0])
-        faces = [(o + [0, 0, s], [s, 0, 0], [0, s, 0]), (o, [s, 0, 0], [0, 0, s]), (o + [0, s, 0], [s, 0, 0], [0, 0, s]),
-                 (o, [0, s, 0], [0, 0, s]), (o + [s, 0, 0], [0, s, 0], [0, 0, s])]
+        faces = [
+            (o + [0, 0, s], [s, 0, 0], [0, s, 0]),
+            (o, [s, 0, 0], [0, 0, s]),
+            (o + [0, s, 0], [s, 0, 0], [0, 0, s]),
+            (o, [0, s, 0], [0, 0, s]),
+            (o + [s, 0, 0], [0, s, 0], [0, 0, s]),
+        ]
         for f in faces:
             parts.append(_rect(rng, 1500, *f))
             labels.append(np.full(1500, k + 1, np.int32))
@@ -67,8 +72,8 @@ def test_oracle_with_noise_on_synthetic_room():
 
 def test_reach_two_bridges_a_one_voxel_gap():
     """A floor cut by a one-voxel-wide empty stripe: the 26-adjacency sees two pieces, reach 2 one."""
-    from lrgseg.grow.search import OraclePolicy
     from lrgseg.core.voxel import cube_offsets
+    from lrgseg.grow.search import OraclePolicy
 
     assert len(cube_offsets(1)) == 26 and len(cube_offsets(2)) == 124
     g = np.arange(40) * 0.05
@@ -144,8 +149,9 @@ def test_strategies_run_and_are_reproducible(strategy):
     scan = prepare_scan(boxes_on_floor(), 0.1)
     runs = []
     for _ in range(2):
-        labels, regions = segment_scan(GrowContext(scan), _policy(scan), strategy=strategy, seed=7,
-                                       restarts=3, beam_width=2)
+        labels, regions = segment_scan(
+            GrowContext(scan), _policy(scan), strategy=strategy, seed=7, restarts=3, beam_width=2
+        )
         runs.append(labels)
         assert all(r.done for r in regions)
         assert labels.dtype == np.int32 and labels.min() >= -1

@@ -58,9 +58,7 @@ def test_segment_las_folder(tmp_path):
     tiles.mkdir()
     for k, name in enumerate(("a.las", "b.laz")):
         scene = generate_scene("room", 20 + k, color=True, points_scale=0.02)
-        lio.write(
-            PointCloud.from_arrays(scene.xyz + [431000.0, 4582000.0, 10.0], colors=scene.colors), tiles / name
-        )
+        lio.write(PointCloud.from_arrays(scene.xyz + [431000.0, 4582000.0, 10.0], colors=scene.colors), tiles / name)
     out = tmp_path / "labelled"
     proc = run("segment_las_folder.py", tiles, "-o", out, "--voxel-size", "0.3", "--method", "smoothness")
     assert proc.returncode == 0, proc.stderr
@@ -80,8 +78,7 @@ def test_open3d_renderer_path(small_sample, tmp_path):
     from it; elsewhere the example says so in one line and exits 1."""
     pytest.importorskip("open3d")
     png = tmp_path / "open3d.png"
-    proc = run("open3d_segment_and_view.py", small_sample, "-o", png, *FAST, "--renderer", "open3d",
-               "--size", 320, 240)
+    proc = run("open3d_segment_and_view.py", small_sample, "-o", png, *FAST, "--renderer", "open3d", "--size", 320, 240)
     if proc.returncode == 1 and "offscreen rendering failed" in proc.stderr:
         pytest.skip(f"no Open3D renderer here: {proc.stderr.strip().splitlines()[-1]}")
     assert proc.returncode == 0, proc.stderr
@@ -124,9 +121,7 @@ def test_open3d_segment_and_view(small_sample, tmp_path):
 
 def test_evaluate_against_ground_truth(small_sample, tmp_path):
     table = tmp_path / "scores.csv"
-    proc = run(
-        "evaluate_against_ground_truth.py", small_sample, "--gt-field", "gt_instance", *FAST, "--csv", table
-    )
+    proc = run("evaluate_against_ground_truth.py", small_sample, "--gt-field", "gt_instance", *FAST, "--csv", table)
     assert proc.returncode == 0, proc.stderr
     rows = list(csv.DictReader(table.open()))
     assert [r["scan"] for r in rows] == ["small", "mean"]
@@ -143,10 +138,7 @@ def test_train_on_your_scans(tmp_path):
     scans = tmp_path / "scans"
     scans.mkdir()
     for seed in (1, 2, 3):
-        assert (
-            run("make_sample.py", "-o", scans / f"s{seed}.ply", "--voxel", "0.02", "--seed", seed).returncode
-            == 0
-        )
+        assert run("make_sample.py", "-o", scans / f"s{seed}.ply", "--voxel", "0.02", "--seed", seed).returncode == 0
     new_scan = tmp_path / "new.ply"
     (scans / "s3.ply").rename(new_scan)
     out = tmp_path / "run"

@@ -53,8 +53,12 @@ def test_zero_points(tmp_path: Path) -> None:
 
 
 def test_truncated_and_corrupt(tmp_path: Path) -> None:
-    sources = [make_las(tmp_path / "t.las"), make_las(tmp_path / "t.laz"), make_ply(tmp_path / "t.ply"),
-               make_ply(tmp_path / "a.ply", encoding="ascii")]
+    sources = [
+        make_las(tmp_path / "t.las"),
+        make_las(tmp_path / "t.laz"),
+        make_ply(tmp_path / "t.ply"),
+        make_ply(tmp_path / "a.ply", encoding="ascii"),
+    ]
     np.save(tmp_path / "t.npy", np.zeros((100, 3)))
     np.savez(tmp_path / "t.npz", xyz=np.zeros((100, 3)))
     sources += [tmp_path / "t.npy", tmp_path / "t.npz"]

@@ -32,8 +32,18 @@ def test_ply_colour_types(tmp_path: Path) -> None:
     cloud = io.read(make_ply(tmp_path / "a.ply"))
     _, colors = two_boxes(500)
     assert np.allclose(cloud.colors, colors / 255.0) and cloud.colors.dtype == np.float32
-    vertex = np.zeros(4, dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("diffuse_red", "f4"), ("diffuse_green", "f4"),
-                                ("diffuse_blue", "f4"), ("intensity", "u2")])
+    vertex = np.zeros(
+        4,
+        dtype=[
+            ("x", "f4"),
+            ("y", "f4"),
+            ("z", "f4"),
+            ("diffuse_red", "f4"),
+            ("diffuse_green", "f4"),
+            ("diffuse_blue", "f4"),
+            ("intensity", "u2"),
+        ],
+    )
     vertex["diffuse_red"] = [0.0, 0.25, 0.5, 1.0]
     vertex["intensity"] = [0, 10, 200, 255]
     plyfile.PlyData([plyfile.PlyElement.describe(vertex, "vertex")]).write(str(tmp_path / "f.ply"))
@@ -42,9 +52,15 @@ def test_ply_colour_types(tmp_path: Path) -> None:
     assert np.allclose(cloud.intensity, np.array([0, 10, 200, 255]) / 255.0)
 
 
-@pytest.mark.parametrize(("ncols", "names"), [(3, ["x", "y", "z"]), (4, ["x", "y", "z", "intensity"]),
-                                              (6, ["x", "y", "z", "red", "green", "blue"]),
-                                              (7, ["x", "y", "z", "red", "green", "blue", "intensity"])])
+@pytest.mark.parametrize(
+    ("ncols", "names"),
+    [
+        (3, ["x", "y", "z"]),
+        (4, ["x", "y", "z", "intensity"]),
+        (6, ["x", "y", "z", "red", "green", "blue"]),
+        (7, ["x", "y", "z", "red", "green", "blue", "intensity"]),
+    ],
+)
 def test_npy_default_columns(tmp_path: Path, ncols: int, names: list[str]) -> None:
     table = np.random.default_rng(0).random((20, ncols)) * 255
     np.save(tmp_path / "t.npy", table)
@@ -68,8 +84,10 @@ def test_npy_columns_option_and_structured(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="unknown letter"):
         io.read(tmp_path / "t.npy", columns="xyzq_")
 
-    rec = np.zeros(10, dtype=[("X", "f8"), ("Y", "f8"), ("Z", "f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
-                              ("ring", "u2")])
+    rec = np.zeros(
+        10,
+        dtype=[("X", "f8"), ("Y", "f8"), ("Z", "f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("ring", "u2")],
+    )
     rec["red"] = 255
     np.save(tmp_path / "s.npy", rec)
     cloud = io.read(tmp_path / "s.npy")
@@ -110,15 +128,19 @@ def test_text_variants(tmp_path: Path) -> None:
     assert list(cloud.fields) == ["x", "y", "z", "intensity", "red", "green", "blue"]
     assert np.allclose(cloud.intensity, [1948 / 4095, 1.0, 0.0])
     io.write(cloud, tmp_path / "o.pts", labels=np.array([0, 1, -1], np.int32))
-    assert (tmp_path / "o.pts").read_text() == ("3\n// x y z intensity red green blue instance\n"
-                                                "1.5 2.5 3.5 -100 10 20 30 0\n4 5 6 2047 255 0 0 1\n7 8 9 -2048 0 0 255 -1\n")
+    assert (tmp_path / "o.pts").read_text() == (
+        "3\n// x y z intensity red green blue instance\n"
+        "1.5 2.5 3.5 -100 10 20 30 0\n4 5 6 2047 255 0 0 1\n7 8 9 -2048 0 0 255 -1\n"
+    )
     assert list(io.read(tmp_path / "o.pts").fields)[-1] == "instance"
 
     (tmp_path / "b.xyz").write_text("//X,Y,Z,R,G,B\r\n0.1,0.2,0.3,0.5,0.5,1.0\r\n1,2,3,0,0,0\r\n")
     cloud = io.read(tmp_path / "b.xyz")
     assert np.allclose(cloud.colors[0], [0.5, 0.5, 1.0])  # float colour already in [0,1]
     io.write(cloud, tmp_path / "o.xyz", labels=np.array([4, 5], np.int32))
-    assert (tmp_path / "o.xyz").read_bytes() == b"//X,Y,Z,R,G,B,instance\r\n0.1,0.2,0.3,0.5,0.5,1.0,4\r\n1,2,3,0,0,0,5\r\n"
+    assert (
+        tmp_path / "o.xyz"
+    ).read_bytes() == b"//X,Y,Z,R,G,B,instance\r\n0.1,0.2,0.3,0.5,0.5,1.0,4\r\n1,2,3,0,0,0,5\r\n"
 
     (tmp_path / "c.txt").write_text("x y z\n0 0 0\n1 1 1\n")
     assert list(io.read(tmp_path / "c.txt").fields) == ["x", "y", "z"]
@@ -182,10 +204,16 @@ def test_ascii_ply_with_mixed_polygons(tmp_path: Path) -> None:
     (tmp_path / "m.ply").write_text(
         "ply\nformat ascii 1.0\ncomment mixed\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n"
         "element face 2\nproperty list uchar int vertex_indices\nend_header\n"
-        "0 0 0\n1 0 0\n1 1 0.1\n0 1 0\n3 0 1 2\n4 0 1 2 3\n")
+        "0 0 0\n1 0 0\n1 1 0.1\n0 1 0\n3 0 1 2\n4 0 1 2 3\n"
+    )
     cloud = io.read(tmp_path / "m.ply")
     io.write(cloud, tmp_path / "o.ply", labels=np.array([0, 0, 1, 1], np.int32))
     out = plyfile.PlyData.read(str(tmp_path / "o.ply"))
     assert out.text and out.comments == ["mixed"]
-    assert np.array_equal(out["vertex"]["z"], np.float32([0, 0, 0.1, 0])) and list(out["vertex"]["instance"]) == [0, 0, 1, 1]
+    assert np.array_equal(out["vertex"]["z"], np.float32([0, 0, 0.1, 0])) and list(out["vertex"]["instance"]) == [
+        0,
+        0,
+        1,
+        1,
+    ]
     assert [list(f) for f in out["face"]["vertex_indices"]] == [[0, 1, 2], [0, 1, 2, 3]]

@@ -72,10 +72,12 @@ def test_random_clouds_round_trip_by_name(data, ext: str) -> None:
 def _valid_files(folder: Path) -> dict[str, bytes]:
     folder.mkdir(exist_ok=True)
     cloud = io.read(make_ply(folder / "s.ply", n=60, faces=False))
-    files = {"s.ply": (folder / "s.ply").read_bytes(),
-             "a.ply": make_ply(folder / "a.ply", n=60, encoding="ascii", faces=False).read_bytes(),
-             "s.las": make_las(folder / "s.las", n=60).read_bytes(),
-             "s.laz": make_las(folder / "s.laz", n=60).read_bytes()}
+    files = {
+        "s.ply": (folder / "s.ply").read_bytes(),
+        "a.ply": make_ply(folder / "a.ply", n=60, encoding="ascii", faces=False).read_bytes(),
+        "s.las": make_las(folder / "s.las", n=60).read_bytes(),
+        "s.laz": make_las(folder / "s.laz", n=60).read_bytes(),
+    }
     for ext in (".npy", ".npz", ".txt", ".pts"):
         io.write(cloud, folder / f"s{ext}")
         files[f"s{ext}"] = (folder / f"s{ext}").read_bytes()
@@ -93,8 +95,12 @@ def _convert(data: bytes, name: str) -> tuple[int, str, list[str], bool]:
         src.write_bytes(data)
         target = Path(tmp) / ("out.npz" if not name.endswith(".npz") else "out.ply")
         err = text_io.StringIO()
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(text_io.StringIO()), \
-                warnings.catch_warnings(), pytest.raises(SystemExit) as exit_:
+        with (
+            contextlib.redirect_stderr(err),
+            contextlib.redirect_stdout(text_io.StringIO()),
+            warnings.catch_warnings(),
+            pytest.raises(SystemExit) as exit_,
+        ):
             warnings.simplefilter("ignore")
             cli.main(["convert", str(src), str(target), "-q"])
         same = hashlib.sha256(src.read_bytes()).digest() == hashlib.sha256(data).digest()

@@ -42,16 +42,26 @@ def assert_las_labelled_copy(src: Path, out: Path, labels: np.ndarray, field: st
     assert hb.version == ha.version and hb.point_format.id == ha.point_format.id
     assert np.array_equal(hb.scales, ha.scales) and np.array_equal(hb.offsets, ha.offsets)
     assert np.array_equal(hb.mins, ha.mins) and np.array_equal(hb.maxs, ha.maxs)
-    for attr in ("file_source_id", "uuid", "system_identifier", "generating_software", "creation_date",
-                 "extra_header_bytes", "extra_vlr_bytes"):
+    for attr in (
+        "file_source_id",
+        "uuid",
+        "system_identifier",
+        "generating_software",
+        "creation_date",
+        "extra_header_bytes",
+        "extra_vlr_bytes",
+    ):
         assert getattr(hb, attr) == getattr(ha, attr), attr
     assert hb.global_encoding.value == ha.global_encoding.value
     assert np.array_equal(hb.number_of_points_by_return, ha.number_of_points_by_return)
     assert _kept_vlrs(hb.vlrs) == _kept_vlrs(ha.vlrs)
     assert _kept_vlrs(hb.evlrs) == _kept_vlrs(ha.evlrs)
     assert io.read(out).crs == io.read(src).crs
-    struct = next(s for s in hb.vlrs.get("ExtraBytesVlr")[0].extra_bytes_structs if s.name.rstrip(b"\0") == b"instance"
-                  or s.name.rstrip(b"\0") == field.encode())
+    struct = next(
+        s
+        for s in hb.vlrs.get("ExtraBytesVlr")[0].extra_bytes_structs
+        if s.name.rstrip(b"\0") == b"instance" or s.name.rstrip(b"\0") == field.encode()
+    )
     assert struct.description.rstrip(b"\0").startswith(b"lrgseg instance id")
     assert list(struct.no_data[:1]) == [-1]
     valid = labels[labels >= 0]
@@ -111,8 +121,9 @@ def test_generated_ply_roundtrip(tmp_path: Path, encoding: str) -> None:
     assert cloud.fields["x"].dtype == np.float64 and cloud.xyz[0, 1] > 4e6
 
 
-@pytest.mark.parametrize(("point_format", "version", "ext"), [(3, "1.2", ".las"), (6, "1.4", ".las"),
-                                                              (7, "1.4", ".laz"), (8, "1.4", ".las")])
+@pytest.mark.parametrize(
+    ("point_format", "version", "ext"), [(3, "1.2", ".las"), (6, "1.4", ".las"), (7, "1.4", ".laz"), (8, "1.4", ".las")]
+)
 def test_generated_las_roundtrip(tmp_path: Path, point_format: int, version: str, ext: str) -> None:
     src = make_las(tmp_path / f"in{ext}", point_format=point_format, version=version)
     for out_ext in (".las", ".laz"):
@@ -153,8 +164,13 @@ def test_npy_npz_txt_roundtrip(tmp_path: Path) -> None:
     assert np.array_equal(np.stack([out[k] for k in out.dtype.names[:6]], axis=1), table)
     assert np.array_equal(out["instance"], labels)
 
-    np.savez(tmp_path / "a.npz", xyz=table[:, :3], rgb=table[:, 3:].astype(np.uint8), normals=rng.random((50, 3)),
-             meta=np.arange(4))
+    np.savez(
+        tmp_path / "a.npz",
+        xyz=table[:, :3],
+        rgb=table[:, 3:].astype(np.uint8),
+        normals=rng.random((50, 3)),
+        meta=np.arange(4),
+    )
     io.write(io.read(tmp_path / "a.npz"), tmp_path / "o.npz", labels=labels)
     with np.load(tmp_path / "o.npz") as npz, np.load(tmp_path / "a.npz") as orig:
         assert set(npz.files) == set(orig.files) | {"instance"}

@@ -31,9 +31,12 @@ def tree_las(path: Path, n: int = 400) -> Path:
     no_data (DBL_MAX) on the ground, a second extra dimension, ground (2), vegetation (5) and noise (7)."""
     header = laspy.LasHeader(point_format=1, version="1.2")
     header.scales, header.offsets = np.array([0.01] * 3), np.array([481000.0, 3812000.0, 0.0])
-    header.add_extra_dims([laspy.ExtraBytesParams("treeID", np.float64, description="An ID for each tree",
-                                                  no_data=[DBL_MAX]),
-                           laspy.ExtraBytesParams("height", np.float32, description="above ground")])
+    header.add_extra_dims(
+        [
+            laspy.ExtraBytesParams("treeID", np.float64, description="An ID for each tree", no_data=[DBL_MAX]),
+            laspy.ExtraBytesParams("height", np.float32, description="above ground"),
+        ]
+    )
     las = laspy.LasData(header)
     rng = np.random.default_rng(3)
     x, y = rng.uniform(0, 30, n), rng.uniform(0, 30, n)
@@ -105,8 +108,9 @@ def test_the_label_descriptor_has_true_statistics(tmp_path: Path) -> None:
     assert label.description.rstrip(b"\0").decode() == f"lrgseg instance id {lrgseg.__version__}"
 
 
-def test_mixedconifer_treeid_descriptor_survives_segment(shared_data: Path, tmp_path: Path, capsys,
-                                                          fake_segment) -> None:
+def test_mixedconifer_treeid_descriptor_survives_segment(
+    shared_data: Path, tmp_path: Path, capsys, fake_segment
+) -> None:
     """The issue's case on the real file: treeID keeps options 7, no_data 1.8e308, min 1, max 205."""
     src = shared_data / "las" / "MixedConifer.laz"
     code, _, err = run(capsys, "segment", src, "-o", tmp_path / "out.laz", "-q")
@@ -126,11 +130,15 @@ def test_every_shared_las_file_comes_back_from_segment_with_its_records(shared_d
     copc = [f for f in files if f.name.endswith(".copc.laz")]
     for group, folder in ((([f for f in files if f not in copc]), tmp_path / "plain"), (copc, tmp_path / "copc")):
         code = "import sys; from lrgseg.cli import main; sys.exit(main())"
-        proc = subprocess.run([sys.executable, "-c", code, "segment", *map(str, group), "-o", str(folder),
-                               "--method", "normal", "-q"], capture_output=True, text=True, check=False)
+        proc = subprocess.run(
+            [sys.executable, "-c", code, "segment", *map(str, group), "-o", str(folder), "--method", "normal", "-q"],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
         assert proc.returncode == 0, proc.stderr
     for src in files:
-        out = (tmp_path / ("copc" if src in copc else "plain") / src.name.replace(".copc", ""))
+        out = tmp_path / ("copc" if src in copc else "plain") / src.name.replace(".copc", "")
         a_vlrs, a_evlrs = lr.read_file_records(src)
         b_vlrs, b_evlrs = lr.read_file_records(out)
         dropped = {lr.LASZIP, *lr.COPC}
@@ -141,7 +149,7 @@ def test_every_shared_las_file_comes_back_from_segment_with_its_records(shared_d
         eb_b = next(r for r in b_vlrs if r.key == lr.EXTRA_BYTES)
         assert [r for r in b_vlrs if r is not eb_b] == [r for r in a_vlrs if r is not eb_a], src.name
         old = eb_a.data if eb_a is not None else b""
-        assert eb_b.data[:len(old)] == old and len(eb_b.data) == len(old) + lr.DESCRIPTOR, src.name
+        assert eb_b.data[: len(old)] == old and len(eb_b.data) == len(old) + lr.DESCRIPTOR, src.name
         if eb_a is not None:
             assert (eb_b.header[:20], eb_b.header[22:]) == (eb_a.header[:20], eb_a.header[22:]), src.name
         assert sum(r.key == lr.PROVENANCE for r in lr.read_file_records(out)[0]) == 1, src.name
@@ -171,8 +179,11 @@ def test_declared_no_data_and_nan_are_no_instance(tmp_path: Path, capsys) -> Non
 
 
 def test_class_selection_and_putting_labels_back() -> None:
-    cloud = PointCloud.from_arrays(np.zeros((6, 3)), classification=np.array([1, 2, 7, 2, 18, 5], np.uint8),
-                                   withheld=np.array([0, 0, 0, 0, 0, 1], np.uint8))
+    cloud = PointCloud.from_arrays(
+        np.zeros((6, 3)),
+        classification=np.array([1, 2, 7, 2, 18, 5], np.uint8),
+        withheld=np.array([0, 0, 0, 0, 0, 1], np.uint8),
+    )
     keep, ground = selection(cloud)  # default: noise and withheld out
     assert keep.tolist() == [True, True, False, True, False, False] and ground is None
     keep, ground = selection(cloud, parse_classes("2"), ground_instance=True)
@@ -222,16 +233,26 @@ def test_segment_ignore_classes_and_ground_instance(tmp_path: Path, capsys, fake
 # --- 5: units ---------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("wkt", "unit"), [
-    ('PROJCS["NAD83 / NM Central (ftUS)",GEOGCS["NAD83",UNIT["degree",0.0174]],UNIT["US survey foot",0.3048]]',
-     "US survey foot"),
-    ('COMPD_CS["x",PROJCS["y",GEOGCS["z",UNIT["degree",1]],UNIT["Foot_US",0.3048]],VERT_CS["v",UNIT["metre",1]]]',
-     "US survey foot"),
-    ('PROJCRS["WGS 84 / UTM 23S",BASEGEOGCRS["WGS 84",ANGLEUNIT["degree",0.017]],CONVERSION["u",'
-     'PARAMETER["k",0.9996,SCALEUNIT["unity",1]],PARAMETER["E",500000,LENGTHUNIT["foot",0.3]]],CS[Cartesian,2],'
-     'AXIS["(E)",east,LENGTHUNIT["metre",1]],AXIS["(N)",north,LENGTHUNIT["metre",1]]]', "metre"),
-    ('GEOGCS["WGS 84",DATUM["WGS_1984"],UNIT["degree",0.0174]]', "degree"),
-])
+@pytest.mark.parametrize(
+    ("wkt", "unit"),
+    [
+        (
+            'PROJCS["NAD83 / NM Central (ftUS)",GEOGCS["NAD83",UNIT["degree",0.0174]],UNIT["US survey foot",0.3048]]',
+            "US survey foot",
+        ),
+        (
+            'COMPD_CS["x",PROJCS["y",GEOGCS["z",UNIT["degree",1]],UNIT["Foot_US",0.3048]],VERT_CS["v",UNIT["metre",1]]]',
+            "US survey foot",
+        ),
+        (
+            'PROJCRS["WGS 84 / UTM 23S",BASEGEOGCRS["WGS 84",ANGLEUNIT["degree",0.017]],CONVERSION["u",'
+            'PARAMETER["k",0.9996,SCALEUNIT["unity",1]],PARAMETER["E",500000,LENGTHUNIT["foot",0.3]]],CS[Cartesian,2],'
+            'AXIS["(E)",east,LENGTHUNIT["metre",1]],AXIS["(N)",north,LENGTHUNIT["metre",1]]]',
+            "metre",
+        ),
+        ('GEOGCS["WGS 84",DATUM["WGS_1984"],UNIT["degree",0.0174]]', "degree"),
+    ],
+)
 def test_linear_unit_from_wkt(tmp_path: Path, wkt: str, unit: str) -> None:
     header = laspy.LasHeader(point_format=6, version="1.4")
     header.vlrs.append(laspy.vlrs.known.WktCoordinateSystemVlr(wkt))
@@ -242,8 +263,10 @@ def test_linear_unit_from_geotiff_keys() -> None:
     header = laspy.LasHeader(point_format=3, version="1.2")
     keys = laspy.vlrs.known.GeoKeyDirectoryVlr()
     keys.geo_keys_header.number_of_keys = 2
-    keys.geo_keys = [laspy.vlrs.geotiff.GeoKeyEntryStruct(3072, 0, 1, 2992),
-                     laspy.vlrs.geotiff.GeoKeyEntryStruct(3076, 0, 1, 9002)]
+    keys.geo_keys = [
+        laspy.vlrs.geotiff.GeoKeyEntryStruct(3072, 0, 1, 2992),
+        laspy.vlrs.geotiff.GeoKeyEntryStruct(3076, 0, 1, 9002),
+    ]
     header.vlrs.append(keys)
     assert io.las.linear_unit(header) == "foot"
 
@@ -281,8 +304,20 @@ def test_lengths_in_help_and_hints_are_in_file_units() -> None:
 def test_provenance_in_las_ply_and_a_sidecar(tmp_path: Path, capsys) -> None:
     las, ply = make_las(tmp_path / "a.las"), make_ply(tmp_path / "b.ply")
     (tmp_path / "c.txt").write_text("0 0 0\n1 0 0\n5 0 0\n6 0 0\n")
-    code, _, err = run(capsys, "segment", las, ply, tmp_path / "c.txt", "-o", tmp_path / "out", "--method",
-                       "normal", "--seed", "3", "-q")
+    code, _, err = run(
+        capsys,
+        "segment",
+        las,
+        ply,
+        tmp_path / "c.txt",
+        "-o",
+        tmp_path / "out",
+        "--method",
+        "normal",
+        "--seed",
+        "3",
+        "-q",
+    )
     assert code == 0, err
     made = io.las.provenance(laspy.read(tmp_path / "out" / "a.las").header)
     assert made["version"] == lrgseg.__version__ and made["method"] == "normal" and made["seed"] == 3
@@ -306,8 +341,19 @@ def test_provenance_in_las_ply_and_a_sidecar(tmp_path: Path, capsys) -> None:
     code, _, err = run(capsys, "split", tmp_path / "out" / "a.las", "-o", tmp_path / "parts")
     assert code == 0, err
     assert io.las.provenance(laspy.read(next((tmp_path / "parts").iterdir())).header)["seed"] == 3  # kept
-    code, _, err = run(capsys, "segment", tmp_path / "out" / "a.las", "-o", tmp_path / "again.las", "--method",
-                       "normal", "--seed", "4", "--force", "-q")
+    code, _, err = run(
+        capsys,
+        "segment",
+        tmp_path / "out" / "a.las",
+        "-o",
+        tmp_path / "again.las",
+        "--method",
+        "normal",
+        "--seed",
+        "4",
+        "--force",
+        "-q",
+    )
     assert code == 0, err
     again = [r for r in lr.read_file_records(tmp_path / "again.las")[0] if r.key == lr.PROVENANCE]
     assert len(again) == 1 and json.loads(again[0].data)["seed"] == 4  # replaced, not added

@@ -14,14 +14,13 @@ from sklearn.metrics.cluster._expected_mutual_info_fast import expected_mutual_i
 from test_engine import TINY
 
 from lrgseg import io
-from lrgseg.evaluation import benchmark
-from lrgseg.evaluation import report
-from lrgseg.evaluation import scores as ev
-from lrgseg.pipeline import Segmenter
 from lrgseg.cloud import PointCloud
-from lrgseg.errors import InputError
-from lrgseg.grow.network import LRGNet, save_checkpoint
 from lrgseg.core.voxel import voxel_thin
+from lrgseg.errors import InputError
+from lrgseg.evaluation import benchmark, report
+from lrgseg.evaluation import scores as ev
+from lrgseg.grow.network import LRGNet, save_checkpoint
+from lrgseg.pipeline import Segmenter
 
 
 def _sklearn(gt, pred):
@@ -190,8 +189,9 @@ def test_empty_ground_truth_is_not_scored_nor_averaged(tmp_path, capsys):
     split = (xyz[:, 0] > 0.5).astype(np.int32)
     _write_ply(tmp_path / "a.ply", xyz, gt=split, instance=split)
     _write_ply(tmp_path / "b.ply", xyz, gt=np.full(300, -1, np.int32), instance=split)
-    code, out, err = run(capsys, "evaluate", tmp_path, "--gt-field", "gt", "--voxel-size", "0.05",
-                         "--json", tmp_path / "r.json")
+    code, out, err = run(
+        capsys, "evaluate", tmp_path, "--gt-field", "gt", "--voxel-size", "0.05", "--json", tmp_path / "r.json"
+    )
     assert code == 0 and "b: no ground truth (every point is -1): not scored, left out of the mean" in err
     a, b, mean = json.loads((tmp_path / "r.json").read_text())
     assert b["note"] == "no ground truth" and all(b[k] is None for k in ("nmi", "ami", "ari", "all_nmi", "miou"))
@@ -329,14 +329,17 @@ def test_benchmark_harness_and_cli(tmp_path, capsys):
     assert custom[-1]["nmi"] == 0.0 and np.isnan(custom[-1]["peak_mib"])
     network = tmp_path / "tiny.pt"
     save_checkpoint(LRGNet(TINY), network)
-    learned = benchmark.benchmark(paths[:1], benchmark.segmenters_for(["lrgnet"], voxel_size=0.02, model=network,
-                                                                     device="cpu"), isolate=False)
+    learned = benchmark.benchmark(
+        paths[:1], benchmark.segmenters_for(["lrgnet"], voxel_size=0.02, model=network, device="cpu"), isolate=False
+    )
     assert [r["model"] for r in learned] == [str(network)] * 2  # which network ran is on every row
     # A protocol voxel of its own: growing on 2 cm voxels, scoring on one point per 5 cm voxel.
     coarse = benchmark.benchmark(paths[:1], whole, isolate=False, score_voxel_size=0.05)[0]
     xyz = io.read(paths[0]).local_xyz()
     assert coarse["voxel_size"] == 0.02 and coarse["score_voxel_size"] == 0.05
-    assert coarse["points"] == len(voxel_thin(xyz - np.floor(xyz.min(0) / 0.05) * 0.05, 0.05).kept) < custom[0]["points"]
+    assert (
+        coarse["points"] == len(voxel_thin(xyz - np.floor(xyz.min(0) / 0.05) * 0.05, 0.05).kept) < custom[0]["points"]
+    )
     code, out, err = run(
         capsys,
         "bench",

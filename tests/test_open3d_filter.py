@@ -8,12 +8,11 @@ import sys
 import numpy as np
 import pytest
 
-o3d = pytest.importorskip("open3d")
-
 from lrgseg import io as lio
-from lrgseg.grow.models import bundled_model_path
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
+from lrgseg.evaluation.preview import GREY
+from lrgseg.grow.models import bundled_model_path
 from lrgseg.integrations.open3d import (
     add_instance_attribute,
     colorize_instances,
@@ -21,9 +20,10 @@ from lrgseg.integrations.open3d import (
     segment_point_cloud,
     to_open3d,
 )
-from lrgseg.evaluation.preview import GREY
 from lrgseg.pipeline import Segmenter
 from lrgseg.synth import generate_scene
+
+o3d = pytest.importorskip("open3d")
 
 
 @pytest.fixture(scope="module")
@@ -37,9 +37,7 @@ def scan_ply(tmp_path_factory):
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     code = "import sys; from lrgseg.cli import main; sys.exit(main())"
-    return subprocess.run(
-        [sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=600, check=False
-    )
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=600, check=False)
 
 
 def test_conversion_matches_lrgseg_reader(scan_ply):
@@ -74,9 +72,7 @@ def test_labels_equal_cli(scan_ply, tmp_path, method):
     cli = lio.read(out).fields["instance"]
     assert cli.dtype == np.int32 and len(np.unique(cli[cli >= 0])) > 1
 
-    legacy = segment_point_cloud(
-        o3d.io.read_point_cloud(str(scan_ply)), voxel_size=0.02, seed=3, method=method
-    )
+    legacy = segment_point_cloud(o3d.io.read_point_cloud(str(scan_ply)), voxel_size=0.02, seed=3, method=method)
     assert isinstance(legacy, np.ndarray) and legacy.dtype == np.int32
     np.testing.assert_array_equal(legacy, cli)
 

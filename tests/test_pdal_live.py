@@ -34,8 +34,20 @@ def test_pipeline_json_runs_in_pdal_and_matches_the_cli(tmp_path: Path, capsys) 
             pytest.skip(f"PDAL has no filters.python plugin here: {exc}")
         raise
     labels = np.asarray(laspy.read(tmp_path / "pdal.laz")[args["field"]])
-    code, _, err = run(capsys, "segment", src, "-o", tmp_path / "cli.las", "--field", args["field"], "--method",
-                       "normal", "--voxel-size", "0.2", "-q")
+    code, _, err = run(
+        capsys,
+        "segment",
+        src,
+        "-o",
+        tmp_path / "cli.las",
+        "--field",
+        args["field"],
+        "--method",
+        "normal",
+        "--voxel-size",
+        "0.2",
+        "-q",
+    )
     assert code == 0, err
     assert labels.dtype == np.int64
     np.testing.assert_array_equal(labels, io.read(tmp_path / "cli.las").fields[args["field"]])

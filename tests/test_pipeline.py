@@ -11,18 +11,25 @@ from test_engine import boxes_on_floor
 
 import lrgseg
 from lrgseg.errors import LrgsegError
-from lrgseg.pipeline import OPTION_NAMES, SegmentOptions, Segmenter
+from lrgseg.pipeline import OPTION_NAMES, Segmenter, SegmentOptions
 
 
 def test_options_are_frozen_and_validated_by_parameter_name() -> None:
     options = SegmentOptions(voxel_size=0.1)
     with pytest.raises(dataclasses.FrozenInstanceError):
         options.voxel_size = 0.2  # type: ignore[misc]
-    for bad, param in [({"voxel_size": -1}, "voxel_size"), ({"search": "sideways"}, "search"),
-                       ({"method": "magic"}, "method"), ({"seed": -1}, "seed"), ({"min_points": 1.5}, "min_points"),
-                       ({"device": "tpu"}, "device"), ({"tile_buffer": 3}, "tile_buffer"),
-                       ({"model": "no-such.pt"}, "model"), ({"normals_k": -1}, "normals_k"),
-                       ({"merge_planes": "yes"}, "merge_planes")]:
+    for bad, param in [
+        ({"voxel_size": -1}, "voxel_size"),
+        ({"search": "sideways"}, "search"),
+        ({"method": "magic"}, "method"),
+        ({"seed": -1}, "seed"),
+        ({"min_points": 1.5}, "min_points"),
+        ({"device": "tpu"}, "device"),
+        ({"tile_buffer": 3}, "tile_buffer"),
+        ({"model": "no-such.pt"}, "model"),
+        ({"normals_k": -1}, "normals_k"),
+        ({"merge_planes": "yes"}, "merge_planes"),
+    ]:
         with pytest.raises(LrgsegError) as info:
             SegmentOptions(**bad)
         assert info.value.param == param and isinstance(info.value, ValueError)
@@ -38,13 +45,16 @@ def test_unknown_options_are_refused_by_name_everywhere() -> None:
 
 
 def test_strings_from_pipeline_files_are_read_as_the_fields_types() -> None:
-    options = SegmentOptions.from_mapping({"voxel_size": "0.25", "seed": "7", "min_points": "none",
-                                           "tile_size": "40"}, parse_strings=True)
+    options = SegmentOptions.from_mapping(
+        {"voxel_size": "0.25", "seed": "7", "min_points": "none", "tile_size": "40"}, parse_strings=True
+    )
     assert (options.voxel_size, options.seed, options.min_points, options.tile_buffer) == (0.25, 7, None, 4.0)
     with pytest.raises(LrgsegError, match="seed 'x': expected a int"):
         SegmentOptions.from_mapping({"seed": "x"}, parse_strings=True)
-    flags = [SegmentOptions.from_mapping({"merge_planes": v}, parse_strings=True).merge_planes
-             for v in ("true", "False", "1", "0")]
+    flags = [
+        SegmentOptions.from_mapping({"merge_planes": v}, parse_strings=True).merge_planes
+        for v in ("true", "False", "1", "0")
+    ]
     assert flags == [True, False, True, False]
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-
 import importlib.util
 import json
 import subprocess
@@ -15,10 +14,10 @@ import numpy as np
 import pytest
 
 from lrgseg import io as lio
-from lrgseg.grow.models import bundled_model_path
-from lrgseg.pipeline import Segmenter
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
+from lrgseg.grow.models import bundled_model_path
+from lrgseg.pipeline import Segmenter
 from lrgseg.synth import generate_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,9 +78,7 @@ def pdal_ins(path: Path, added: dict[str, type] | None = None) -> dict[str, np.n
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     code = "import sys; from lrgseg.cli import main; sys.exit(main())"
-    return subprocess.run(
-        [sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=600, check=False
-    )
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=600, check=False)
 
 
 @pytest.fixture(scope="module")
@@ -161,14 +158,20 @@ def test_stage_takes_pdalargs_as_a_json_string_and_fills_the_registered_type(mon
     """PDAL documents pdalargs as a JSON string; the label takes the type add_dimension registered."""
     stage = load_stage()
     seen = {}
+
     def fake_points(self, cloud, truth_field, progress):  # below the class selection
         seen.update(dataclasses.asdict(self.options), n=len(cloud))
         return np.arange(len(cloud), dtype=np.int32)
 
     monkeypatch.setattr(Segmenter, "_segment_points", fake_points)
     n = 5
-    ins = {"X": np.arange(n, dtype=np.float64), "Y": np.zeros(n), "Z": np.zeros(n),
-           "Classification": np.array([1, 2, 7, 1, 18], np.uint8), "ClusterID": np.zeros(n, np.int32)}
+    ins = {
+        "X": np.arange(n, dtype=np.float64),
+        "Y": np.zeros(n),
+        "Z": np.zeros(n),
+        "Classification": np.array([1, 2, 7, 1, 18], np.uint8),
+        "ClusterID": np.zeros(n, np.int32),
+    }
     stage.pdalargs = '{"seed": 3, "ignore_classes": "2,7,18"}'
     outs: dict[str, np.ndarray] = {}
     assert stage.lrgseg_filter(ins, outs)
@@ -186,7 +189,9 @@ def test_stage_treats_zero_colour_as_no_colour(monkeypatch):
     """Point formats with colour slots are often written with zero colour; the LAS reader ignores it too."""
     stage = load_stage()
     seen = {}
-    monkeypatch.setattr(Segmenter, "segment", lambda self, cloud, *a, **kw: seen.update(c=cloud.colors) or np.zeros(3, int))
+    monkeypatch.setattr(
+        Segmenter, "segment", lambda self, cloud, *a, **kw: seen.update(c=cloud.colors) or np.zeros(3, int)
+    )
     stage.pdalargs = {}
     zeros = np.zeros(3, dtype=np.uint16)
     ins = {
@@ -271,9 +276,7 @@ def test_cc_check_command_line(cc, labelled_scan, tmp_path):
     lio.write(cloud, good, labels=labels, field="scalar_instance")
     lio.write(cloud, plain, labels=labels)
     script = str(CC_DIR / "cc_check.py")
-    ok = subprocess.run(
-        [sys.executable, script, str(good)], capture_output=True, text=True, timeout=300, check=False
-    )
+    ok = subprocess.run([sys.executable, script, str(good)], capture_output=True, text=True, timeout=300, check=False)
     assert ok.returncode == 0 and f"instance: {len(labels)} points" in ok.stdout
     # The default name 'instance' is not picked up by CloudCompare's command line: the tool says what to do.
     hint = subprocess.run(
@@ -286,11 +289,16 @@ def test_stage_takes_every_segmentation_setting(tile_las):
     """Fill-in and tiling through pdalargs give what the same Segmenter gives."""
     stage = load_stage()
     las = laspy.read(tile_las)
-    ins = {"X": np.asarray(las.x), "Y": np.asarray(las.y), "Z": np.asarray(las.z),
-           "Intensity": np.asarray(las.intensity)}
+    ins = {
+        "X": np.asarray(las.x),
+        "Y": np.asarray(las.y),
+        "Z": np.asarray(las.z),
+        "Intensity": np.asarray(las.intensity),
+    }
     stage.pdalargs = {"method": "smoothness", "voxel_size": "0.3", "min_points": "25", "tile_size": "6"}
     outs: dict[str, np.ndarray] = {}
     assert stage.lrgseg_filter(ins, outs)
     expected = Segmenter(method="smoothness", voxel_size=0.3, min_points=25, tile_size=6).segment(
-        stage.cloud_from_dimensions(ins))
+        stage.cloud_from_dimensions(ins)
+    )
     np.testing.assert_array_equal(outs["ClusterID"], expected)

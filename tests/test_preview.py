@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from matplotlib import image
 
-from lrgseg.evaluation import preview
 from lrgseg.errors import OutputError
+from lrgseg.evaluation import preview
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

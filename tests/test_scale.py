@@ -49,8 +49,9 @@ def _labels(path: Path) -> np.ndarray:
     return np.asarray(laspy.read(path).points.array["instance"])
 
 
-def test_streamed_output_is_the_exact_writer_s_with_in_memory_labels(tmp_path: Path, capsys, scene_las: Path,
-                                                                     monkeypatch) -> None:
+def test_streamed_output_is_the_exact_writer_s_with_in_memory_labels(
+    tmp_path: Path, capsys, scene_las: Path, monkeypatch
+) -> None:
     """Read, binned and written in chunks of 997 points: the labels are the in-memory tiled run's, and
     the file is byte for byte what the in-memory writer makes of the input and those labels (every
     dimension, header, VLRs, EVLRs, CRS)."""
@@ -70,8 +71,7 @@ def test_streamed_output_is_the_exact_writer_s_with_in_memory_labels(tmp_path: P
 
 def test_workers_and_dask_give_identical_labels(tmp_path: Path, capsys, scene_las: Path) -> None:
     pytest.importorskip("dask.distributed")
-    runs = {"one": ["--workers", "1"], "two": ["--workers", "2"],
-            "dask": ["--workers", "2", "--scheduler", "local"]}
+    runs = {"one": ["--workers", "1"], "two": ["--workers", "2"], "dask": ["--workers", "2", "--scheduler", "local"]}
     for name, args in runs.items():
         code, _, err = run(capsys, "segment", scene_las, "-o", tmp_path / f"{name}.laz", *args, *TILE)
         assert code == 0, err
@@ -160,8 +160,7 @@ def test_too_big_for_one_pass_is_tiled_without_flags(tmp_path: Path, capsys, sce
     assert np.array_equal(_labels(tmp_path / "auto.laz"), expected)
     code, _, err = run(capsys, "segment", scene_las, "-o", tmp_path / "one.laz", "--tile-size", "0", *args)
     assert code == 0 and "tiles of" not in err
-    assert np.array_equal(_labels(tmp_path / "one.laz"), segment(io.read(scene_las), voxel_size=0.2,
-                                                                 method="dbscan"))
+    assert np.array_equal(_labels(tmp_path / "one.laz"), segment(io.read(scene_las), voxel_size=0.2, method="dbscan"))
 
 
 def test_streamed_noise_takes_no_part(tmp_path: Path, capsys, scene_las: Path) -> None:

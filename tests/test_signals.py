@@ -87,8 +87,13 @@ def test_a_signal_leaves_nothing_and_the_input_untouched(tmp_path: Path, command
     before = sha256(src)
     argv, points = COMMANDS[command]
     runs = [(point, signame) for point in points for signame in SIGNALS]
-    done = subprocess.run([sys.executable, "-c", DRIVER, json.dumps(runs), *argv], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-c", DRIVER, json.dumps(runs), *argv],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     results = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
     assert len(results) == len(runs), done.stderr
     for r in results:
@@ -110,8 +115,9 @@ def test_a_closed_stdout_ends_quietly(tmp_path: Path, json_option: list[str]) ->
     read_end, write_end = os.pipe()
     os.close(read_end)
     try:
-        done = subprocess.run([*LRGSEG, "info", *json_option, *files], stdout=write_end,
-                              stderr=subprocess.PIPE, text=True, timeout=120)
+        done = subprocess.run(
+            [*LRGSEG, "info", *json_option, *files], stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=120
+        )
     finally:
         os.close(write_end)
     assert done.returncode == 141 and done.stderr == "", done.stderr

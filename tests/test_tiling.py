@@ -14,7 +14,7 @@ from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
 from lrgseg.evaluation.scores import scores
 from lrgseg.grow.postprocess import renumber_by_first_point
-from lrgseg.pipeline import SegmentOptions, Segmenter, segment
+from lrgseg.pipeline import Segmenter, SegmentOptions, segment
 from lrgseg.scale.stitch import continuity_pairs
 from lrgseg.tiling import segment_tiled
 
@@ -61,9 +61,7 @@ def scene() -> PointCloud:
 def test_tiled_partition_matches_untiled(scene: PointCloud, method: str) -> None:
     truth_field = "instance" if method == "oracle" else None
     whole = segment(scene, voxel_size=VOXEL, method=method, truth_field=truth_field)
-    tiled = segment(
-        scene, voxel_size=VOXEL, method=method, truth_field=truth_field, tile_size=TILE, tile_buffer=BUFFER
-    )
+    tiled = segment(scene, voxel_size=VOXEL, method=method, truth_field=truth_field, tile_size=TILE, tile_buffer=BUFFER)
     assert tiled.dtype == np.int32 and tiled.shape == whole.shape
     assert scores(whole, tiled)["ari"] > (0.999 if method == "oracle" else 0.99)
     assert np.array_equal(np.unique(tiled), np.arange(tiled.max() + 1))  # 0..K-1, every point labelled
@@ -101,7 +99,9 @@ def test_non_finite_points_stay_unlabelled(scene: PointCloud) -> None:
 
 def test_workers_give_the_same_labels(scene: PointCloud) -> None:
     one = segment_tiled(Segmenter(tile_size=TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan"), scene)
-    pool = segment_tiled(Segmenter(tile_size=TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan"), scene, workers=2)
+    pool = segment_tiled(
+        Segmenter(tile_size=TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan"), scene, workers=2
+    )
     assert np.array_equal(one, pool)
 
 
@@ -122,6 +122,7 @@ def test_continuity_pairs_join_each_segment_to_its_majority() -> None:
     assert continuity_pairs(a, b, min_share=0.7).tolist() == [[0, 5], [3, 4]]
     assert continuity_pairs(np.array([1, 1]), np.array([9, 8]), min_share=0.4).tolist() == [[1, 8]]  # tie: smaller
     assert continuity_pairs(a[:0], b[:0]).shape == (0, 2)
+
 
 def test_tiling_options_are_checked() -> None:
     assert not SegmentOptions().tiled and not SegmentOptions(tile_size=0).tiled
@@ -175,5 +176,7 @@ def test_cli_tiled_segment(tmp_path: Path, capsys, scene: PointCloud) -> None:
     written = io.read(tmp_path / "scene.lrgseg.npz").fields["pred"]
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        expected = segment_tiled(Segmenter(tile_size=TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan"), scene)
+        expected = segment_tiled(
+            Segmenter(tile_size=TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan"), scene
+        )
     assert np.array_equal(written, expected)

@@ -8,8 +8,8 @@ import pytest
 from conftest import run
 from test_engine import boxes_on_floor
 
-from lrgseg.errors import LrgsegError
 from lrgseg.core.features import prepare_scan
+from lrgseg.errors import LrgsegError
 from lrgseg.grow.network import load_checkpoint
 from lrgseg.training.simulate import (
     Augmentation,
@@ -25,9 +25,18 @@ SMALL = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per
 
 def tiny_config(sources, out, **overrides) -> TrainConfig:
     """A training run of seconds on CPU: a 16-16-32 network on 32-point samples."""
-    settings = dict(sources=sources, out=str(out), batch_size=16, workers=1, encoder_widths=(16, 16, 32),
-                    head_widths=(16,), inlier_points=32, neighbor_points=32, max_samples_per_scene=100,
-                    device="cpu")
+    settings = dict(
+        sources=sources,
+        out=str(out),
+        batch_size=16,
+        workers=1,
+        encoder_widths=(16, 16, 32),
+        head_widths=(16,),
+        inlier_points=32,
+        neighbor_points=32,
+        max_samples_per_scene=100,
+        device="cpu",
+    )
     return TrainConfig(**{**settings, **overrides})
 
 
@@ -51,8 +60,11 @@ def assert_targets_exact(scan, truth, samples, trace):
     """Every stored sample is one traced step, with targets from the ground truth of its seed's instance."""
     feats = scan.features
     for k in range(len(samples)):
-        match = [t for t in trace
-                 if np.array_equal(samples.neighbors[k], (feats[t["neighbors"]] - t["median"]).astype(np.float16))]
+        match = [
+            t
+            for t in trace
+            if np.array_equal(samples.neighbors[k], (feats[t["neighbors"]] - t["median"]).astype(np.float16))
+        ]
         assert match, "a stored sample does not correspond to a simulated step"
         t = match[0]
         assert truth[t["seed"]] == t["target"]
@@ -79,8 +91,9 @@ def test_mistake_schedule_decays_per_step(scene):
 def test_detours_are_coherent_mistakes_with_exact_targets(scene):
     """A detour adds a patch of another instance and keeps it; the stored targets stay exact."""
     scan, truth = scene
-    settings = SimulationSettings(inlier_points=32, neighbor_points=32, max_samples_per_scene=400,
-                                  mistake_choices=(0.0,), detour_probability=0.5)
+    settings = SimulationSettings(
+        inlier_points=32, neighbor_points=32, max_samples_per_scene=400, mistake_choices=(0.0,), detour_probability=0.5
+    )
     trace: list = []
     samples = simulate_scan(scan, truth, np.random.default_rng(3), settings, trace=trace)
     detoured = [t for t in trace if t["detour"] >= 0]
@@ -134,7 +147,10 @@ def test_the_config_changes_augmentation_settings_by_name():
     from lrgseg.training.train import augmentation
 
     assert augmentation(tiny_config([], "x", augment={"colour_dropout": 0.5})) == Augmentation(colour_dropout=0.5)
-    assert augmentation(tiny_config([], "x")) == Augmentation() and augmentation(tiny_config([], "x", augment=False)) is None
+    assert (
+        augmentation(tiny_config([], "x")) == Augmentation()
+        and augmentation(tiny_config([], "x", augment=False)) is None
+    )
     with pytest.raises(LrgsegError, match="unknown augmentation settings"):
         augmentation(tiny_config([], "x", augment={"hue": 1}))
 
@@ -163,9 +179,17 @@ def test_tiny_training_run_gives_a_checkpoint_the_engine_loads(tmp_path):
     scans.mkdir()
     for s in range(2):
         io.write(boxes_on_floor(s), scans / f"boxes{s}.npz")
-    config = tiny_config([f"{scans}/*.npz@0.1"], tmp_path / "run", validation=[f"{scans}/boxes0.npz@0.1"],
-                         epochs=2, max_samples_per_scene=200, reach=2, simulation_reach=1, anneal_epochs=1,
-                         normal_reach=2)
+    config = tiny_config(
+        [f"{scans}/*.npz@0.1"],
+        tmp_path / "run",
+        validation=[f"{scans}/boxes0.npz@0.1"],
+        epochs=2,
+        max_samples_per_scene=200,
+        reach=2,
+        simulation_reach=1,
+        anneal_epochs=1,
+        normal_reach=2,
+    )
     model_path = train(config, log=lambda line: None)
     stored = load_checkpoint(model_path).model.config
     assert stored.reach == 2  # the model runs with reach, not simulation_reach
@@ -189,15 +213,37 @@ def test_train_command_options_override_the_config_file(tmp_path, capsys):
 
     io.write(boxes_on_floor(0), tmp_path / "boxes.npz")
     tiny_config([f"{tmp_path}/boxes.npz@0.1"], tmp_path / "ignored", epochs=3).save(tmp_path / "tiny.json")
-    code, out, _ = run(capsys, "train", "--config", tmp_path / "tiny.json", "--out", tmp_path / "run",
-                       "--epochs", "1", "--anneal-epochs", "1", "--lr", "0.002")
+    code, out, _ = run(
+        capsys,
+        "train",
+        "--config",
+        tmp_path / "tiny.json",
+        "--out",
+        tmp_path / "run",
+        "--epochs",
+        "1",
+        "--anneal-epochs",
+        "1",
+        "--lr",
+        "0.002",
+    )
     assert code == 0 and out.strip() == str(tmp_path / "run" / "model.pt")
     saved = TrainConfig.load(tmp_path / "run" / "config.json")
     assert (saved.epochs, saved.anneal_epochs, saved.learning_rate) == (1, 1, 0.002)
     assert saved.encoder_widths == [16, 16, 32]  # the rest comes from the file
     load_checkpoint(tmp_path / "run" / "model.pt")
-    code, out, _ = run(capsys, "train", "--config", tmp_path / "tiny.json", "--out", tmp_path / "tuned",
-                       "--epochs", "1", "--init", tmp_path / "run" / "model.pt")
+    code, out, _ = run(
+        capsys,
+        "train",
+        "--config",
+        tmp_path / "tiny.json",
+        "--out",
+        tmp_path / "tuned",
+        "--epochs",
+        "1",
+        "--init",
+        tmp_path / "run" / "model.pt",
+    )
     assert code == 0 and TrainConfig.load(tmp_path / "tuned" / "config.json").init == str(tmp_path / "run" / "model.pt")
 
 
@@ -213,8 +259,18 @@ def test_fine_tuning_starts_from_a_network_and_keeps_its_settings(tmp_path):
     quiet = {"log": lambda line: None}
     base_path = train(tiny_config(source, tmp_path / "base", normal_reach=2, reach=2, simulation_reach=1), **quiet)
     base = load_checkpoint(base_path).model
-    tuned_path = train(tiny_config(source, tmp_path / "tuned", init=str(base_path), encoder_widths=(8, 8),
-                                   normal_reach=1, reach=1, learning_rate=1e-2), **quiet)
+    tuned_path = train(
+        tiny_config(
+            source,
+            tmp_path / "tuned",
+            init=str(base_path),
+            encoder_widths=(8, 8),
+            normal_reach=1,
+            reach=1,
+            learning_rate=1e-2,
+        ),
+        **quiet,
+    )
     tuned = load_checkpoint(tuned_path).model
     assert tuned.config == base.config  # shape, reach, normals and class priors all come from init
     assert any(not torch.equal(base.state_dict()[k], tuned.state_dict()[k]) for k in base.state_dict())
@@ -223,10 +279,28 @@ def test_fine_tuning_starts_from_a_network_and_keeps_its_settings(tmp_path):
     with pytest.raises(LrgsegError, match="no such file"):
         train(tiny_config(source, tmp_path / "bad", init=str(tmp_path / "missing.pt")), **quiet)
     # init_settings change the start's input settings; init_share blends its weights back in (WiSE-FT)
-    blended_path = train(tiny_config(source, tmp_path / "blend", init=str(base_path), learning_rate=1e-2,
-                                     init_share=0.25, init_settings={"colour_scale": 0.5, "min_points": 25}), **quiet)
-    plain_path = train(tiny_config(source, tmp_path / "plain", init=str(base_path), learning_rate=1e-2,
-                                   init_share=0.0, init_settings={"colour_scale": 0.5, "min_points": 25}), **quiet)
+    blended_path = train(
+        tiny_config(
+            source,
+            tmp_path / "blend",
+            init=str(base_path),
+            learning_rate=1e-2,
+            init_share=0.25,
+            init_settings={"colour_scale": 0.5, "min_points": 25},
+        ),
+        **quiet,
+    )
+    plain_path = train(
+        tiny_config(
+            source,
+            tmp_path / "plain",
+            init=str(base_path),
+            learning_rate=1e-2,
+            init_share=0.0,
+            init_settings={"colour_scale": 0.5, "min_points": 25},
+        ),
+        **quiet,
+    )
     blended, plain = load_checkpoint(blended_path).model, load_checkpoint(plain_path).model
     assert (blended.config.colour_scale, blended.config.min_points) == (0.5, 25)
     for k, v in blended.state_dict().items():

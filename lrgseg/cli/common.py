@@ -94,8 +94,10 @@ def guarded(command: F) -> F:
             except Exception as exc:
                 if _debug():
                     raise
-                error_line(f"unexpected {type(exc).__name__}: {exc} "
-                           "(rerun with 'lrgseg --debug ...' or LRGSEG_DEBUG=1 for the traceback)")
+                error_line(
+                    f"unexpected {type(exc).__name__}: {exc} "
+                    "(rerun with 'lrgseg --debug ...' or LRGSEG_DEBUG=1 for the traceback)"
+                )
                 raise typer.Exit(1) from None
 
     return run  # type: ignore[return-value]
@@ -125,7 +127,7 @@ def flag_message(exc: LrgsegError) -> str:
     (``voxel_size -1`` -> ``--voxel-size -1``)."""
     message = str(exc)
     if exc.param and message.startswith(exc.param):
-        message = "--" + exc.param.replace("_", "-") + message[len(exc.param):]
+        message = "--" + exc.param.replace("_", "-") + message[len(exc.param) :]
     for name in OPTION_NAMES:  # identifiers with an underscore cannot be ordinary words
         if "_" in name:
             message = re.sub(rf"(?<![-\w]){name}\b", "--" + name.replace("_", "-"), message)
@@ -154,8 +156,9 @@ def _version(value: bool) -> None:
 @app.callback()
 def _root(
     debug: Annotated[bool, typer.Option("--debug", help="Show the full traceback of unexpected errors.")] = False,
-    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
-                                          help="Print the version and exit.")] = False,
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
 ) -> None:
     _DEBUG["on"] = debug
     if not _debug():  # laspy logs read errors itself; the one-line error we print says it all
@@ -165,10 +168,17 @@ def _root(
 
 # --- shared options and checks ------------------------------------------------------------------
 
-ColumnsOption = Annotated[str | None, typer.Option(
-    "--columns", help="Column names of .npy/.txt tables: letters x y z r g b i and _ (kept as is), e.g. xyzrgb, "
-                      "or comma-separated names.")]
+ColumnsOption = Annotated[
+    str | None,
+    typer.Option(
+        "--columns",
+        help="Column names of .npy/.txt tables: letters x y z r g b i and _ (kept as is), e.g. xyzrgb, "
+        "or comma-separated names.",
+    ),
+]
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars or messages (errors still shown).")]
+
+
 def with_segment_options(*, skip: tuple[str, ...] = ()) -> Callable[[F], F]:
     """Give a command one flag per :class:`~lrgseg.pipeline.SegmentOptions` field (``--voxel-size``,
     ``--min-points``, ...; the help is the field's own) and call it with ``options=SegmentOptions(...)``.
@@ -183,10 +193,16 @@ def with_segment_options(*, skip: tuple[str, ...] = ()) -> Callable[[F], F]:
         signature = inspect.signature(command, eval_str=True)  # the command module's names, resolved
         own = [p for p in signature.parameters.values() if p.name != "options"]
         flags = [
-            inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default,
-                              annotation=Annotated[hints[f.name], typer.Option(
-                                  "--" + f.name.replace("_", "-"), help=f.metadata.get("help", ""))])
-            for f in dataclasses.fields(SegmentOptions) if f.name not in skip
+            inspect.Parameter(
+                f.name,
+                inspect.Parameter.KEYWORD_ONLY,
+                default=f.default,
+                annotation=Annotated[
+                    hints[f.name], typer.Option("--" + f.name.replace("_", "-"), help=f.metadata.get("help", ""))
+                ],
+            )
+            for f in dataclasses.fields(SegmentOptions)
+            if f.name not in skip
         ]
 
         @functools.wraps(command)
@@ -207,8 +223,9 @@ def check_inputs(paths: Sequence[Path]) -> None:
         lio.check_input_file(path)
 
 
-def check_point_outputs(inputs: Sequence[Path], outputs: Sequence[Path], force: bool,
-                        new_folder: Path | None = None) -> None:
+def check_point_outputs(
+    inputs: Sequence[Path], outputs: Sequence[Path], force: bool, new_folder: Path | None = None
+) -> None:
     """The shared output check (:func:`lrgseg.io.outputs.check_outputs`) for point files, formats included."""
     for dst in outputs:
         lio.format_of(dst)

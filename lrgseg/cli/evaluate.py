@@ -28,22 +28,41 @@ from lrgseg.pipeline import ALL_METHODS, SegmentOptions, check_length
 @app.command()
 @guarded
 def evaluate(
-    gt_or_file: Annotated[Path, typer.Argument(
-        help="A labelled file holding both fields, a ground-truth file, or a folder of them.")],
-    pred: Annotated[Path | None, typer.Argument(
-        help="Predictions: a file with the same points in the same order, or a folder whose files match the "
-             "ground truth by name (NAME.EXT or segment's NAME.lrgseg.EXT).")] = None,
-    gt_field: Annotated[str, typer.Option("--gt-field", help="Ground-truth instance field (-1 = ignored).")] = "instance",
-    pred_field: Annotated[str, typer.Option("--pred-field",
-                                            help="Predicted instance field (-1 = no instance).")] = "instance",
-    voxel_size: Annotated[float | None, typer.Option(
-        "--voxel-size", help="Voxel size of the protocol's one-point-per-voxel scores (default: the one segment "
-                             "picks for the cloud).")] = None,
-    json_out: Annotated[Path | None, typer.Option("--json", help="Also write the rows (per scan, mean) as JSON.")] = None,
+    gt_or_file: Annotated[
+        Path, typer.Argument(help="A labelled file holding both fields, a ground-truth file, or a folder of them.")
+    ],
+    pred: Annotated[
+        Path | None,
+        typer.Argument(
+            help="Predictions: a file with the same points in the same order, or a folder whose files match the "
+            "ground truth by name (NAME.EXT or segment's NAME.lrgseg.EXT)."
+        ),
+    ] = None,
+    gt_field: Annotated[
+        str, typer.Option("--gt-field", help="Ground-truth instance field (-1 = ignored).")
+    ] = "instance",
+    pred_field: Annotated[
+        str, typer.Option("--pred-field", help="Predicted instance field (-1 = no instance).")
+    ] = "instance",
+    voxel_size: Annotated[
+        float | None,
+        typer.Option(
+            "--voxel-size",
+            help="Voxel size of the protocol's one-point-per-voxel scores (default: the one segment "
+            "picks for the cloud).",
+        ),
+    ] = None,
+    json_out: Annotated[
+        Path | None, typer.Option("--json", help="Also write the rows (per scan, mean) as JSON.")
+    ] = None,
     csv_out: Annotated[Path | None, typer.Option("--csv", help="Also write the rows as CSV.")] = None,
-    preview: Annotated[Path | None, typer.Option(
-        "--preview", help="PNG of the prediction beside the ground truth; a folder (NAME.png each) for several "
-                          "scans.")] = None,
+    preview: Annotated[
+        Path | None,
+        typer.Option(
+            "--preview",
+            help="PNG of the prediction beside the ground truth; a folder (NAME.png each) for several scans.",
+        ),
+    ] = None,
     force: ForceReportsOption = False,
 ) -> None:
     """Score instance labels against ground truth with the paper's protocol.
@@ -54,19 +73,21 @@ def evaluate(
     """
     check_length(voxel_size, "voxel_size")
     if pred is None and gt_field == pred_field:
-        raise LrgsegError(f"ground truth and prediction would both be field {gt_field!r}: give PRED, or name the "
-                          "fields with --gt-field / --pred-field")
+        raise LrgsegError(
+            f"ground truth and prediction would both be field {gt_field!r}: give PRED, or name the "
+            "fields with --gt-field / --pred-field"
+        )
     pairs = report.pair_files(gt_or_file, pred)
     previews, new_folder = plan_previews(preview, [report.scan_name(g) for g, _ in pairs])
     reports = [p for p in (json_out, csv_out, *(previews or [])) if p is not None]
     check_outputs([p for pair in pairs for p in pair if p is not None], reports, force=force, new_folder=new_folder)
     if new_folder is not None:
         new_folder.mkdir()
-    rows = report.evaluate_files(pairs, gt_field=gt_field, pred_field=pred_field, voxel_size=voxel_size,
-                                 previews=previews, replace=force)
+    rows = report.evaluate_files(
+        pairs, gt_field=gt_field, pred_field=pred_field, voxel_size=voxel_size, previews=previews, replace=force
+    )
     report.print_table(report.table(rows, f"{len(pairs)} scan(s): {gt_field} vs {pred_field}"))
     write_reports(rows, json_out, csv_out, force)
-
 
 
 @app.command()
@@ -74,17 +95,26 @@ def evaluate(
 @with_segment_options(skip=("method", "search"))
 def bench(
     inputs: Annotated[list[Path], typer.Argument(help="Labelled scans: files and/or folders.")],
-    methods: Annotated[str, typer.Option(
-        "--methods", help=f"Comma-separated: any of {', '.join(m for m in ALL_METHODS if m != 'oracle')}."
-    )] = "lrgnet,smoothness",
-    search: Annotated[str, typer.Option(
-        "--search", help=f"Comma-separated search strategies for lrgnet ({', '.join(STRATEGIES)}).")] = "greedy",
+    methods: Annotated[
+        str,
+        typer.Option(
+            "--methods", help=f"Comma-separated: any of {', '.join(m for m in ALL_METHODS if m != 'oracle')}."
+        ),
+    ] = "lrgnet,smoothness",
+    search: Annotated[
+        str, typer.Option("--search", help=f"Comma-separated search strategies for lrgnet ({', '.join(STRATEGIES)}).")
+    ] = "greedy",
     gt_field: Annotated[str, typer.Option("--gt-field", help="Ground-truth instance field.")] = "instance",
-    score_voxel_size: Annotated[float | None, typer.Option(
-        "--score-voxel-size", help="Score on one point per voxel of this size, e.g. a dataset's protocol "
-                                   "voxel (default: --voxel-size).")] = None,
-    json_out: Annotated[Path | None, typer.Option("--json", help="Also write every row (per scan, per method) "
-                                                                 "as JSON.")] = None,
+    score_voxel_size: Annotated[
+        float | None,
+        typer.Option(
+            "--score-voxel-size",
+            help="Score on one point per voxel of this size, e.g. a dataset's protocol voxel (default: --voxel-size).",
+        ),
+    ] = None,
+    json_out: Annotated[
+        Path | None, typer.Option("--json", help="Also write every row (per scan, per method) as JSON.")
+    ] = None,
     csv_out: Annotated[Path | None, typer.Option("--csv", help="Also write every row as CSV.")] = None,
     quiet: QuietOption = False,
     force: ForceReportsOption = False,

@@ -26,8 +26,10 @@ def _human_info(info: dict) -> str:
     lines = [f"{info['path']}: {info['format'].upper()}, {info['points']:,} points"]
     las = info.get("las")
     if las:
-        lines[0] += (f", LAS {las['version']} point format {las['point_format']}"
-                     f"{' COPC' if las['copc'] else ''}{' (compressed)' if las['compressed'] else ''}")
+        lines[0] += (
+            f", LAS {las['version']} point format {las['point_format']}"
+            f"{' COPC' if las['copc'] else ''}{' (compressed)' if las['compressed'] else ''}"
+        )
     ply = info.get("ply")
     if ply:
         lines[0] += f", {ply['encoding']}"
@@ -41,8 +43,9 @@ def _human_info(info: dict) -> str:
     if info["color"] is None:  # described from the header
         lines.append("  colour     (not scanned: --full reads the points)")
     else:
-        lines.append(f"  colour     {'yes' if info['color'] else 'no'}    "
-                     f"intensity {'yes' if info['intensity'] else 'no'}")
+        lines.append(
+            f"  colour     {'yes' if info['color'] else 'no'}    intensity {'yes' if info['intensity'] else 'no'}"
+        )
     lines.append("  fields     " + ", ".join(f"{name} {dtype}" for name, dtype in info["fields"].items()))
     if las:
         lines.append(f"  scales     {las['scales']}  offsets {las['offsets']}")
@@ -51,8 +54,14 @@ def _human_info(info: dict) -> str:
             lines.append(f"  evlrs      {', '.join(las['evlrs'])}")
     made = info.get("provenance")
     if made:
-        lines.append("  made by    " + ", ".join(f"{k} {_provenance_value(k, v, info.get('unit'))}"
-                                                for k, v in made.items() if v is not None and v is not False and v != []))
+        lines.append(
+            "  made by    "
+            + ", ".join(
+                f"{k} {_provenance_value(k, v, info.get('unit'))}"
+                for k, v in made.items()
+                if v is not None and v is not False and v != []
+            )
+        )
     return "\n".join(lines)
 
 
@@ -70,9 +79,14 @@ def info(
     files: Annotated[list[Path], typer.Argument(help="Point files (.ply .las .laz .npy .npz .txt .xyz .pts).")],
     as_json: Annotated[bool, typer.Option("--json", help="Print a JSON list, one object per file.")] = False,
     columns: ColumnsOption = None,
-    full: Annotated[bool, typer.Option(
-        "--full", help="Read every point of LAS/LAZ files too (bounds from the points, colour and intensity "
-                       "checked); by default they are described from the header alone.")] = False,
+    full: Annotated[
+        bool,
+        typer.Option(
+            "--full",
+            help="Read every point of LAS/LAZ files too (bounds from the points, colour and intensity "
+            "checked); by default they are described from the header alone.",
+        ),
+    ] = False,
 ) -> None:
     """Show points, fields and their types, bounds, CRS, colour and intensity of each file."""
     if columns is not None:

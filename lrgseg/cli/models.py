@@ -26,14 +26,27 @@ def models(
     for name in BUNDLED_MODELS:
         checkpoint, _ = load_model(name, "cpu")
         config = checkpoint.model.config
-        rows.append({"name": name, "for": PURPOSE.get(name, ""), "file": checkpoint.path.name,
-                     "sha256": checkpoint.digest[:12],
-                     **{key: getattr(config, key) for key in SHOWN}})
+        rows.append(
+            {
+                "name": name,
+                "for": PURPOSE.get(name, ""),
+                "file": checkpoint.path.name,
+                "sha256": checkpoint.digest[:12],
+                **{key: getattr(config, key) for key in SHOWN},
+            }
+        )
     if as_json:
         print(json.dumps(rows, indent=2))
         return
     for row in rows:
         print(f"{row['name']}: {row['for']} ({row['file']}, sha256 {row['sha256']})")
-        print("  normals over {0}x{0}x{0} voxels, min_points {1}, join_min_points {2}, colour_scale {3:g}, "
-              "reach {4}".format(2 * row["normal_reach"] + 1, row["min_points"], row["join_min_points"],
-                                 row["colour_scale"], row["reach"]))
+        print(
+            "  normals over {0}x{0}x{0} voxels, min_points {1}, join_min_points {2}, colour_scale {3:g}, "
+            "reach {4}".format(
+                2 * row["normal_reach"] + 1,
+                row["min_points"],
+                row["join_min_points"],
+                row["colour_scale"],
+                row["reach"],
+            )
+        )

@@ -22,8 +22,10 @@ FieldOption = Annotated[str, typer.Option("--field", help="The instance field (-
 
 def _labels(cloud, field: str, path: Path) -> np.ndarray:
     if field not in cloud.fields:
-        raise InputError(f"{path}: no field {field!r} (fields: {', '.join(cloud.fields)}); segment it first or "
-                         "name the field with --field")
+        raise InputError(
+            f"{path}: no field {field!r} (fields: {', '.join(cloud.fields)}); segment it first or "
+            "name the field with --field"
+        )
     return cloud.labels(field)
 
 
@@ -46,8 +48,9 @@ def _read_labelled(path: Path, field: str):
 def preview(
     file: Annotated[Path, typer.Argument(help="A labelled point file.")],
     field: FieldOption = "instance",
-    output: Annotated[Path | None, typer.Option(
-        "--output", "-o", help="The PNG to write (default: NAME.png beside FILE).")] = None,
+    output: Annotated[
+        Path | None, typer.Option("--output", "-o", help="The PNG to write (default: NAME.png beside FILE).")
+    ] = None,
     force: Annotated[bool, typer.Option("--force", "-f", help="Replace the PNG if it exists.")] = False,
 ) -> None:
     """Draw a labelled file: a top and an oblique view, one colour per instance (-1 grey), axes in the
@@ -67,8 +70,9 @@ def split(
     file: Annotated[Path, typer.Argument(help="A labelled point file.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Folder for the files (created if new).")],
     field: FieldOption = "instance",
-    largest: Annotated[int | None, typer.Option(
-        "--largest", min=1, help="Only the N instances with the most points.")] = None,
+    largest: Annotated[
+        int | None, typer.Option("--largest", min=1, help="Only the N instances with the most points.")
+    ] = None,
     force: Annotated[bool, typer.Option("--force", "-f", help="Replace files that exist.")] = False,
 ) -> None:
     """Write one file per instance (NAME_FIELD_ID.EXT, same format, every field and header kept), like
@@ -101,8 +105,10 @@ def split(
 def stats(
     file: Annotated[Path, typer.Argument(help="A labelled point file.")],
     field: FieldOption = "instance",
-    output: Annotated[Path | None, typer.Option(
-        "--output", "-o", help="Write the table here: .csv or .json (default: CSV on standard output).")] = None,
+    output: Annotated[
+        Path | None,
+        typer.Option("--output", "-o", help="Write the table here: .csv or .json (default: CSV on standard output)."),
+    ] = None,
     force: Annotated[bool, typer.Option("--force", "-f", help="Replace the table if it exists.")] = False,
 ) -> None:
     """A table with one row per instance: points, bounding box, centroid, height (z extent), main normal
@@ -114,8 +120,10 @@ def stats(
     cloud, labels = _read_labelled(file, field)
     rows = table(cloud, labels)
     if output is not None and output.suffix.lower() == ".json":
-        text = json.dumps({"file": str(file), "field": field, "unit": lio.linear_unit(cloud), "instances": rows},
-                          indent=2) + "\n"
+        text = (
+            json.dumps({"file": str(file), "field": field, "unit": lio.linear_unit(cloud), "instances": rows}, indent=2)
+            + "\n"
+        )
     else:
         buffer = text_io.StringIO()
         writer = csv.DictWriter(buffer, fieldnames=COLUMNS, lineterminator="\n")

@@ -34,28 +34,53 @@ from lrgseg.provenance import record, sidecar_for
 @guarded
 @with_segment_options()
 def segment(
-    inputs: Annotated[list[Path], typer.Argument(
-        help="Point files to segment (processed in one run, network loaded once).")],
-    output: Annotated[Path | None, typer.Option(
-        "--output", "-o",
-        help="Output file (one input) or folder (outputs keep the input names). Default: NAME.lrgseg.EXT beside "
-             "each input.")] = None,
-    field: Annotated[str, typer.Option(
-        "--field", help="Name of the label field (e.g. ClusterID for PDAL).")] = "instance",
-    force: Annotated[bool, typer.Option(
-        "--force", "-f", help="Replace existing outputs, and replace an input field named like --field.")] = False,
-    preview: Annotated[Path | None, typer.Option(
-        "--preview", help="Also draw each result (top and oblique view, axes in file units, a scale bar): a "
-                          ".png file for one input, a folder (NAME.png each) for several.")] = None,
-    workers: Annotated[int | None, typer.Option(
-        "--workers", min=1, help="Processes segmenting tiles at once (default: every core).")] = None,
-    scheduler: Annotated[str | None, typer.Option(
-        "--scheduler", help="Run the tiles as Dask tasks: 'local' (a LocalCluster of --workers processes) or a "
-                            "scheduler address, e.g. tcp://HOST:8786 (the folder of the output must be on storage "
-                            "every worker can read).")] = None,
-    catalog: Annotated[bool, typer.Option(
-        "--catalog", help="Treat the LAS/LAZ inputs as adjacent tiles of one merge: buffers reach into "
-                          "neighbouring files and instance ids are unique across all of them.")] = False,
+    inputs: Annotated[
+        list[Path], typer.Argument(help="Point files to segment (processed in one run, network loaded once).")
+    ],
+    output: Annotated[
+        Path | None,
+        typer.Option(
+            "--output",
+            "-o",
+            help="Output file (one input) or folder (outputs keep the input names). Default: NAME.lrgseg.EXT beside "
+            "each input.",
+        ),
+    ] = None,
+    field: Annotated[
+        str, typer.Option("--field", help="Name of the label field (e.g. ClusterID for PDAL).")
+    ] = "instance",
+    force: Annotated[
+        bool,
+        typer.Option("--force", "-f", help="Replace existing outputs, and replace an input field named like --field."),
+    ] = False,
+    preview: Annotated[
+        Path | None,
+        typer.Option(
+            "--preview",
+            help="Also draw each result (top and oblique view, axes in file units, a scale bar): a "
+            ".png file for one input, a folder (NAME.png each) for several.",
+        ),
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", min=1, help="Processes segmenting tiles at once (default: every core).")
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(
+            "--scheduler",
+            help="Run the tiles as Dask tasks: 'local' (a LocalCluster of --workers processes) or a "
+            "scheduler address, e.g. tcp://HOST:8786 (the folder of the output must be on storage "
+            "every worker can read).",
+        ),
+    ] = None,
+    catalog: Annotated[
+        bool,
+        typer.Option(
+            "--catalog",
+            help="Treat the LAS/LAZ inputs as adjacent tiles of one merge: buffers reach into "
+            "neighbouring files and instance ids are unique across all of them.",
+        ),
+    ] = False,
     quiet: QuietOption = False,
     columns: ColumnsOption = None,
     *,
@@ -97,30 +122,42 @@ def segment(
 
     def report(k: int, dst: Path, count: int, unlabelled: int, start: float) -> None:
         if not quiet:
-            stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {dst}: {count} instances, "
-                         f"{unlabelled:,} unlabelled points, {time.perf_counter() - start:.1f} s")
+            stderr.print(
+                f"lrgseg: [{k + 1}/{len(inputs)}] {dst}: {count} instances, "
+                f"{unlabelled:,} unlabelled points, {time.perf_counter() - start:.1f} s"
+            )
 
     def streamed(indices: list[int], tiles: Segmenter, headers: list) -> None:
         start = time.perf_counter()
         unit = lio.las.linear_unit(headers[0])
         if not quiet:
             points = sum(int(h.point_count) for h in headers)
-            stderr.print(f"lrgseg: {', '.join(str(inputs[k]) for k in indices)}: {points:,} points in tiles of "
-                         f"{tiles.options.tile_size:g} (buffer {tiles.options.tile_buffer:g}), {workers} worker(s)"
-                         f"{f', Dask {scheduler}' if scheduler else ''}")
+            stderr.print(
+                f"lrgseg: {', '.join(str(inputs[k]) for k in indices)}: {points:,} points in tiles of "
+                f"{tiles.options.tile_size:g} (buffer {tiles.options.tile_buffer:g}), {workers} worker(s)"
+                f"{f', Dask {scheduler}' if scheduler else ''}"
+            )
         with _VoxelReport(unit, quiet):
-            summary = scale.segment_las([inputs[k] for k in indices], [outputs[k] for k in indices], headers,
-                                        tiles, field=field, workers=workers, scheduler=scheduler,
-                                        progress=not quiet, provenance=lambda voxel: record(
-                                            tiles.options, voxel_size=voxel, unit=unit, field=field))
+            summary = scale.segment_las(
+                [inputs[k] for k in indices],
+                [outputs[k] for k in indices],
+                headers,
+                tiles,
+                field=field,
+                workers=workers,
+                scheduler=scheduler,
+                progress=not quiet,
+                provenance=lambda voxel: record(tiles.options, voxel_size=voxel, unit=unit, field=field),
+            )
         for k, (count, unlabelled) in zip(indices, summary):
             report(k, outputs[k], count, unlabelled, start)
 
     if catalog:
         headers = scale.las_headers(inputs, field, force)
         lo, hi = scale.header_extent(headers)
-        tiles = scale.choose_tiling(segmenter, sum(int(h.point_count) for h in headers), lo, hi, workers,
-                                    auto=auto, tiled=True)
+        tiles = scale.choose_tiling(
+            segmenter, sum(int(h.point_count) for h in headers), lo, hi, workers, auto=auto, tiled=True
+        )
         streamed(list(range(len(inputs))), tiles, headers)
         return
 
@@ -129,8 +166,15 @@ def segment(
         start = time.perf_counter()
         if lio.format_of(src) == "las" and previews is None:  # streamed when tiled: the header says how big
             header = scale.las_headers([src], field, force)[0]
-            tiles = scale.choose_tiling(segmenter, int(header.point_count), header.mins, header.maxs, workers,
-                                        auto=auto, tiled=scheduler is not None)
+            tiles = scale.choose_tiling(
+                segmenter,
+                int(header.point_count),
+                header.mins,
+                header.maxs,
+                workers,
+                auto=auto,
+                tiled=scheduler is not None,
+            )
             if tiles.options.tiled:
                 return streamed([k], tiles, [header])
         cloud = lio.read(src, columns=columns)
@@ -138,11 +182,15 @@ def segment(
         unit = lio.linear_unit(cloud)
         from lrgseg.scale.binning import finite_bounds
 
-        tiles = scale.choose_tiling(segmenter, len(cloud), *finite_bounds(cloud.xyz), workers, auto=auto,
-                                    tiled=scheduler is not None)
+        tiles = scale.choose_tiling(
+            segmenter, len(cloud), *finite_bounds(cloud.xyz), workers, auto=auto, tiled=scheduler is not None
+        )
         if not quiet:
-            how = (f", tiles of {tiles.options.tile_size:g} (buffer {tiles.options.tile_buffer:g}), {workers} "
-                   "worker(s)") if tiles.options.tiled else ""
+            how = (
+                (f", tiles of {tiles.options.tile_size:g} (buffer {tiles.options.tile_buffer:g}), {workers} worker(s)")
+                if tiles.options.tiled
+                else ""
+            )
             stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {src}: {len(cloud):,} points{how}")
         with _VoxelReport(unit, quiet) as chosen:
             run = {"workers": workers, "scheduler": scheduler, "scratch": dst.parent} if tiles.options.tiled else {}

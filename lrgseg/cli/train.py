@@ -15,35 +15,57 @@ from lrgseg.errors import LrgsegError
 @app.command()
 @guarded
 def train(
-    sources: list[str] = typer.Argument(None, help="Labelled scans: files, folders, globs, dataset roots or "
-                                        "synth:KIND:FIRST-LAST; each may end in @VOXEL (metres)."),
-    config: Path | None = typer.Option(None, "--config", help="JSON config (see lrgseg.training.train.TrainConfig); "
-                                          "command-line options override it."),
+    sources: list[str] = typer.Argument(
+        None,
+        help="Labelled scans: files, folders, globs, dataset roots or "
+        "synth:KIND:FIRST-LAST; each may end in @VOXEL (metres).",
+    ),
+    config: Path | None = typer.Option(
+        None, "--config", help="JSON config (see lrgseg.training.train.TrainConfig); command-line options override it."
+    ),
     out: Path | None = typer.Option(None, "--out", help="Run folder (config, log, checkpoints)."),
     validation: list[str] | None = typer.Option(None, "--val", help="Validation sources (repeatable)."),
     epochs: int | None = typer.Option(None, min=1),
     batch_size: int | None = typer.Option(None, "--batch", min=1),
-    learning_rate: float | None = typer.Option(None, "--lr", help="Default 1e-3, or 3e-4 with --init (which also "
-                                               "simulates with reach 1 and blends 0.3 of the start back in)."),
-    anneal_epochs: int | None = typer.Option(None, min=0, help="Lower --lr to 0 along a half cosine over the "
-                                             "last N epochs."),
+    learning_rate: float | None = typer.Option(
+        None,
+        "--lr",
+        help="Default 1e-3, or 3e-4 with --init (which also "
+        "simulates with reach 1 and blends 0.3 of the start back in).",
+    ),
+    anneal_epochs: int | None = typer.Option(
+        None, min=0, help="Lower --lr to 0 along a half cosine over the last N epochs."
+    ),
     device: str | None = typer.Option(None, help="auto | cpu | cuda"),
     voxel_size: float | None = typer.Option(None, help="Voxel size for sources without @VOXEL."),
     field: str | None = typer.Option(None, help="Instance field of the labelled scans."),
     workers: int | None = typer.Option(None, min=1, help="Processes for the simulation."),
     resume: bool = typer.Option(False, help="Continue the run in --out from its last epoch."),
-    init: str | None = typer.Option(None, "--init", help="Fine-tune this network ('default', 'rgbd' or a .pt) "
-                                    "instead of starting from random weights."),
+    init: str | None = typer.Option(
+        None,
+        "--init",
+        help="Fine-tune this network ('default', 'rgbd' or a .pt) instead of starting from random weights.",
+    ),
 ) -> None:
     """Train the network on labelled scans (region-growing simulation, then fitting)."""
     from lrgseg.training.train import TrainConfig
     from lrgseg.training.train import train as run_training
 
     base = TrainConfig.read(config) if config else {"sources": []}
-    overrides = {"sources": sources or None, "out": str(out) if out else None, "validation": validation or None,
-                 "epochs": epochs, "batch_size": batch_size, "learning_rate": learning_rate,
-                 "anneal_epochs": anneal_epochs, "device": device, "voxel_size": voxel_size, "field": field,
-                 "workers": workers, "init": init}
+    overrides = {
+        "sources": sources or None,
+        "out": str(out) if out else None,
+        "validation": validation or None,
+        "epochs": epochs,
+        "batch_size": batch_size,
+        "learning_rate": learning_rate,
+        "anneal_epochs": anneal_epochs,
+        "device": device,
+        "voxel_size": voxel_size,
+        "field": field,
+        "workers": workers,
+        "init": init,
+    }
     base.update({k: v for k, v in overrides.items() if v is not None})
     if not base.get("sources"):
         raise LrgsegError("no training sources: give SOURCES or --config")

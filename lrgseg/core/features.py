@@ -96,23 +96,24 @@ def voxel_block_normals(xyz: np.ndarray, grid: VoxelGrid, reach: int = 1) -> tup
     return normals.astype(np.float32), curvature.astype(np.float32)
 
 
-def neighborhood_normals(xyz: np.ndarray, idx: np.ndarray, *,
-                         chunk: int = 200_000) -> tuple[np.ndarray, np.ndarray]:
+def neighborhood_normals(xyz: np.ndarray, idx: np.ndarray, *, chunk: int = 200_000) -> tuple[np.ndarray, np.ndarray]:
     """float64 PCA normals and ``lambda_min / sum(lambda)`` of each neighbourhood ``idx`` (rows of
     indices into ``xyz``, PCL's ``NormalEstimation``), in chunks to bound memory at ``chunk * k`` points."""
     normals = np.empty((len(idx), 3))
     curvature = np.empty(len(idx))
     for start in range(0, len(idx), chunk):
-        nb = xyz[idx[start:start + chunk]]
+        nb = xyz[idx[start : start + chunk]]
         d = nb - nb.mean(axis=1, keepdims=True)
         cov = np.matmul(d.transpose(0, 2, 1), d) / idx.shape[1]  # batched BLAS: ~10x faster than einsum here
-        normals[start:start + chunk], curvature[start:start + chunk] = _eigen_normals(
-            cov, np.full(len(nb), idx.shape[1]))
+        normals[start : start + chunk], curvature[start : start + chunk] = _eigen_normals(
+            cov, np.full(len(nb), idx.shape[1])
+        )
     return normals, curvature
 
 
-def knn_normals(xyz: np.ndarray, k: int = 30, *, query: np.ndarray | None = None,
-                chunk: int = 200_000) -> tuple[np.ndarray, np.ndarray]:
+def knn_normals(
+    xyz: np.ndarray, k: int = 30, *, query: np.ndarray | None = None, chunk: int = 200_000
+) -> tuple[np.ndarray, np.ndarray]:
     """float32 PCA normals over the ``k`` nearest neighbours (Open3D's ``KDTreeSearchParamKNN`` neighbourhood).
 
     ``query`` (default: all points) selects where normals are wanted; neighbours come from ``xyz``.
@@ -124,9 +125,9 @@ def knn_normals(xyz: np.ndarray, k: int = 30, *, query: np.ndarray | None = None
     normals = np.empty((len(query), 3), np.float32)
     curvature = np.empty(len(query), np.float32)
     for start in range(0, len(query), chunk):  # the neighbour search in chunks too
-        q = query[start:start + chunk]
+        q = query[start : start + chunk]
         idx = tree.query(q, k=k, workers=-1)[1].reshape(len(q), k)
-        normals[start:start + chunk], curvature[start:start + chunk] = neighborhood_normals(xyz, idx, chunk=chunk)
+        normals[start : start + chunk], curvature[start : start + chunk] = neighborhood_normals(xyz, idx, chunk=chunk)
     return normals, curvature
 
 
@@ -139,12 +140,14 @@ def colour_channels(cloud: PointCloud) -> np.ndarray | None:
     return None
 
 
-def feature_matrix(points_vox: np.ndarray, colors: np.ndarray | None, normals: np.ndarray,
-                   curvature: np.ndarray) -> np.ndarray:
+def feature_matrix(
+    points_vox: np.ndarray, colors: np.ndarray | None, normals: np.ndarray, curvature: np.ndarray
+) -> np.ndarray:
     """Stack the :data:`FEATURE_COLUMNS` (coordinates already in voxel units)."""
     rgb = np.zeros((len(points_vox), 3), np.float32) if colors is None else colors.astype(np.float32) - 0.5
-    return np.concatenate([points_vox.astype(np.float32), rgb, np.abs(normals),
-                           3.0 * curvature[:, None]], axis=1).astype(np.float32)
+    return np.concatenate(
+        [points_vox.astype(np.float32), rgb, np.abs(normals), 3.0 * curvature[:, None]], axis=1
+    ).astype(np.float32)
 
 
 @dataclass
@@ -170,8 +173,15 @@ class Scan:
         return self.grid.neighbours()
 
 
-def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarray | None = None,
-                 normal_reach: int = 1, origin: np.ndarray | None = None, normals_k: int = 0) -> Scan:
+def prepare_scan(
+    cloud: PointCloud,
+    voxel_size: float,
+    *,
+    points_mask: np.ndarray | None = None,
+    normal_reach: int = 1,
+    origin: np.ndarray | None = None,
+    normals_k: int = 0,
+) -> Scan:
     """Thin ``cloud`` to one point per voxel and compute everything growing needs.
 
     ``points_mask`` restricts the work to some points (e.g. the finite ones); the grid's ``inverse``
@@ -194,8 +204,16 @@ def prepare_scan(cloud: PointCloud, voxel_size: float, *, points_mask: np.ndarra
     points = xyz[grid.kept]
     kept_colors = None if colors is None else colors[grid.kept]
     features = feature_matrix(points / voxel_size, kept_colors, normals, curvature)
-    return Scan(grid=grid, points=points, colors=kept_colors, normals=normals, curvature=curvature,
-                features=features, voxel_size=float(voxel_size), normal_reach=int(normal_reach))
+    return Scan(
+        grid=grid,
+        points=points,
+        colors=kept_colors,
+        normals=normals,
+        curvature=curvature,
+        features=features,
+        voxel_size=float(voxel_size),
+        normal_reach=int(normal_reach),
+    )
 
 
 #: The least median number of occupied voxels in the 3x3x3 block around an occupied voxel for a
@@ -228,7 +246,7 @@ def block_occupancy(xyz: np.ndarray, voxel_size: float, sample: int = 20_000, se
 def _one_two_five(value: float) -> float:
     """The 1-2-5 step nearest ``value`` (on a log scale)."""
     exponent = np.floor(np.log10(value))
-    steps = np.array([1.0, 2.0, 5.0, 10.0]) * 10.0 ** exponent
+    steps = np.array([1.0, 2.0, 5.0, 10.0]) * 10.0**exponent
     return float(steps[np.argmin(np.abs(np.log(steps / value)))])
 
 

@@ -74,8 +74,12 @@ def voxel_thin(xyz: np.ndarray, voxel_size: float) -> VoxelGrid:
     packed = pack_keys(keys)
     _, kept, inverse = np.unique(packed, return_index=True, return_inverse=True)
     # np.unique orders voxels by key; keep that order (it is spatially coherent and deterministic).
-    return VoxelGrid(keys=keys[kept], kept=kept.astype(np.int64), inverse=inverse.astype(np.int64).ravel(),
-                     voxel_size=float(voxel_size))
+    return VoxelGrid(
+        keys=keys[kept],
+        kept=kept.astype(np.int64),
+        inverse=inverse.astype(np.int64).ravel(),
+        voxel_size=float(voxel_size),
+    )
 
 
 def _find(sorted_keys: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -66,8 +66,9 @@ def _segment_files(files: Sequence[Path], voxel_sizes: Sequence[float], segmente
     return {"labels": labels, "seconds": seconds, "base_mib": base, "peak_mib": maxrss_mib()}
 
 
-def segmenters_for(methods: Sequence[str], searches: Sequence[str] = ("greedy",),
-                   **options: object) -> dict[str, Segmenter]:
+def segmenters_for(
+    methods: Sequence[str], searches: Sequence[str] = ("greedy",), **options: object
+) -> dict[str, Segmenter]:
     """One named segmenter per method, and per search strategy for the methods that search
     (``lrgnet/greedy``, ``lrgnet/beam-np``, ..., ``smoothness``); ``options`` are shared."""
     runs: dict[str, Segmenter] = {}

@@ -157,7 +157,9 @@ def _nice_length(span: float) -> float:
 
 def _view(ax, xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: float, unit: str | None) -> None:
     """One view, its axes in file units (from the view's lower left corner) and a scale bar."""
-    AnchoredSizeBar = optional_import("mpl_toolkits.axes_grid1.anchored_artists", "preview", "a preview").AnchoredSizeBar
+    AnchoredSizeBar = optional_import(
+        "mpl_toolkits.axes_grid1.anchored_artists", "preview", "a preview"
+    ).AnchoredSizeBar
 
     from lrgseg.units import length, symbol
 
@@ -168,8 +170,17 @@ def _view(ax, xyz: np.ndarray, colours: np.ndarray, azimuth: float, elevation: f
     ax.set_xlabel(symbol(unit), fontsize=7)
     bar = _nice_length(w / scale)
     label = length(bar, unit).replace(" (file units)", " file units")
-    ax.add_artist(AnchoredSizeBar(ax.transData, bar, label, "lower left", size_vertical=0.01 * h / scale,
-                                  frameon=True, fontproperties={"size": 8}))
+    ax.add_artist(
+        AnchoredSizeBar(
+            ax.transData,
+            bar,
+            label,
+            "lower left",
+            size_vertical=0.01 * h / scale,
+            frameon=True,
+            fontproperties={"size": 8},
+        )
+    )
 
 
 def render_preview(
@@ -198,9 +209,7 @@ def render_preview(
     xyz = np.asarray(xyz, dtype=np.float64)
     labels = np.asarray(labels).astype(np.int64).ravel()
     if len(labels) != len(xyz) or (gt is not None and len(gt) != len(xyz)):
-        raise ValueError(
-            f"{len(xyz)} points but {len(labels)} labels" + ("" if gt is None else f", {len(gt)} truths")
-        )
+        raise ValueError(f"{len(xyz)} points but {len(labels)} labels" + ("" if gt is None else f", {len(gt)} truths"))
     finite = np.isfinite(xyz).all(axis=1)
     keep = np.flatnonzero(finite)
     if len(keep) > max_points:

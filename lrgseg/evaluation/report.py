@@ -114,8 +114,9 @@ def with_mean(rows: list[dict[str, object]]) -> list[dict[str, object]]:
     for row in rows:
         if row.get("all_gt_instances") == 0:
             row["note"] = NO_GROUND_TRUTH
-            warnings.warn(f"{row['scan']}: no ground truth (every point is -1): not scored, left out of the mean",
-                          stacklevel=2)
+            warnings.warn(
+                f"{row['scan']}: no ground truth (every point is -1): not scored, left out of the mean", stacklevel=2
+            )
     mean = mean_row(scored)
     if len(scored) < len(rows):
         mean["note"] = f"{len(rows) - len(scored)} scan(s) without ground truth left out"
@@ -210,5 +211,14 @@ def _write_text(text: str, path: Path, replace: bool) -> None:
         stream.write(text.encode("utf-8"))
 
 
-__all__ = ["NO_GROUND_TRUTH", "evaluate_files", "pair_files", "print_table", "scan_name", "table", "with_mean",
-           "write_csv", "write_json"]
+__all__ = [
+    "NO_GROUND_TRUTH",
+    "evaluate_files",
+    "pair_files",
+    "print_table",
+    "scan_name",
+    "table",
+    "with_mean",
+    "write_csv",
+    "write_json",
+]

@@ -213,11 +213,7 @@ def info_scores(c: Contingency) -> dict[str, float]:
     fp = sum_a - sum_sq  # same ground truth, different prediction
     fn = sum_b - sum_sq
     tn = n * n - fp - fn - sum_sq
-    ari = (
-        1.0
-        if fn == 0 and fp == 0
-        else 2.0 * (tp * tn - fn * fp) / ((tp + fn) * (fn + tn) + (tp + fp) * (fp + tn))
-    )
+    ari = 1.0 if fn == 0 and fp == 0 else 2.0 * (tp * tn - fn * fp) / ((tp + fn) * (fn + tn) + (tp + fp) * (fp + tn))
     return {"nmi": float(nmi), "ami": float(ami), "ari": float(ari)}
 
 
@@ -362,11 +358,7 @@ def evaluate_scan(
 def mean_row(rows: Sequence[Mapping[str, object]], name: str = "mean") -> dict[str, object]:
     """Mean of every numeric column over scans, each scan weighted equally (NaNs skipped)."""
     out: dict[str, object] = {"scan": name}
-    keys = (
-        [k for k, v in rows[0].items() if isinstance(v, (int, float)) and not isinstance(v, bool)]
-        if rows
-        else []
-    )
+    keys = [k for k, v in rows[0].items() if isinstance(v, (int, float)) and not isinstance(v, bool)] if rows else []
     for key in keys:
         values = np.array([float(r[key]) for r in rows if isinstance(r.get(key), (int, float))])
         finite = values[np.isfinite(values)]
@@ -374,8 +366,9 @@ def mean_row(rows: Sequence[Mapping[str, object]], name: str = "mean") -> dict[s
     return out
 
 
-def evaluate(gt: np.ndarray, pred: np.ndarray, *, xyz: np.ndarray | None = None,
-             voxel_size: float | None = None) -> dict[str, float]:
+def evaluate(
+    gt: np.ndarray, pred: np.ndarray, *, xyz: np.ndarray | None = None, voxel_size: float | None = None
+) -> dict[str, float]:
     """The paper's scores (NMI, AMI, ARI, PRC, RCL, mIoU) and class-agnostic AP/AP50/AP25.
 
     With ``xyz`` and ``voxel_size`` the protocol's figures are computed on one point per voxel and

@@ -92,8 +92,15 @@ class GrowContext:
 
     def start(self, seed: int) -> Region:
         members = np.array([seed], dtype=np.int64)
-        region = Region(members=members, frontier=np.zeros(0, np.int64), rejected=np.zeros(0, np.int64),
-                        seed=int(seed), recent=[members], box_min=self.keys[seed].copy(), box_max=self.keys[seed].copy())
+        region = Region(
+            members=members,
+            frontier=np.zeros(0, np.int64),
+            rejected=np.zeros(0, np.int64),
+            seed=int(seed),
+            recent=[members],
+            box_min=self.keys[seed].copy(),
+            box_max=self.keys[seed].copy(),
+        )
         region.frontier = self._available(csr_neighbours(self.indptr, self.indices, members), region)
         if len(region.frontier) == 0:
             region.stop = "noneighbor"
@@ -117,9 +124,18 @@ class GrowContext:
         recent = ([add] + region.recent)[: self.remove_window]
         if len(remove):
             recent = [r[~_contains(remove, r)] for r in recent]
-        new = Region(members=members, frontier=region.frontier, rejected=rejected, seed=region.seed, recent=recent,
-                     box_min=region.box_min, box_max=region.box_max, stuck=region.stuck,
-                     steps=region.steps + 1, loglik=region.loglik + loglik)
+        new = Region(
+            members=members,
+            frontier=region.frontier,
+            rejected=rejected,
+            seed=region.seed,
+            recent=recent,
+            box_min=region.box_min,
+            box_max=region.box_max,
+            stuck=region.stuck,
+            steps=region.steps + 1,
+            loglik=region.loglik + loglik,
+        )
         # Frontier: old frontier minus what was added, plus the available neighbours of the added points.
         keep = region.frontier[~_contains(add, region.frontier)] if len(add) else region.frontier
         fresh = self._available(csr_neighbours(self.indptr, self.indices, add), new) if len(add) else keep[:0]
@@ -169,4 +185,3 @@ def sample_indices(pool: np.ndarray, size: int, rng: np.random.Generator) -> np.
 def centre(features: np.ndarray, members: np.ndarray) -> np.ndarray:
     """The region's per-column median, subtracted from every set that the network sees."""
     return np.median(features[members], axis=0)
-

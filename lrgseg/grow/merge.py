@@ -31,9 +31,20 @@ def _plane_fits(points: np.ndarray, labels: np.ndarray, n: int) -> tuple[np.ndar
     return centre, vectors[:, :, 0], np.sqrt(np.maximum(values[:, 0], 0.0))
 
 
-def merge_coplanar(scan: Scan, labels: np.ndarray, *, min_points: int = 30, max_angle: float = 10.0,
-                   max_offset: float = 0.3, max_rms: float = 0.6, max_colour: float = 0.12,
-                   max_gap: float = 8.0, min_pairs: int = 5, per_segment: int = 400, seed: int = 0) -> np.ndarray:
+def merge_coplanar(
+    scan: Scan,
+    labels: np.ndarray,
+    *,
+    min_points: int = 30,
+    max_angle: float = 10.0,
+    max_offset: float = 0.3,
+    max_rms: float = 0.6,
+    max_colour: float = 0.12,
+    max_gap: float = 8.0,
+    min_pairs: int = 5,
+    per_segment: int = 400,
+    seed: int = 0,
+) -> np.ndarray:
     """Labels with nearby coplanar, same-coloured segments joined (-1 kept; ids may have gaps).
 
     Segments of at least ``min_points`` voxel points whose points lie within ``max_rms`` voxels (rms)
@@ -74,8 +85,10 @@ def merge_coplanar(scan: Scan, labels: np.ndarray, *, min_points: int = 30, max_
         return labels
     pair, which, count = np.unique(a.astype(np.int64) * n + b, return_inverse=True, return_counts=True)
     # how far each side's close points lie from the other's plane, on average per pair
-    off = np.maximum(np.abs(np.einsum("ij,ij->i", normal[a], points[q] - centre[a])),
-                     np.abs(np.einsum("ij,ij->i", normal[b], points[p] - centre[b])))
+    off = np.maximum(
+        np.abs(np.einsum("ij,ij->i", normal[a], points[q] - centre[a])),
+        np.abs(np.einsum("ij,ij->i", normal[b], points[p] - centre[b])),
+    )
     pa, pb = np.divmod(pair, n)
     ok = (count >= min_pairs) & (np.bincount(which, off) / count <= max_offset)
     ok &= np.abs(np.einsum("ij,ij->i", normal[pa], normal[pb])) >= np.cos(np.radians(max_angle))

@@ -29,8 +29,11 @@ def check_device(device: str) -> str:
         import torch
 
         if not torch.cuda.is_available():
-            raise LrgsegError(f"device {device!r}: no CUDA device is available to PyTorch here "
-                              f"(torch {torch.__version__}); use 'auto' or 'cpu'", param="device")
+            raise LrgsegError(
+                f"device {device!r}: no CUDA device is available to PyTorch here "
+                f"(torch {torch.__version__}); use 'auto' or 'cpu'",
+                param="device",
+            )
     return device
 
 
@@ -55,8 +58,9 @@ def model_file(model: str | Path | None = None) -> Path:
         return path.resolve()
     path = bundled_model_path(name)
     if not path.is_file():
-        raise LrgsegError(f"the bundled model {path.name} is missing from this installation; name a file",
-                          param="model")
+        raise LrgsegError(
+            f"the bundled model {path.name} is missing from this installation; name a file", param="model"
+        )
     return path.resolve()
 
 

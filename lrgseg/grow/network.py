@@ -21,8 +21,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from lrgseg.errors import LrgsegError
 from lrgseg.core.features import FEATURE_COLUMNS
+from lrgseg.errors import LrgsegError
 
 CHECKPOINT_FORMAT = "lrgseg-lrgnet"
 CHECKPOINT_VERSION = 1
@@ -81,6 +81,7 @@ class ModelConfig:
 
     def validate(self) -> None:
         """Refuse values that would crash or silently misbehave when the network runs, by name."""
+
         def bad(key: str, rule: str) -> LrgsegError:
             return LrgsegError(f"checkpoint configuration {key!r} = {getattr(self, key)!r}: must be {rule}")
 
@@ -245,8 +246,9 @@ class LRGNet(nn.Module):
         add = self.add_head(self.add_head.global_proj(g), nb_early)
         return remove, add
 
-    def score_points(self, g: torch.Tensor, frame: RegionFrame, points: torch.Tensor, owner: torch.Tensor,
-                     head: str) -> torch.Tensor:
+    def score_points(
+        self, g: torch.Tensor, frame: RegionFrame, points: torch.Tensor, owner: torch.Tensor, head: str
+    ) -> torch.Tensor:
         """Logits for any number of points (N, F), each belonging to sample ``owner[n]`` of ``g`` (B, G).
 
         Used by the engine to decide on every frontier point, not only the J sampled ones; the logits
@@ -313,8 +315,7 @@ def save_checkpoint(model: LRGNet, path: str | Path, meta: dict | None = None) -
         torch.save(payload, stream)
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
-                    overrides: dict | None = None) -> Checkpoint:
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", overrides: dict | None = None) -> Checkpoint:
     """Load and validate a checkpoint; refuse clearly when it does not match this code.
 
     ``overrides`` replace stored settings that do not change the weights' shapes (e.g. ``colour_scale``)."""
@@ -331,8 +332,10 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise LrgsegError(f"{path}: not an lrgseg model checkpoint")
     if payload.get("version") != CHECKPOINT_VERSION:
-        raise LrgsegError(f"{path}: checkpoint version {payload.get('version')} is not supported "
-                          f"(this lrgseg reads version {CHECKPOINT_VERSION})")
+        raise LrgsegError(
+            f"{path}: checkpoint version {payload.get('version')} is not supported "
+            f"(this lrgseg reads version {CHECKPOINT_VERSION})"
+        )
     for key in ("config", "state_dict", "meta"):
         value = payload.get(key, {} if key == "meta" else None)
         if not isinstance(value, dict):
@@ -343,8 +346,10 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
     except LrgsegError as exc:
         raise LrgsegError(f"{path}: {exc}") from None
     if tuple(config.feature_columns) != FEATURE_COLUMNS:
-        raise LrgsegError(f"{path}: model expects features {list(config.feature_columns)}, "
-                          f"this lrgseg computes {list(FEATURE_COLUMNS)}")
+        raise LrgsegError(
+            f"{path}: model expects features {list(config.feature_columns)}, "
+            f"this lrgseg computes {list(FEATURE_COLUMNS)}"
+        )
     if config.coordinates != "voxel-units":
         raise LrgsegError(f"{path}: model uses coordinates {config.coordinates!r}; lrgseg computes 'voxel-units'")
     state = payload["state_dict"]
@@ -357,8 +362,9 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu",
     try:
         model.load_state_dict(state)
     except RuntimeError as exc:
-        raise LrgsegError(f"{path}: weights do not match the stored configuration: "
-                          f"{' '.join(str(exc).split())}") from None
+        raise LrgsegError(
+            f"{path}: weights do not match the stored configuration: {' '.join(str(exc).split())}"
+        ) from None
     model.to(device).eval()
     meta = dict(payload.get("meta", {}))
     meta["sha256"] = hashlib.sha256(raw).hexdigest()

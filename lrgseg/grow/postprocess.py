@@ -62,8 +62,16 @@ def fill_unlabelled(scan: Scan, labels: np.ndarray, min_size: int = MIN_SEGMENT)
     return out.astype(np.int32)
 
 
-def join_split_regions(ctx: GrowContext, policy, labels: np.ndarray, min_points: int, *,
-                       rng: np.random.Generator, min_border: int = 10, batch: int = 64) -> np.ndarray:
+def join_split_regions(
+    ctx: GrowContext,
+    policy,
+    labels: np.ndarray,
+    min_points: int,
+    *,
+    rng: np.random.Generator,
+    min_border: int = 10,
+    batch: int = 64,
+) -> np.ndarray:
     """Join touching segments of at least ``min_points`` points that the policy would grow into
     each other, both ways; returns the new labels (same numbering scheme, -1 kept).
 
@@ -90,10 +98,10 @@ def join_split_regions(ctx: GrowContext, policy, labels: np.ndarray, min_points:
     pairs = list(borders)
     means = {}
     for i in range(0, len(pairs), batch):
-        chunk = pairs[i:i + batch]
+        chunk = pairs[i : i + batch]
         regions = []
         for a, b in chunk:
-            members = order[starts[a]:starts[a + 1]]
+            members = order[starts[a] : starts[a + 1]]
             regions.append(Region(members=members, frontier=borders[(a, b)], rejected=members[:0], recent=[]))
         for pair, decision in zip(chunk, policy(ctx, regions, rng)):
             means[pair] = float(decision.p_add.mean())
@@ -107,8 +115,9 @@ def join_split_regions(ctx: GrowContext, policy, labels: np.ndarray, min_points:
     return out
 
 
-def _touching_borders(ctx: GrowContext, labels: np.ndarray, big: np.ndarray, min_border: int,
-                      chunk: int = 1 << 16) -> dict[tuple[int, int], np.ndarray]:
+def _touching_borders(
+    ctx: GrowContext, labels: np.ndarray, big: np.ndarray, min_border: int, chunk: int = 1 << 16
+) -> dict[tuple[int, int], np.ndarray]:
     """For each ordered pair (a, b) of touching large segments: the sorted points of b adjacent to
     a, when there are at least ``min_border`` of them.  Edges are visited in chunks of points, so
     memory stays bounded on scans of millions of points."""
@@ -116,7 +125,7 @@ def _touching_borders(ctx: GrowContext, labels: np.ndarray, big: np.ndarray, min
     found = [np.zeros((0, 2), dtype=np.int64)]
     points = np.nonzero(big)[0]
     for lo in range(0, len(points), chunk):
-        rows = points[lo:lo + chunk]
+        rows = points[lo : lo + chunk]
         degree = ctx.indptr[rows + 1] - ctx.indptr[rows]
         cols = csr_neighbours(ctx.indptr, ctx.indices, rows)
         la, lb = np.repeat(labels[rows], degree), labels[cols]
@@ -124,5 +133,8 @@ def _touching_borders(ctx: GrowContext, labels: np.ndarray, big: np.ndarray, min
         found.append(np.stack([la[cross].astype(np.int64) * n_labels + lb[cross], cols[cross]], axis=1))
     edges = np.unique(np.concatenate(found), axis=0)  # sorted by pair, then point
     pair_keys, first = np.unique(edges[:, 0], return_index=True)
-    return {divmod(int(key), n_labels): border for key, border in zip(pair_keys, np.split(edges[:, 1], first[1:]))
-            if len(border) >= min_border}
+    return {
+        divmod(int(key), n_labels): border
+        for key, border in zip(pair_keys, np.split(edges[:, 1], first[1:]))
+        if len(border) >= min_border
+    }

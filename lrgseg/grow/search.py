@@ -21,10 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from lrgseg.grow import STRATEGIES
 from lrgseg.grow.engine import GrowContext, Region, centre, sample_indices
 from lrgseg.grow.network import LRGNet
 
-from lrgseg.grow import STRATEGIES
 _EPS = 1e-6
 
 
@@ -68,7 +68,9 @@ class NetworkPolicy:
         fo = torch.from_numpy(front_owner).to(self.device)
         co = torch.from_numpy(cand_owner).to(self.device)
         add = self.model.score_points(g, frame, feats[torch.from_numpy(front_all).to(self.device)] - med[fo], fo, "add")
-        rem = self.model.score_points(g, frame, feats[torch.from_numpy(cand_all).to(self.device)] - med[co], co, "remove")
+        rem = self.model.score_points(
+            g, frame, feats[torch.from_numpy(cand_all).to(self.device)] - med[co], co, "remove"
+        )
         p_add = torch.sigmoid(add).double().cpu().numpy()
         p_rem = torch.sigmoid(rem).double().cpu().numpy()
         a_split = np.cumsum([len(r.frontier) for r in regions])[:-1]
@@ -90,8 +92,11 @@ class OraclePolicy:
         for r in regions:
             target = self.truth[r.seed]
             cand = ctx.removal_candidates(r)
-            out.append(Decision((self.truth[r.frontier] == target).astype(float),
-                                (self.truth[cand] != target).astype(float), cand))
+            out.append(
+                Decision(
+                    (self.truth[r.frontier] == target).astype(float), (self.truth[cand] != target).astype(float), cand
+                )
+            )
         return out
 
 
@@ -174,8 +179,16 @@ def grow(strategy: str, ctx: GrowContext, seed: int, policy, rng, *, restarts: i
     raise ValueError(f"unknown search strategy {strategy!r}; choose from {', '.join(STRATEGIES)}")
 
 
-def segment_scan(ctx: GrowContext, policy, *, strategy: str = "greedy", seed: int = 0,
-                 restarts: int = 10, beam_width: int = 3, progress=None) -> tuple[np.ndarray, list[Region]]:
+def segment_scan(
+    ctx: GrowContext,
+    policy,
+    *,
+    strategy: str = "greedy",
+    seed: int = 0,
+    restarts: int = 10,
+    beam_width: int = 3,
+    progress=None,
+) -> tuple[np.ndarray, list[Region]]:
     """Grow regions from every seed in ascending curvature and label them 0..K-1 in growing order
     (small ones are dropped and filled in afterwards, :func:`lrgseg.baselines.fill_unlabelled`).
     Returns labels per kept point and every region grown, for diagnostics."""

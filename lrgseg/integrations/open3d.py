@@ -80,8 +80,7 @@ def to_open3d(cloud: PointCloud, labels: np.ndarray | None = None, tensor: bool 
     if not tensor:
         if labels is not None:
             raise LrgsegError(
-                "a legacy open3d.geometry.PointCloud cannot carry labels: "
-                "use tensor=True or colorize_instances()"
+                "a legacy open3d.geometry.PointCloud cannot carry labels: use tensor=True or colorize_instances()"
             )
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.xyz))
         if cloud.colors is not None:
@@ -97,8 +96,9 @@ def to_open3d(cloud: PointCloud, labels: np.ndarray | None = None, tensor: bool 
     return pcd
 
 
-def segment_point_cloud(pcd: Any, voxel_size: float | None = None, *, print_progress: bool = False,
-                        **options: Any) -> Any:
+def segment_point_cloud(
+    pcd: Any, voxel_size: float | None = None, *, print_progress: bool = False, **options: Any
+) -> Any:
     """Instance labels for every point of an Open3D cloud, shaped like ``cluster_dbscan``'s result.
 
     ``voxel_size`` comes first, as ``cluster_dbscan(eps, min_points)`` takes its own; every other
@@ -119,9 +119,7 @@ def segment_point_cloud(pcd: Any, voxel_size: float | None = None, *, print_prog
 
 
 def _labels_numpy(labels: Any, n: int) -> np.ndarray:
-    labels = (
-        _tensor_numpy(labels) if hasattr(labels, "cpu") and hasattr(labels, "numpy") else np.asarray(labels)
-    )
+    labels = _tensor_numpy(labels) if hasattr(labels, "cpu") and hasattr(labels, "numpy") else np.asarray(labels)
     labels = labels.reshape(-1)
     if len(labels) != n:
         raise LrgsegError(f"got {len(labels)} labels for a cloud of {n} points")

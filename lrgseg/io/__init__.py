@@ -202,8 +202,10 @@ def check_label_field(cloud: PointCloud, field: str, *, replace_field: bool = Fa
     if cloud.format == "npz" and isinstance(cloud.source, dict):
         names |= set(cloud.source)
     if field in names and not replace_field:
-        raise OutputError(f"{cloud_name(cloud)}: already has a field {field!r}; "
-                          "use --force to replace it or --field to choose another name")
+        raise OutputError(
+            f"{cloud_name(cloud)}: already has a field {field!r}; "
+            "use --force to replace it or --field to choose another name"
+        )
     if cloud.format == "las" and field in las.STANDARD_NAMES:
         raise OutputError(f"{cloud_name(cloud)}: {field!r} is a standard LAS dimension; choose another --field")
 
@@ -215,8 +217,13 @@ def check_writable(cloud: PointCloud, path: str | os.PathLike, field: str, *, re
         ply.check_fields(cloud, field)
 
 
-_DESCRIBERS = {"ply": ply.describe, "las": las.describe, "npy": arrays.describe_npy, "npz": arrays.describe_npz,
-               "txt": text.describe}
+_DESCRIBERS = {
+    "ply": ply.describe,
+    "las": las.describe,
+    "npy": arrays.describe_npy,
+    "npz": arrays.describe_npz,
+    "txt": text.describe,
+}
 
 
 def _field_types(fields: dict[str, np.ndarray]) -> dict[str, str]:
@@ -296,7 +303,14 @@ def subset(cloud: PointCloud, keep: np.ndarray, *, with_source: bool = False) ->
     n = len(cloud)
     fields = {k: v[keep] for k, v in cloud.fields.items() if np.ndim(v) >= 1 and len(v) == n}
     source = las.subset_source(cloud.source, keep) if with_source and cloud.format == "las" else None
-    return PointCloud(xyz=cloud.xyz[keep], colors=None if cloud.colors is None else cloud.colors[keep],
-                      intensity=None if cloud.intensity is None else cloud.intensity[keep], fields=fields,
-                      source=source, format=cloud.format if source is not None else "", path=cloud.path,
-                      crs=cloud.crs, no_data=dict(cloud.no_data))
+    return PointCloud(
+        xyz=cloud.xyz[keep],
+        colors=None if cloud.colors is None else cloud.colors[keep],
+        intensity=None if cloud.intensity is None else cloud.intensity[keep],
+        fields=fields,
+        source=source,
+        format=cloud.format if source is not None else "",
+        path=cloud.path,
+        crs=cloud.crs,
+        no_data=dict(cloud.no_data),
+    )

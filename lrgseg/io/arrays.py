@@ -53,8 +53,9 @@ def _structured_cloud(path: Path, arr: np.ndarray) -> PointCloud:
 
 def _table_cloud(path: Path, table: np.ndarray, columns: str | None) -> PointCloud:
     if table.ndim != 2 or table.dtype.kind not in "biuf":
-        raise InputError(f"{path}: expected a 2-D numeric array (points x columns), got shape {table.shape} "
-                         f"of {table.dtype}")
+        raise InputError(
+            f"{path}: expected a 2-D numeric array (points x columns), got shape {table.shape} of {table.dtype}"
+        )
     names = column_names(path, table.shape[1], columns)
     fields, colors, intensity = table_cloud_parts(path, table, names)
     xyz = np.stack([fields[c] for c in "xyz"], axis=1)
@@ -92,8 +93,10 @@ def read_npz(path: Path, columns: str | None = None) -> PointCloud:
         base.fields = {c: arrays[c] for c in "xyz"}
         taken = {"x", "y", "z"}
     else:
-        raise InputError(f"{path}: .npz has no 'xyz' or 'points' array nor 'x', 'y', 'z' arrays "
-                         f"(it has: {', '.join(arrays) or 'nothing'})")
+        raise InputError(
+            f"{path}: .npz has no 'xyz' or 'points' array nor 'x', 'y', 'z' arrays "
+            f"(it has: {', '.join(arrays) or 'nothing'})"
+        )
     n = len(base)
     if n == 0:
         raise InputError(f"{path}: .npz has 0 points")
@@ -170,8 +173,12 @@ def write_npz(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, fi
     else:
         arrays = {"xyz": np.stack(list(coordinate_columns(cloud).values()), axis=1)}
         for name, values in export_fields(cloud).items():
-            if name.lower() not in ("x", "y", "z") and not (labels is not None and name == field) \
-                    and np.ndim(values) >= 1 and len(values) == len(cloud):
+            if (
+                name.lower() not in ("x", "y", "z")
+                and not (labels is not None and name == field)
+                and np.ndim(values) >= 1
+                and len(values) == len(cloud)
+            ):
                 arrays[name] = values
         if cloud.crs:
             arrays[_CRS_KEY] = np.array(cloud.crs)

@@ -78,8 +78,9 @@ def _publish(tmp: Path, path: Path, replace: bool) -> None:
     try:
         os.link(tmp, path)
     except FileExistsError:
-        raise OutputError(f"{path}: already exists (it appeared while lrgseg was writing; use --force to "
-                          "replace it)") from None
+        raise OutputError(
+            f"{path}: already exists (it appeared while lrgseg was writing; use --force to replace it)"
+        ) from None
     except OSError as exc:
         if exc.errno not in _NO_LINKS:
             raise

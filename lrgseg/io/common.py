@@ -23,8 +23,9 @@ COORD_NAMES = ("x", "y", "z")
 XYZ_KEYS = ("xyz", "points", "coords", "pos")  # .npz arrays holding the coordinates
 COLOR_KEYS = ("rgb", "colors", "colours", "color", "colour")  # .npz arrays holding the colours
 #: a label under one of these names would replace the coordinates or the colours (compared ignoring case)
-RESERVED_LABEL_NAMES = frozenset(n.lower() for n in (*COORD_NAMES, *XYZ_KEYS, *COLOR_KEYS,
-                                                     *(c for triple in COLOR_SETS for c in triple)))
+RESERVED_LABEL_NAMES = frozenset(
+    n.lower() for n in (*COORD_NAMES, *XYZ_KEYS, *COLOR_KEYS, *(c for triple in COLOR_SETS for c in triple))
+)
 _FIELD_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,31}$")
 
 
@@ -65,7 +66,8 @@ def column_names(path: object, ncols: int, columns: str | None) -> list[str]:
         return names
     if ncols not in DEFAULT_COLUMNS:
         raise InputError(
-            f"{path}: has {ncols} columns; say what they are with --columns (e.g. --columns xyzrgb{'_' * max(ncols - 6, 0)})"
+            f"{path}: has {ncols} columns; say what they are with --columns "
+            f"(e.g. --columns xyzrgb{'_' * max(ncols - 6, 0)})"
             if ncols > 3
             else f"{path}: has {ncols} columns, need at least x, y, z"
         )
@@ -80,8 +82,10 @@ def check_field_name(name: str) -> str:
             f"--field {name!r}: use 1-32 letters, digits or '_' (not starting with a digit), e.g. instance or ClusterID"
         )
     if name.lower() in RESERVED_LABEL_NAMES:
-        raise OutputError(f"--field {name!r}: names the coordinates or the colour, which labels must never "
-                          "replace; choose another name, e.g. instance")
+        raise OutputError(
+            f"--field {name!r}: names the coordinates or the colour, which labels must never "
+            "replace; choose another name, e.g. instance"
+        )
     return name
 
 
@@ -183,7 +187,9 @@ def extra_fields(fields: dict[str, np.ndarray], n: int, skip: set[str]) -> dict[
     return out
 
 
-def table_cloud_parts(path: object, table: np.ndarray, names: list[str]) -> tuple[dict, np.ndarray | None, np.ndarray | None]:
+def table_cloud_parts(
+    path: object, table: np.ndarray, names: list[str]
+) -> tuple[dict, np.ndarray | None, np.ndarray | None]:
     """Fields, normalised colours and intensity of a 2-D numeric table whose columns are ``names``."""
     fields = {name: table[:, k] for k, name in enumerate(names)}
     colors = None

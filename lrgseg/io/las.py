@@ -49,8 +49,9 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
     las = laspy.read(path)
     n = len(las.points)
     if n != las.header.point_count:  # laspy only logs this
-        raise InputError(f"{path}: LAS file is truncated: its header says {las.header.point_count:,} points, "
-                         f"it holds {n:,}")
+        raise InputError(
+            f"{path}: LAS file is truncated: its header says {las.header.point_count:,} points, it holds {n:,}"
+        )
     if n == 0:
         raise InputError(f"{path}: LAS file has 0 points")
     _check_extent(path, las.header)
@@ -63,8 +64,17 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
         if rgb.any():
             colors = normalise_colors(rgb)
     intensity = normalise_intensity(fields["intensity"]) if fields["intensity"].any() else None
-    return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=las, format="las",
-                      path=path, crs=crs_description(las.header), no_data=declared_no_data(las.header))
+    return PointCloud(
+        xyz=xyz,
+        colors=colors,
+        intensity=intensity,
+        fields=fields,
+        source=las,
+        format="las",
+        path=path,
+        crs=crs_description(las.header),
+        no_data=declared_no_data(las.header),
+    )
 
 
 def point_fields(las: laspy.LasData) -> dict[str, np.ndarray]:
@@ -89,8 +99,9 @@ def read_header(path: Path) -> laspy.LasHeader:
     if not header.are_points_compressed:
         holds = max(Path(path).stat().st_size - header.offset_to_point_data, 0) // header.point_format.size
         if holds < header.point_count:
-            raise InputError(f"{path}: LAS file is truncated: its header says {header.point_count:,} points, "
-                             f"it holds {holds:,}")
+            raise InputError(
+                f"{path}: LAS file is truncated: its header says {header.point_count:,} points, it holds {holds:,}"
+            )
     _check_extent(Path(path), header)
     return header
 
@@ -123,16 +134,21 @@ def _check_extent(path: Path, header: laspy.LasHeader) -> None:
             raw = stream.read(8)  # record length after the 60-byte EVLR header
             end = offset + 60 + (struct.unpack("<Q", raw)[0] if len(raw) == 8 else 0)
             if len(raw) < 8 or end > size:
-                raise InputError(f"{path}: LAS file is truncated: its extended VLR {k + 1} of "
-                                 f"{header.number_of_evlrs} ends at byte {end:,}, the file has {size:,}")
+                raise InputError(
+                    f"{path}: LAS file is truncated: its extended VLR {k + 1} of "
+                    f"{header.number_of_evlrs} ends at byte {end:,}, the file has {size:,}"
+                )
             offset = end
     if header.are_points_compressed:
         return
     end = header.start_of_first_evlr if header.number_of_evlrs else size
     held = (end - header.offset_to_point_data) // header.point_format.size
     if held > header.point_count:
-        warnings.warn(f"{path}: its header counts {header.point_count:,} points but the file holds {held:,} point "
-                      f"records; only the first {header.point_count:,} are read", stacklevel=3)
+        warnings.warn(
+            f"{path}: its header counts {header.point_count:,} points but the file holds {held:,} point "
+            f"records; only the first {header.point_count:,} are read",
+            stacklevel=3,
+        )
 
 
 def is_copc(header: laspy.LasHeader) -> bool:
@@ -162,9 +178,18 @@ def crs_description(header: laspy.LasHeader) -> str | None:
 
 #: GeoTIFF ProjLinearUnitsGeoKey values (EPSG unit codes)
 _GEOTIFF_UNITS = {9001: "metre", 9002: "foot", 9003: "US survey foot"}
-_UNIT_ALIASES = {"meter": "metre", "m": "metre", "international foot": "foot", "foot_international": "foot",
-                 "ft": "foot", "foot_us": "US survey foot", "us survey foot": "US survey foot",
-                 "us_survey_foot": "US survey foot", "ftus": "US survey foot", "degree": "degree"}
+_UNIT_ALIASES = {
+    "meter": "metre",
+    "m": "metre",
+    "international foot": "foot",
+    "foot_international": "foot",
+    "ft": "foot",
+    "foot_us": "US survey foot",
+    "us survey foot": "US survey foot",
+    "us_survey_foot": "US survey foot",
+    "ftus": "US survey foot",
+    "degree": "degree",
+}
 _WKT_TOKEN = re.compile(r'(\w+)\s*\[|\]|"([^"]*)"')
 
 
@@ -199,8 +224,11 @@ def _wkt_linear_unit(wkt: str) -> str | None:
         if keyword:
             word = keyword.upper()
             parents = stack[-2:]
-            expect_name = word in ("UNIT", "LENGTHUNIT") and bool(parents) and (
-                parents[-1] in ("PROJCS", "PROJCRS") or parents == ["PROJCRS", "AXIS"])
+            expect_name = (
+                word in ("UNIT", "LENGTHUNIT")
+                and bool(parents)
+                and (parents[-1] in ("PROJCS", "PROJCRS") or parents == ["PROJCRS", "AXIS"])
+            )
             geographic |= word in ("GEOGCS", "GEOGCRS") and not stack
             stack.append(word)
         elif string is not None:
@@ -246,16 +274,23 @@ def describe_header(h: laspy.LasHeader) -> dict:
         "scales": h.scales.tolist(),
         "offsets": h.offsets.tolist(),
         "extra_dimensions": list(h.point_format.extra_dimension_names),
-        "vlrs": [f"{v.user_id}/{v.record_id} {type(v).__name__}" for v in h.vlrs
-                 if type(v).__name__ != "LasZipVlr"],  # the compressor's own, dropped on read
+        "vlrs": [
+            f"{v.user_id}/{v.record_id} {type(v).__name__}" for v in h.vlrs if type(v).__name__ != "LasZipVlr"
+        ],  # the compressor's own, dropped on read
         "evlrs": [f"{v.user_id}/{v.record_id} {type(v).__name__}" for v in (h.evlrs or [])],
     }
 
 
 def _wkt(header: laspy.LasHeader) -> str | None:
     vlrs = [*header.vlrs, *(header.evlrs or [])]
-    return next((v.string.strip("\0 ") for v in vlrs
-                 if isinstance(v, laspy.vlrs.known.WktCoordinateSystemVlr) and v.string.strip("\0 ")), None)
+    return next(
+        (
+            v.string.strip("\0 ")
+            for v in vlrs
+            if isinstance(v, laspy.vlrs.known.WktCoordinateSystemVlr) and v.string.strip("\0 ")
+        ),
+        None,
+    )
 
 
 def header_hints(cloud: PointCloud) -> dict | None:
@@ -266,23 +301,36 @@ def header_hints(cloud: PointCloud) -> dict | None:
         h = cloud.source.header
         rgb = [cloud.fields.get(c) for c in COLOR_NAMES]
         eight = all(c is not None for c in rgb) and max(int(c.max(initial=0)) for c in rgb) <= 255
-        return {"version": str(h.version), "point_format": h.point_format.id, "scales": h.scales.tolist(),
-                "offsets": h.offsets.tolist(), "crs_wkt": _wkt(h), "colour_bits": 8 if eight else 16}
+        return {
+            "version": str(h.version),
+            "point_format": h.point_format.id,
+            "scales": h.scales.tolist(),
+            "offsets": h.offsets.tolist(),
+            "crs_wkt": _wkt(h),
+            "colour_bits": 8 if eight else 16,
+        }
     text = None
     if cloud.format == "ply":
-        text = next((c[len(HINTS) + 1:] for c in getattr(cloud.source, "comments", []) if c.startswith(HINTS + " ")),
-                    None)
+        text = next(
+            (c[len(HINTS) + 1 :] for c in getattr(cloud.source, "comments", []) if c.startswith(HINTS + " ")), None
+        )
     elif cloud.format == "npz" and isinstance(cloud.source, dict):
         value = cloud.source.get(HINTS)
         text = str(value) if value is not None and np.ndim(value) == 0 else None
     try:
         hints = json.loads(text) if text else None
         point_format = hints["point_format"]
-        ok = (hints["version"] in ("1.0", "1.1", "1.2", "1.3", "1.4") and type(point_format) is int
-              and 0 <= point_format <= 10
-              and all(math.isfinite(v) and v > 0 for v in hints["scales"]) and len(hints["scales"]) == 3
-              and all(math.isfinite(v) for v in hints["offsets"]) and len(hints["offsets"]) == 3
-              and isinstance(hints["crs_wkt"], (str, type(None))) and hints["colour_bits"] in (8, 16))
+        ok = (
+            hints["version"] in ("1.0", "1.1", "1.2", "1.3", "1.4")
+            and type(point_format) is int
+            and 0 <= point_format <= 10
+            and all(math.isfinite(v) and v > 0 for v in hints["scales"])
+            and len(hints["scales"]) == 3
+            and all(math.isfinite(v) for v in hints["offsets"])
+            and len(hints["offsets"]) == 3
+            and isinstance(hints["crs_wkt"], (str, type(None)))
+            and hints["colour_bits"] in (8, 16)
+        )
     except (ValueError, TypeError, KeyError):
         ok = False
     return hints if ok else None
@@ -298,12 +346,21 @@ def lost_elsewhere(cloud: PointCloud, target: str) -> list[str]:
         return []
     header: laspy.LasHeader = cloud.source.header
     carried = target in ("ply", "npz")
-    crs_vlrs = (laspy.vlrs.known.WktCoordinateSystemVlr, laspy.vlrs.known.GeoKeyDirectoryVlr,
-                laspy.vlrs.known.GeoAsciiParamsVlr, laspy.vlrs.known.GeoDoubleParamsVlr,
-                laspy.vlrs.known.ExtraBytesVlr)
+    crs_vlrs = (
+        laspy.vlrs.known.WktCoordinateSystemVlr,
+        laspy.vlrs.known.GeoKeyDirectoryVlr,
+        laspy.vlrs.known.GeoAsciiParamsVlr,
+        laspy.vlrs.known.GeoDoubleParamsVlr,
+        laspy.vlrs.known.ExtraBytesVlr,
+    )
     others = [v for v in header.vlrs if not isinstance(v, crs_vlrs)]
-    lost = [("the header's system and software names and dates" if carried else
-             f"the LAS {header.version} point format {header.point_format.id} header (scales, offsets, names)")]
+    lost = [
+        (
+            "the header's system and software names and dates"
+            if carried
+            else f"the LAS {header.version} point format {header.point_format.id} header (scales, offsets, names)"
+        )
+    ]
     if cloud.crs and not (carried and _wkt(header)):
         lost.append(f"the CRS ({cloud.crs}{', as a name only' if carried else ''})")
     if others:
@@ -337,8 +394,14 @@ def _label_description() -> str:
     return f"{LABEL_DESCRIPTION} {__version__}"[:32]
 
 
-def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str, compress: bool,
-          provenance: dict | None = None) -> None:
+def write(
+    cloud: PointCloud,
+    stream: BinaryIO,
+    labels: np.ndarray | None,
+    field: str,
+    compress: bool,
+    provenance: dict | None = None,
+) -> None:
     """Write ``cloud`` as LAS/LAZ: the input's records untouched plus the label when it came from LAS.
 
     ``provenance`` (how the labels were made) goes into an ``lrgseg`` VLR as JSON.
@@ -347,16 +410,22 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
         src = cloud.source
         header = _exact_header(src.header, labels is not None, field, cloud.path)
         record = _exact_records(src.points.array, header, labels, field)
-        _write_records(stream, header, [record], cloud.path, record, labels, field, compress, provenance,
-                       src.header)
+        _write_records(stream, header, [record], cloud.path, record, labels, field, compress, provenance, src.header)
     else:
         out = _generic(cloud, labels, field)
         _write_records(stream, out.header, [out.points], None, out.points, labels, field, compress, provenance)
 
 
-def write_exact(stream: BinaryIO, src: laspy.LasHeader, path: Path,
-                chunks: Iterable[tuple[np.ndarray, np.ndarray]], label_range: np.ndarray, field: str,
-                compress: bool, provenance: dict | None = None) -> None:
+def write_exact(
+    stream: BinaryIO,
+    src: laspy.LasHeader,
+    path: Path,
+    chunks: Iterable[tuple[np.ndarray, np.ndarray]],
+    label_range: np.ndarray,
+    field: str,
+    compress: bool,
+    provenance: dict | None = None,
+) -> None:
     """Write the LAS file at ``path`` again from chunks of its raw point records (``src``'s structured
     arrays, each with its labels), as :func:`write` writes it whole: every record byte kept under a
     copy of its header, VLRs and EVLRs, the label added.  ``label_range``: the labels' values, or any
@@ -366,9 +435,18 @@ def write_exact(stream: BinaryIO, src: laspy.LasHeader, path: Path,
     _write_records(stream, header, records, path, None, label_range, field, compress, provenance, src)
 
 
-def _write_records(stream: BinaryIO, header: laspy.LasHeader, records: Iterable, path: Path | None,
-                   points, labels: np.ndarray | None, field: str, compress: bool, provenance: dict | None,
-                   src: laspy.LasHeader | None = None) -> None:
+def _write_records(
+    stream: BinaryIO,
+    header: laspy.LasHeader,
+    records: Iterable,
+    path: Path | None,
+    points,
+    labels: np.ndarray | None,
+    field: str,
+    compress: bool,
+    provenance: dict | None,
+    src: laspy.LasHeader | None = None,
+) -> None:
     """The point records under ``header`` with the VLRs and EVLRs :func:`_records` chooses; ``src``: the
     input header whose summary fields are put back."""
     vlrs, evlrs = _records(header, points, path, labels, field, new_provenance=provenance is not None)
@@ -389,8 +467,9 @@ def _write_records(stream: BinaryIO, header: laspy.LasHeader, records: Iterable,
     lr.restore_headers(stream, vlrs, evlrs if header.evlrs is not None else [])
 
 
-def _records(header: laspy.LasHeader, points, path: Path | None, labels: np.ndarray | None, field: str, *,
-             new_provenance: bool) -> tuple[list[lr.Record], list[lr.Record]]:
+def _records(
+    header: laspy.LasHeader, points, path: Path | None, labels: np.ndarray | None, field: str, *, new_provenance: bool
+) -> tuple[list[lr.Record], list[lr.Record]]:
     """The VLRs and EVLRs to write: the input file's as stored where the cloud still has them
     unchanged (its Extra Bytes descriptors byte for byte; COPC's index records dropped, an older
     provenance record too when a new one comes), the label's descriptor appended to the Extra Bytes
@@ -403,16 +482,18 @@ def _records(header: laspy.LasHeader, points, path: Path | None, labels: np.ndar
             for descriptor in made.extra_bytes_structs:
                 descriptor.grow(points)
     drop = {lr.LASZIP, *lr.COPC} | ({lr.PROVENANCE} if new_provenance else set())
-    vlrs = _as_stored([v for v in header.vlrs if not isinstance(v, laspy.vlrs.known.ExtraBytesVlr)],
-                      stored[0], drop, extra_bytes=True)
+    vlrs = _as_stored(
+        [v for v in header.vlrs if not isinstance(v, laspy.vlrs.known.ExtraBytesVlr)], stored[0], drop, extra_bytes=True
+    )
     evlrs = _as_stored(list(header.evlrs or []), stored[1], drop, extra_bytes=False)
     if labels is None:
         return vlrs, evlrs
     index = next((k for k, r in enumerate(vlrs) if r.key == lr.EXTRA_BYTES), None)
     if index is None:  # extra bytes laspy found without a description (if any), then the label
         made = header.vlrs.get("ExtraBytesVlr")
-        kept = b"".join(bytes(s) for s in (made[0].extra_bytes_structs if made else [])
-                        if s.name.rstrip(b"\0").decode() != field)
+        kept = b"".join(
+            bytes(s) for s in (made[0].extra_bytes_structs if made else []) if s.name.rstrip(b"\0").decode() != field
+        )
         vlrs.append(lr.make_record(lr.EXTRA_BYTES, "Extra Bytes Record", kept))
         index = len(vlrs) - 1
     kept = b"".join(d for d in lr.descriptors(vlrs[index].data) if lr.descriptor_name(d) != field)
@@ -420,13 +501,15 @@ def _records(header: laspy.LasHeader, points, path: Path | None, labels: np.ndar
     return vlrs, evlrs
 
 
-def _as_stored(current: list, stored: list[lr.Record], drop: set[tuple[str, int]], *,
-               extra_bytes: bool) -> list[lr.Record]:
+def _as_stored(
+    current: list, stored: list[lr.Record], drop: set[tuple[str, int]], *, extra_bytes: bool
+) -> list[lr.Record]:
     """``current`` (laspy's records, less ``drop``) as raw records: in the stored order, each as stored
     when laspy reads that stored record back to the same bytes, else as laspy serialises it (at the
     end); the stored Extra Bytes VLR is kept in its place when ``extra_bytes``."""
-    pending = [((v.user_id, v.record_id), v.record_data_bytes(), v) for v in current
-               if (v.user_id, v.record_id) not in drop]
+    pending = [
+        ((v.user_id, v.record_id), v.record_data_bytes(), v) for v in current if (v.user_id, v.record_id) not in drop
+    ]
     out = []
     for record in stored:
         if record.key in drop:
@@ -478,8 +561,7 @@ def _restore_summary(stream: BinaryIO, src: laspy.LasHeader) -> None:
 def _exact_header(src: laspy.LasHeader, labelled: bool, field: str, path: Path | None) -> laspy.LasHeader:
     header = src.copy()
     if is_copc(header):
-        warnings.warn(f"{path}: COPC input is written as plain LAZ (not COPC: points are not re-indexed)",
-                      stacklevel=4)
+        warnings.warn(f"{path}: COPC input is written as plain LAZ (not COPC: points are not re-indexed)", stacklevel=4)
     if labelled:
         if field in STANDARD_NAMES:
             raise OutputError(f"{path}: {field!r} is a standard LAS dimension; choose another --field")
@@ -489,8 +571,9 @@ def _exact_header(src: laspy.LasHeader, labelled: bool, field: str, path: Path |
     return header
 
 
-def _exact_records(raw: np.ndarray, header: laspy.LasHeader, labels: np.ndarray | None,
-                   field: str) -> laspy.ScaleAwarePointRecord:
+def _exact_records(
+    raw: np.ndarray, header: laspy.LasHeader, labels: np.ndarray | None, field: str
+) -> laspy.ScaleAwarePointRecord:
     record = laspy.ScaleAwarePointRecord.zeros(len(raw), header=header)
     for name in raw.dtype.names:
         if name in record.array.dtype.names and not (labels is not None and name == field):
@@ -525,8 +608,11 @@ def _generic(cloud: PointCloud, labels: np.ndarray | None, field: str) -> laspy.
         if header.point_format.id >= 6:
             header.global_encoding.wkt = True
     elif cloud.crs:
-        warnings.warn(f"{cloud_name(cloud)}: its CRS ({cloud.crs}) is known only by name here and is not written "
-                      "to the LAS header; set it with e.g. pdal translate --writers.las.a_srs", stacklevel=3)
+        warnings.warn(
+            f"{cloud_name(cloud)}: its CRS ({cloud.crs}) is known only by name here and is not written "
+            "to the LAS header; set it with e.g. pdal translate --writers.las.a_srs",
+            stacklevel=3,
+        )
     standard = set(header.point_format.standard_dimension_names)
     skip = set(COLOR_NAMES) | ({field} if labels is not None else set())
     fields = export_fields(cloud)
@@ -537,8 +623,10 @@ def _generic(cloud: PointCloud, labels: np.ndarray | None, field: str) -> laspy.
     extras: dict[str, np.ndarray] = {}
     for name in [k for k in others if k in standard and not _fits_standard(probe, k, others[k])]:
         extras[f"{name[:28]}_src"] = others.pop(name)
-        warnings.warn(f"{cloud_name(cloud)}: field {name!r} does not fit LAS {name}; written as extra dimension "
-                      f"{name[:28]}_src", stacklevel=3)
+        warnings.warn(
+            f"{cloud_name(cloud)}: field {name!r} does not fit LAS {name}; written as extra dimension {name[:28]}_src",
+            stacklevel=3,
+        )
     for name in [k for k in others if k not in standard]:
         extras[name[:32]] = others.pop(name)
     params = [laspy.ExtraBytesParams(name=k, type=v.dtype) for k, v in extras.items()]
@@ -549,16 +637,24 @@ def _generic(cloud: PointCloud, labels: np.ndarray | None, field: str) -> laspy.
     out = laspy.LasData(header=header, points=laspy.ScaleAwarePointRecord.zeros(n, header=header))
     out.x, out.y, out.z = cloud.xyz[:, 0], cloud.xyz[:, 1], cloud.xyz[:, 2]
     if not np.array_equal(out.xyz, cloud.xyz):
-        warnings.warn(f"{cloud_name(cloud)}: coordinates quantised to LAS scales {header.scales.tolist()}", stacklevel=3)
+        warnings.warn(
+            f"{cloud_name(cloud)}: coordinates quantised to LAS scales {header.scales.tolist()}", stacklevel=3
+        )
     if cloud.colors is not None:
-        as_read = hints and hints["colour_bits"] == 8 and all(fields.get(c, np.empty(0)).dtype == np.uint8
-                                                            for c in COLOR_NAMES)
+        as_read = (
+            hints
+            and hints["colour_bits"] == 8
+            and all(fields.get(c, np.empty(0)).dtype == np.uint8 for c in COLOR_NAMES)
+        )
         if as_read:  # the LAS file this came from held 8-bit values in its 16-bit fields: put them back as such
             out.red, out.green, out.blue = (fields[c] for c in COLOR_NAMES)
         else:
             if not all(name in fields and fields[name].dtype == np.uint16 for name in COLOR_NAMES):
-                warnings.warn(f"{cloud_name(cloud)}: colour written as 16-bit LAS colour (8-bit values x 257, "
-                              "the LAS convention)", stacklevel=3)
+                warnings.warn(
+                    f"{cloud_name(cloud)}: colour written as 16-bit LAS colour (8-bit values x 257, "
+                    "the LAS convention)",
+                    stacklevel=3,
+                )
             out.red, out.green, out.blue = colors_as(cloud.colors, fields, np.uint16)
     for name, values in {**others, **extras}.items():
         out[name] = values

@@ -47,8 +47,12 @@ class Record:
 
 def make_record(key: tuple[str, int], description: str, data: bytes) -> Record:
     """A new VLR (reserved 0) with ``key`` = (user id, record id)."""
-    header = (b"\0\0" + key[0].encode("ascii")[:16].ljust(16, b"\0") + struct.pack("<HH", key[1], len(data))
-              + description.encode("ascii")[:32].ljust(32, b"\0"))
+    header = (
+        b"\0\0"
+        + key[0].encode("ascii")[:16].ljust(16, b"\0")
+        + struct.pack("<HH", key[1], len(data))
+        + description.encode("ascii")[:32].ljust(32, b"\0")
+    )
     return Record(header, data)
 
 
@@ -119,9 +123,20 @@ def label_descriptor(field: str, labels: np.ndarray, description: str) -> bytes:
     valid = labels[labels >= 0]
     options = _NO_DATA | (_MIN | _MAX if valid.size else 0)
     lo, hi = (int(valid.min()), int(valid.max())) if valid.size else (0, 0)
-    return (b"\0\0" + struct.pack("<BB", _INT32, options) + field.encode("ascii").ljust(32, b"\0") + bytes(4)
-            + struct.pack("<q", -1) + bytes(16) + struct.pack("<q", lo) + bytes(16) + struct.pack("<q", hi)
-            + bytes(16) + bytes(48) + description.encode("ascii")[:32].ljust(32, b"\0"))
+    return (
+        b"\0\0"
+        + struct.pack("<BB", _INT32, options)
+        + field.encode("ascii").ljust(32, b"\0")
+        + bytes(4)
+        + struct.pack("<q", -1)
+        + bytes(16)
+        + struct.pack("<q", lo)
+        + bytes(16)
+        + struct.pack("<q", hi)
+        + bytes(16)
+        + bytes(48)
+        + description.encode("ascii")[:32].ljust(32, b"\0")
+    )
 
 
 def descriptor_name(descriptor: bytes) -> str:
@@ -130,4 +145,4 @@ def descriptor_name(descriptor: bytes) -> str:
 
 def descriptors(data: bytes) -> list[bytes]:
     """The 192-byte descriptors of an Extra Bytes VLR payload."""
-    return [data[k:k + DESCRIPTOR] for k in range(0, len(data) - DESCRIPTOR + 1, DESCRIPTOR)]
+    return [data[k : k + DESCRIPTOR] for k in range(0, len(data) - DESCRIPTOR + 1, DESCRIPTOR)]

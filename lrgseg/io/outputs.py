@@ -25,8 +25,9 @@ def _key(path: Path) -> tuple:
         return ("path", str(Path(os.path.abspath(path)).resolve()))
 
 
-def check_outputs(inputs: Sequence[Path], outputs: Sequence[Path], *, force: bool,
-                  new_folder: Path | None = None) -> None:
+def check_outputs(
+    inputs: Sequence[Path], outputs: Sequence[Path], *, force: bool, new_folder: Path | None = None
+) -> None:
     """Refuse (``OutputError``) any output that would overwrite an input, another output or (without
     ``force``) an existing file, or that cannot be written at all.
 
@@ -42,8 +43,9 @@ def check_outputs(inputs: Sequence[Path], outputs: Sequence[Path], *, force: boo
         if key in sources:
             raise OutputError(f"{dst}: is an input of this run ({sources[key]}); lrgseg never overwrites its input")
         if key in seen:
-            raise OutputError(f"{dst}: two outputs of this run would both be written there; give -o a folder "
-                              "or name them apart")
+            raise OutputError(
+                f"{dst}: two outputs of this run would both be written there; give -o a folder or name them apart"
+            )
         seen[key] = dst
         if dst.is_dir():
             raise OutputError(f"{dst}: is a folder")

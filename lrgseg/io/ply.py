@@ -55,12 +55,12 @@ def _read_ascii(path: Path) -> plyfile.PlyData | None:
     header = raw[: end.end()]
     counts = [int(m.group(2)) for m in _ELEMENT_COUNT.finditer(header)]
     skeleton = plyfile.PlyData.read(io.BytesIO(_ELEMENT_COUNT.sub(rb"\g<1>0", header)))
-    lines = raw[end.end():].decode("ascii").splitlines()
+    lines = raw[end.end() :].decode("ascii").splitlines()
     if len(lines) < sum(counts):
         raise ValueError(f"{len(lines)} data lines for {sum(counts)} records")
     elements, start = [], 0
     for element, count in zip(skeleton.elements, counts):
-        rows = lines[start:start + count]
+        rows = lines[start : start + count]
         start += count
         lists = [p for p in element.properties if isinstance(p, plyfile.PlyListProperty)]
         if not lists:
@@ -84,8 +84,11 @@ def _read_ascii(path: Path) -> plyfile.PlyData | None:
 
 def _write_ascii(data: plyfile.PlyData, stream: BinaryIO) -> bool:
     """Write an ASCII PLY with vectorised formatting; False (nothing written) where that does not apply."""
-    if any(isinstance(p, plyfile.PlyListProperty) and el.data.dtype[p.name].shape == ()
-           for el in data.elements for p in el.properties):
+    if any(
+        isinstance(p, plyfile.PlyListProperty) and el.data.dtype[p.name].shape == ()
+        for el in data.elements
+        for p in el.properties
+    ):
         return False  # variable-length lists: leave them to plyfile
     stream.write(data.header.encode("ascii") + b"\n")
     for el in data.elements:
@@ -148,14 +151,19 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
             colors = normalise_colors(np.stack([fields[c] for c in triple], axis=1))
             break
     intensity = next((normalise_intensity(fields[n]) for n in INTENSITY_NAMES if n in fields), None)
-    crs = next((c[len(_CRS_COMMENT):].strip() for c in data.comments if c.startswith(_CRS_COMMENT)), None)
-    return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=data, format="ply", path=path,
-                      crs=crs)
+    crs = next((c[len(_CRS_COMMENT) :].strip() for c in data.comments if c.startswith(_CRS_COMMENT)), None)
+    return PointCloud(
+        xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=data, format="ply", path=path, crs=crs
+    )
 
 
 def _encoding(data: plyfile.PlyData) -> str:
-    return "ascii" if data.text else {"<": "binary_little_endian", ">": "binary_big_endian"}.get(
-        data.byte_order, "binary_little_endian" if np.little_endian else "binary_big_endian"
+    return (
+        "ascii"
+        if data.text
+        else {"<": "binary_little_endian", ">": "binary_big_endian"}.get(
+            data.byte_order, "binary_little_endian" if np.little_endian else "binary_big_endian"
+        )
     )
 
 
@@ -188,8 +196,9 @@ def _with_label(element: plyfile.PlyElement, labels: np.ndarray, field: str) -> 
     return out
 
 
-def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str,
-          provenance: dict | None = None) -> None:
+def write(
+    cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field: str, provenance: dict | None = None
+) -> None:
     """Write ``cloud`` as PLY: exactly the input PLY plus the label when it came from a PLY file.
 
     ``provenance`` becomes a ``comment lrgseg {...}`` header line (replacing an older one).
@@ -200,20 +209,24 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
     if cloud.format == "ply" and isinstance(cloud.source, plyfile.PlyData):
         src: plyfile.PlyData = cloud.source
         elements = [
-            _with_label(el, labels, field) if el.name == "vertex" and labels is not None else el
-            for el in src.elements
+            _with_label(el, labels, field) if el.name == "vertex" and labels is not None else el for el in src.elements
         ]
         comments = [c for c in src.comments if not (extra and c.startswith(PLY_COMMENT + "{"))] + extra
-        out = plyfile.PlyData(elements, text=src.text, byte_order=src.byte_order, comments=comments,
-                              obj_info=src.obj_info)
+        out = plyfile.PlyData(
+            elements, text=src.text, byte_order=src.byte_order, comments=comments, obj_info=src.obj_info
+        )
         if out.text and _write_ascii(out, stream):
             return
     else:
         hints = las.header_hints(cloud)
-        comments = (["written by lrgseg"] + ([f"{_CRS_COMMENT}{cloud.crs}"] if cloud.crs else [])
-                    + ([f"{las.HINTS} {json.dumps(hints)}"] if hints else []))
-        out = plyfile.PlyData([_generic_vertex(cloud, labels, field)], text=False, byte_order="<",
-                              comments=[*comments, *extra])
+        comments = (
+            ["written by lrgseg"]
+            + ([f"{_CRS_COMMENT}{cloud.crs}"] if cloud.crs else [])
+            + ([f"{las.HINTS} {json.dumps(hints)}"] if hints else [])
+        )
+        out = plyfile.PlyData(
+            [_generic_vertex(cloud, labels, field)], text=False, byte_order="<", comments=[*comments, *extra]
+        )
     out.write(stream)
 
 
@@ -221,7 +234,8 @@ def _genuine_16bit(fields: dict[str, np.ndarray]) -> bool:
     """True for 16-bit colour channels that are not 8-bit values scaled by 257 (or stored as is)."""
     channels = [fields.get(name) for name in COLOR_NAMES]
     return all(c is not None and c.dtype.kind in "iu" for c in channels) and any(
-        c.max(initial=0) > 255 and bool(np.any(c % 257)) for c in channels)
+        c.max(initial=0) > 255 and bool(np.any(c % 257)) for c in channels
+    )
 
 
 def _ply_type(cloud: PointCloud, name: str, values: np.ndarray) -> np.dtype:
@@ -233,8 +247,10 @@ def _ply_type(cloud: PointCloud, name: str, values: np.ndarray) -> np.dtype:
         info = np.iinfo(narrow)
         if not len(values) or (values.min() >= info.min and values.max() <= info.max):
             return np.dtype(narrow)
-    raise OutputError(f"{cloud_name(cloud)}: field {name!r} holds {values.dtype} values beyond 32 bits, which PLY "
-                      "cannot store; write .las, .npz, .npy or .txt instead")
+    raise OutputError(
+        f"{cloud_name(cloud)}: field {name!r} holds {values.dtype} values beyond 32 bits, which PLY "
+        "cannot store; write .las, .npz, .npy or .txt instead"
+    )
 
 
 def check_fields(cloud: PointCloud, field: str) -> None:
@@ -253,8 +269,10 @@ def _generic_vertex(cloud: PointCloud, labels: np.ndarray | None, field: str) ->
     skip = {field} if labels is not None else set()
     if cloud.colors is not None:
         if _genuine_16bit(fields):
-            warnings.warn(f"{cloud_name(cloud)}: 16-bit colour written as 8-bit PLY red/green/blue (what viewers read)",
-                          stacklevel=3)
+            warnings.warn(
+                f"{cloud_name(cloud)}: 16-bit colour written as 8-bit PLY red/green/blue (what viewers read)",
+                stacklevel=3,
+            )
         columns.update(zip(COLOR_NAMES, colors_as(cloud.colors, fields, np.uint8)))
         skip |= {name for triple in COLOR_SETS for name in triple}
     columns.update(extra_fields(fields, n, skip))
@@ -265,8 +283,11 @@ def _generic_vertex(cloud: PointCloud, labels: np.ndarray | None, field: str) ->
         raise OutputError(f"field name(s) {', '.join(bad)} cannot be PLY property names")
     types = {name: _ply_type(cloud, name, values) for name, values in columns.items()}
     for name in [k for k in columns if types[k] != columns[k].dtype]:
-        warnings.warn(f"{cloud_name(cloud)}: field {name!r} written as PLY {types[name]} (PLY has no 64-bit "
-                      "integers; every value fits, so none changes)", stacklevel=3)
+        warnings.warn(
+            f"{cloud_name(cloud)}: field {name!r} written as PLY {types[name]} (PLY has no 64-bit "
+            "integers; every value fits, so none changes)",
+            stacklevel=3,
+        )
     arr = np.empty(n, dtype=[(name, types[name].newbyteorder("<")) for name in columns])
     for name, values in columns.items():
         arr[name] = values

@@ -71,8 +71,9 @@ def _header_names(tokens: list[str]) -> list[str]:
     for token in tokens:
         name = re.sub(r"\W", "_", token.strip().lstrip("/#").strip())
         low = name.lower()
-        names.append(low if low in ("x", "y", "z", "red", "green", "blue", "intensity")
-                     else _HEADER_NAMES.get(low, name))
+        names.append(
+            low if low in ("x", "y", "z", "red", "green", "blue", "intensity") else _HEADER_NAMES.get(low, name)
+        )
     return names
 
 
@@ -108,8 +109,13 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
         where = _first_bad_row(lines, first, is_row, delimiter)
         raise InputError(f"{path}: unreadable numbers or ragged rows ({where})") from None
     ncols = table.shape[1]
-    if columns is None and names is not None and len(names) == ncols and {"x", "y", "z"} <= set(names) \
-            and len(set(names)) == ncols:
+    if (
+        columns is None
+        and names is not None
+        and len(names) == ncols
+        and {"x", "y", "z"} <= set(names)
+        and len(set(names)) == ncols
+    ):
         chosen = names
     elif columns is None and path.suffix.lower() == ".pts" and ncols in _PTS_COLUMNS:
         chosen = [COLUMN_LETTERS[c] for c in _PTS_COLUMNS[ncols]]
@@ -119,11 +125,18 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
     if intensity is not None and path.suffix.lower() == ".pts" and fields["intensity"].min() < 0:
         intensity = normalise_intensity(np.clip(fields["intensity"] + 2048.0, 0, 4095) / 4095.0)
     sep = delimiter or ("\t" if "\t" in lines[first] else " ")
-    source = TextSource(lines=lines, data_rows=np.flatnonzero(is_row) + first, header_row=header_row,
-                        names=chosen, sep=sep, newline=newline)
+    source = TextSource(
+        lines=lines,
+        data_rows=np.flatnonzero(is_row) + first,
+        header_row=header_row,
+        names=chosen,
+        sep=sep,
+        newline=newline,
+    )
     xyz = np.stack([fields[c] for c in "xyz"], axis=1)
-    return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=source, format="txt",
-                      path=path)
+    return PointCloud(
+        xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=source, format="txt", path=path
+    )
 
 
 def _first_bad_row(lines: list[str], first: int, is_row: np.ndarray, delimiter: str | None) -> str:
@@ -166,8 +179,9 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
         src: TextSource = cloud.source
         lines = np.array(src.lines, dtype=_STR)
         if labels is not None:
-            lines[src.data_rows] = np.strings.add(np.strings.add(np.strings.rstrip(lines[src.data_rows]), src.sep),
-                                                  _to_text(labels))
+            lines[src.data_rows] = np.strings.add(
+                np.strings.add(np.strings.rstrip(lines[src.data_rows]), src.sep), _to_text(labels)
+            )
             if src.header_row is not None:
                 lines[src.header_row] = f"{src.lines[src.header_row].rstrip()}{src.sep}{field}"
             else:

@@ -71,8 +71,12 @@ class TileGrid:
     def around(self, tile: int) -> list[int]:
         """The (up to 8) tiles around ``tile`` inside the grid."""
         ix, iy = divmod(tile, self.ny)
-        return [(ix + dx) * self.ny + iy + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)
-                if (dx or dy) and 0 <= ix + dx < self.nx and 0 <= iy + dy < self.ny]
+        return [
+            (ix + dx) * self.ny + iy + dy
+            for dx in (-1, 0, 1)
+            for dy in (-1, 0, 1)
+            if (dx or dy) and 0 <= ix + dx < self.nx and 0 <= iy + dy < self.ny
+        ]
 
 
 def _inside(xy: np.ndarray, lo: np.ndarray, hi: np.ndarray, strict: bool) -> np.ndarray:
@@ -217,19 +221,30 @@ def bin_chunks(chunks: Iterable[Chunk], grid: TileGrid, folder: str | Path, *, r
         raise ValueError("no point has finite coordinates")
     has_colour = "colors" in dtype.names and (colour_any or not raw)
     has_intensity = "intensity" in dtype.names and (intensity_any or not raw)
-    return TileStore(folder, grid, dtype, {t: np.asarray(s, np.int64) for t, s in spans.items()}, np.floor(lo),
-                     np.stack([lo, hi]), colour_range[1] if has_colour else None,
-                     intensity_range[1] if has_intensity else None, intensity_range[0] if has_intensity else None)
+    return TileStore(
+        folder,
+        grid,
+        dtype,
+        {t: np.asarray(s, np.int64) for t, s in spans.items()},
+        np.floor(lo),
+        np.stack([lo, hi]),
+        colour_range[1] if has_colour else None,
+        intensity_range[1] if has_intensity else None,
+        intensity_range[0] if has_intensity else None,
+    )
 
 
 def cloud_chunks(cloud, truth: np.ndarray | None = None, size: int = 1 << 20) -> Iterator[Chunk]:
     """A :class:`~lrgseg.cloud.PointCloud` in memory as chunks (colour and intensity already scaled)."""
     for start in range(0, len(cloud), size):
         part = slice(start, start + size)
-        yield Chunk(start, cloud.xyz[part],
-                    None if cloud.colors is None else cloud.colors[part],
-                    None if cloud.intensity is None else cloud.intensity[part],
-                    None if truth is None else truth[part])
+        yield Chunk(
+            start,
+            cloud.xyz[part],
+            None if cloud.colors is None else cloud.colors[part],
+            None if cloud.intensity is None else cloud.intensity[part],
+            None if truth is None else truth[part],
+        )
 
 
 def finite_bounds(xyz: np.ndarray, chunk: int = 1 << 22) -> tuple[np.ndarray, np.ndarray]:

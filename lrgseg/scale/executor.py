@@ -68,8 +68,7 @@ def _dask(store, tiles, voxel_size, segmenter, scheduler: str, workers: int) -> 
     except ImportError:
         raise LrgsegError("--scheduler needs dask.distributed: pip install 'lrgseg[dask]'") from None
     if scheduler == "local":
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
     else:
         cluster = None
     try:
@@ -78,8 +77,9 @@ def _dask(store, tiles, voxel_size, segmenter, scheduler: str, workers: int) -> 
         except (OSError, TimeoutError) as exc:
             raise LrgsegError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         with client:
-            futures = {client.submit(label_tile, store, tile, voxel_size, segmenter, pure=False): tile
-                       for tile in tiles}
+            futures = {
+                client.submit(label_tile, store, tile, voxel_size, segmenter, pure=False): tile for tile in tiles
+            }
             for future in as_completed(list(futures)):
                 result = future.result()
                 future.release()  # the worker may drop the result now
@@ -89,8 +89,15 @@ def _dask(store, tiles, voxel_size, segmenter, scheduler: str, workers: int) -> 
             cluster.close()
 
 
-def run_tiles(store: TileStore, tiles: list[int], voxel_size: float, segmenter: Segmenter, *, workers: int = 1,
-              scheduler: str | None = None) -> Iterator[tuple[int, tuple]]:
+def run_tiles(
+    store: TileStore,
+    tiles: list[int],
+    voxel_size: float,
+    segmenter: Segmenter,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+) -> Iterator[tuple[int, tuple]]:
     """Yield (tile, :func:`label_tile` result) for every tile, in the order they finish."""
     if scheduler is None:
         return _local(store, tiles, voxel_size, segmenter, workers)

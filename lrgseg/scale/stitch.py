@@ -61,8 +61,15 @@ class Stitcher:
         self.done: set[int] = set()
         self.count = 0
 
-    def add(self, tile: int, core_index: np.ndarray, core_labels: np.ndarray, band_index: np.ndarray,
-            band_labels: np.ndarray, band_core: np.ndarray) -> None:
+    def add(
+        self,
+        tile: int,
+        core_index: np.ndarray,
+        core_labels: np.ndarray,
+        band_index: np.ndarray,
+        band_labels: np.ndarray,
+        band_core: np.ndarray,
+    ) -> None:
         labels_max = max(int(core_labels.max(initial=-1)), int(band_labels.max(initial=-1)))
         offset, size = self.count, labels_max + 1
         self.count += size
@@ -87,8 +94,12 @@ class Stitcher:
         _, k1, k2 = np.intersect1d(i1, i2, assume_unique=True, return_indices=True)
         into_2 = c2[k2]  # shared points in tile 2's core: tile 1's segments running on into it
         into_1 = c1[k1]
-        return np.concatenate([continuity_pairs(n1[k1][into_2], n2[k2][into_2], self.min_share),
-                               continuity_pairs(n2[k2][into_1], n1[k1][into_1], self.min_share)])
+        return np.concatenate(
+            [
+                continuity_pairs(n1[k1][into_2], n2[k2][into_2], self.min_share),
+                continuity_pairs(n2[k2][into_1], n1[k1][into_1], self.min_share),
+            ]
+        )
 
     def table(self) -> np.ndarray:
         """Node -> final instance id (0..K-1 by first point in file order), with a trailing -1 so that

@@ -70,8 +70,9 @@ def auto_tile_size(points: int, area: float, workers: int, budget: int | None = 
 def check_grid(name: str, store: TileStore, voxel_size: float) -> None:
     """Refuse tiles too small for the voxel size and voxel keys out of range, before any tile runs."""
     if store.grid.size < MIN_TILE_VOXELS * voxel_size:
-        raise LrgsegError(f"tile size {store.grid.size:g} is under {MIN_TILE_VOXELS} voxels of {voxel_size:g}; "
-                          "use a larger tile size")
+        raise LrgsegError(
+            f"tile size {store.grid.size:g} is under {MIN_TILE_VOXELS} voxels of {voxel_size:g}; use a larger tile size"
+        )
     try:
         pack_keys(voxel_keys(store.bounds - store.origin, voxel_size))
     except ValueError as exc:
@@ -87,9 +88,15 @@ def _progress(enabled: bool, store: TileStore):
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                   TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), transient=True,
-                   console=Console(stderr=True))
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeRemainingColumn(),
+        transient=True,
+        console=Console(stderr=True),
+    )
     task = bar.add_task("tiles", total=len(store.tiles), rate="")
     start, points = time.perf_counter(), 0
 
@@ -106,13 +113,21 @@ def _progress(enabled: bool, store: TileStore):
         bar.stop()
 
 
-def label_store(store: TileStore, nodes: np.ndarray, voxel_size: float, segmenter: Segmenter, *, workers: int,
-                scheduler: str | None, progress: bool, min_share: float) -> np.ndarray:
+def label_store(
+    store: TileStore,
+    nodes: np.ndarray,
+    voxel_size: float,
+    segmenter: Segmenter,
+    *,
+    workers: int,
+    scheduler: str | None,
+    progress: bool,
+    min_share: float,
+) -> np.ndarray:
     """Segment every tile into ``nodes`` (a per-point array, -1 filled); returns the node -> id table."""
     stitcher = Stitcher(nodes, lambda t: [nb for nb in store.grid.around(t) if nb in store.spans], min_share)
     with _progress(progress, store) as advance:
-        for tile, result in run_tiles(store, store.tiles, voxel_size, segmenter, workers=workers,
-                                      scheduler=scheduler):
+        for tile, result in run_tiles(store, store.tiles, voxel_size, segmenter, workers=workers, scheduler=scheduler):
             stitcher.add(tile, *result)
             advance(tile)
     return stitcher.table()
@@ -128,9 +143,17 @@ def _grid(segmenter: Segmenter, lo: np.ndarray, hi: np.ndarray) -> TileGrid:
     return TileGrid.over(lo, hi, segmenter.options.tile_size, segmenter.options.tile_buffer)
 
 
-def segment_cloud(segmenter: Segmenter, cloud: PointCloud, *, truth_field: str | None = None, workers: int = 1,
-                  scheduler: str | None = None, progress: bool = False, min_share: float = MIN_SHARE,
-                  scratch: Path | None = None) -> np.ndarray:
+def segment_cloud(
+    segmenter: Segmenter,
+    cloud: PointCloud,
+    *,
+    truth_field: str | None = None,
+    workers: int = 1,
+    scheduler: str | None = None,
+    progress: bool = False,
+    min_share: float = MIN_SHARE,
+    scratch: Path | None = None,
+) -> np.ndarray:
     """Labels (N,) int32 of a cloud in memory, in the segmenter's tiles: -1 for non-finite points.  The
     tile store goes to a temporary folder in ``scratch`` (default: the system's; a Dask cluster's
     workers must reach it)."""
@@ -141,12 +164,14 @@ def segment_cloud(segmenter: Segmenter, cloud: PointCloud, *, truth_field: str |
         store = bin_chunks(cloud_chunks(cloud, truth), _grid(segmenter, lo, hi), folder)
         voxel = _voxel_size(name, store, segmenter)
         nodes = np.full(len(cloud), -1, np.int32)
-        table = label_store(store, nodes, voxel, segmenter, workers=workers, scheduler=scheduler,
-                            progress=progress, min_share=min_share)
+        table = label_store(
+            store, nodes, voxel, segmenter, workers=workers, scheduler=scheduler, progress=progress, min_share=min_share
+        )
     return table[nodes]
 
 
 # --- LAS/LAZ streamed from disk -------------------------------------------------------------------
+
 
 def _taking_part(points, segmenter: Segmenter) -> tuple[np.ndarray | None, np.ndarray | None]:
     """(points that take part, ground points given one instance) of a chunk, as
@@ -154,8 +179,9 @@ def _taking_part(points, segmenter: Segmenter) -> tuple[np.ndarray | None, np.nd
     names = set(points.point_format.dimension_names)
     fields = {n: np.asarray(points[n]) for n in ("classification", "withheld") if n in names}
     options = segmenter.options
-    return selection(PointCloud(np.zeros((len(points), 3)), fields=fields), options.ignored_classes,
-                     options.ground_instance)
+    return selection(
+        PointCloud(np.zeros((len(points), 3)), fields=fields), options.ignored_classes, options.ground_instance
+    )
 
 
 def las_chunks(paths: Sequence[Path], segmenter: Segmenter) -> Iterator[Chunk]:
@@ -181,8 +207,9 @@ def las_chunks(paths: Sequence[Path], segmenter: Segmenter) -> Iterator[Chunk]:
             except Exception as exc:  # laspy and lazrs raise many types for corrupt data
                 raise InputError(f"{path}: cannot read as LAS (corrupt or truncated?): {exc}") from None
         if start - first != expected:
-            raise InputError(f"{path}: LAS file is truncated: its header says {expected:,} points, "
-                             f"it holds {start - first:,}")
+            raise InputError(
+                f"{path}: LAS file is truncated: its header says {expected:,} points, it holds {start - first:,}"
+            )
 
 
 def _raw_chunks(path: Path) -> Iterator:
@@ -195,10 +222,19 @@ def header_extent(headers: Sequence[laspy.LasHeader]) -> tuple[np.ndarray, np.nd
     return (np.min([h.mins for h in headers], axis=0), np.max([h.maxs for h in headers], axis=0))
 
 
-def segment_las(inputs: Sequence[Path], outputs: Sequence[Path], headers: Sequence[laspy.LasHeader],
-                segmenter: Segmenter, *, field: str, workers: int, scheduler: str | None, progress: bool,
-                provenance: Callable[[float], dict] | None = None,
-                min_share: float = MIN_SHARE) -> list[tuple[int, int]]:
+def segment_las(
+    inputs: Sequence[Path],
+    outputs: Sequence[Path],
+    headers: Sequence[laspy.LasHeader],
+    segmenter: Segmenter,
+    *,
+    field: str,
+    workers: int,
+    scheduler: str | None,
+    progress: bool,
+    provenance: Callable[[float], dict] | None = None,
+    min_share: float = MIN_SHARE,
+) -> list[tuple[int, int]]:
     """Segment LAS/LAZ ``inputs`` as one merge in the segmenter's tiles and write each to its output
     with the label field (and ``provenance(voxel size)``).
 
@@ -208,15 +244,17 @@ def segment_las(inputs: Sequence[Path], outputs: Sequence[Path], headers: Sequen
     unlabelled points) of each output."""
     counts = [int(h.point_count) for h in headers]
     lo, hi = header_extent(headers)
-    scratch = Path(tempfile.mkdtemp(prefix=f".{outputs[0].name}.", suffix=".lrgseg-tiles",
-                                    dir=outputs[0].parent.resolve()))
+    scratch = Path(
+        tempfile.mkdtemp(prefix=f".{outputs[0].name}.", suffix=".lrgseg-tiles", dir=outputs[0].parent.resolve())
+    )
     try:
         store = bin_chunks(las_chunks(inputs, segmenter), _grid(segmenter, lo, hi), scratch, raw=True)
         voxel = _voxel_size(inputs[0].name, store, segmenter)
         nodes = np.lib.format.open_memmap(scratch / "nodes.npy", "w+", np.int32, (sum(counts),))
         nodes[:] = -1
-        table = label_store(store, nodes, voxel, segmenter, workers=workers, scheduler=scheduler,
-                            progress=progress, min_share=min_share)
+        table = label_store(
+            store, nodes, voxel, segmenter, workers=workers, scheduler=scheduler, progress=progress, min_share=min_share
+        )
         ground_id = int(table.max(initial=-1)) + 1
         label_range = np.array([0, ground_id if segmenter.options.ground_instance else ground_id - 1])
         summary = []
@@ -235,8 +273,16 @@ def segment_las(inputs: Sequence[Path], outputs: Sequence[Path], headers: Sequen
                     yield points.array, labels
 
             with atomic_output(dst) as stream:
-                write_exact(stream, header, src, labelled(), label_range, field, dst.suffix.lower() == ".laz",
-                            None if provenance is None else provenance(voxel))
+                write_exact(
+                    stream,
+                    header,
+                    src,
+                    labelled(),
+                    label_range,
+                    field,
+                    dst.suffix.lower() == ".laz",
+                    None if provenance is None else provenance(voxel),
+                )
             summary.append((int((seen[1:] > 0).sum()), int(seen[0])))
             start += count
         return summary
@@ -244,8 +290,16 @@ def segment_las(inputs: Sequence[Path], outputs: Sequence[Path], headers: Sequen
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def choose_tiling(segmenter: Segmenter, points: int, lo: np.ndarray, hi: np.ndarray, workers: int,
-                  *, auto: bool = True, tiled: bool = False) -> Segmenter:
+def choose_tiling(
+    segmenter: Segmenter,
+    points: int,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    workers: int,
+    *,
+    auto: bool = True,
+    tiled: bool = False,
+) -> Segmenter:
     """The segmenter to run with: the given one when it has a tile size or ``auto`` is off, else with
     :func:`auto_tile_size`'s tiles; when that is one pass but ``tiled`` (a catalog, a Dask scheduler)
     one tile spanning everything (no border to stitch)."""
@@ -266,7 +320,8 @@ def las_headers(paths: Sequence[Path], field: str, replace_field: bool) -> list[
     headers = []
     for path in paths:
         header, fields = las_header(path)
-        check_label_field(PointCloud(np.zeros((0, 3)), fields=fields, format="las", path=path), field,
-                          replace_field=replace_field)
+        check_label_field(
+            PointCloud(np.zeros((0, 3)), fields=fields, format="las", path=path), field, replace_field=replace_field
+        )
         headers.append(header)
     return headers

@@ -37,7 +37,8 @@ noise : float
 
 Kind-specific options
 ---------------------
-tabletop, clutter: ``n_objects`` (default random 1-12; clutter 8-24), ``frame`` ("camera" default, or "world": z up, table
+tabletop, clutter: ``n_objects`` (default random 1-12; clutter 8-24), ``frame`` ("camera" default,
+or "world": z up, table
 top at z = 0), ``voxel`` (thinning voxel in m, default 0.005; None keeps every pixel).
 room: ``n_scanners`` (default random 1-3).
 scannet: ``n_points`` (points kept of the fused mesh, default 50,000, times ``points_scale``),
@@ -95,7 +96,9 @@ def generate_scene(
         from .scannet import generate
     else:
         from .outdoor import generate
-    return generate(rng, color=bool(color), intensity=bool(intensity), points_scale=points_scale, noise=noise, **options)
+    return generate(
+        rng, color=bool(color), intensity=bool(intensity), points_scale=points_scale, noise=noise, **options
+    )
 
 
 def seed_range(text: str) -> range:

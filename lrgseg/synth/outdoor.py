@@ -46,8 +46,11 @@ class _Tile:
         self.S = size
         n = int(rng.integers(2, 7))
         self.terrain = Terrain(
-            slope=rng.normal(0, 0.04, 2), offset=float(rng.uniform(-2, 2)),
-            amp=rng.uniform(-3, 5, n), mean=rng.uniform(-0.2 * size, 1.2 * size, (n, 2)), sigma=rng.uniform(10, 40, n),
+            slope=rng.normal(0, 0.04, 2),
+            offset=float(rng.uniform(-2, 2)),
+            amp=rng.uniform(-3, 5, n),
+            mean=rng.uniform(-0.2 * size, 1.2 * size, (n, 2)),
+            sigma=rng.uniform(10, 40, n),
         )
         g = np.linspace(0, size, 9)
         self.terrain.ref = float(self.terrain.height(np.stack(np.meshgrid(g, g), -1).reshape(-1, 2))[0].mean())
@@ -96,8 +99,15 @@ def _buildings(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
         z0, top = hs.min() - 0.5, hs.max() + height
         wall = random_color(rng, sat=(0.05, 0.4), val=(0.45, 0.9), hue=rng.uniform(0.0, 0.15))
         roof = random_color(rng, sat=(0.1, 0.6), val=(0.15, 0.6), hue=rng.choice([0.0, 0.03, 0.6]))
-        bld = scene.add(BUILDING, palette(rng, wall, 4, 0.03), rng, texture=rng.uniform(0.3, 1.5), mix=0.5,
-                        reflectance=rng.uniform(0.3, 0.7), smooth=True)
+        bld = scene.add(
+            BUILDING,
+            palette(rng, wall, 4, 0.03),
+            rng,
+            texture=rng.uniform(0.3, 1.5),
+            mix=0.5,
+            reflectance=rng.uniform(0.3, 0.7),
+            smooth=True,
+        )
         bld.prims.append(box([*xy, (z0 + top) / 2], [length / 2, width / 2, (top - z0) / 2], yaw))
         roof_pal = palette(rng, roof, 3, 0.03)
         ov = rng.uniform(0.0, 0.6)
@@ -111,7 +121,12 @@ def _buildings(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
             for side in (-1, 1):
                 lc = np.array([0.0, side * run / 2])
                 c = np.array([*(xy + rot_z(yaw)[:2, :2] @ lc), top + (width / 2 - run / 2) * np.tan(pitch) + 0.1])
-                p = Prim("box", c, rot_z(yaw) @ rot_x(side * pitch), np.array([length / 2 + ov, run / 2 / np.cos(pitch), 0.1]))
+                p = Prim(
+                    "box",
+                    c,
+                    rot_z(yaw) @ rot_x(side * pitch),
+                    np.array([length / 2 + ov, run / 2 / np.cos(pitch), 0.1]),
+                )
                 p.palette = roof_pal
                 bld.prims.append(p)
 
@@ -122,8 +137,9 @@ def _tree(scene: Scene, tile: _Tile, rng: np.random.Generator, xy: np.ndarray) -
     trunk_h = rng.uniform(1.5, 4.5)
     r_crown = rng.uniform(1.5, 4.5) * (0.6 if conifer else 1.0)
     crown = palette(rng, random_color(rng, sat=(0.3, 0.8), val=(0.15, 0.5), hue=rng.uniform(0.2, 0.4)), 5, 0.05)
-    tree = scene.add(TREE, crown, rng, texture=rng.uniform(0.3, 1.0), mix=0.2, reflectance=rng.uniform(0.3, 0.6),
-                     smooth=True)
+    tree = scene.add(
+        TREE, crown, rng, texture=rng.uniform(0.3, 1.0), mix=0.2, reflectance=rng.uniform(0.3, 0.6), smooth=True
+    )
     dens = rng.uniform(0.5, 2.5)
     if conifer:
         zc, rr = g + trunk_h, r_crown
@@ -151,7 +167,11 @@ def _vegetation(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
     for _ in range(int(rng.integers(4, 30))):
         if rng.random() < 0.5:  # roadside row
             s = rng.uniform(-tile.S, tile.S) * 0.7
-            xy = tile.road_c + tile.road_dir * s + tile.road_n * rng.choice([-1, 1]) * (tile.road_w / 2 + rng.uniform(1.5, 4))
+            xy = (
+                tile.road_c
+                + tile.road_dir * s
+                + tile.road_n * rng.choice([-1, 1]) * (tile.road_w / 2 + rng.uniform(1.5, 4))
+            )
             poly = footprint(xy, np.array([1.0, 1.0]), 0)
             if not tile.free(poly, road_margin=0.5, margin=1.0):
                 continue
@@ -170,15 +190,21 @@ def _vegetation(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
             if xy is None:
                 continue
             hh = rng.uniform(0.4, 1.0)
-            veg = scene.add(LOW_VEGETATION, palette(rng, green, 4, 0.05), rng, texture=0.3, reflectance=0.4, smooth=True)
+            veg = scene.add(
+                LOW_VEGETATION, palette(rng, green, 4, 0.05), rng, texture=0.3, reflectance=0.4, smooth=True
+            )
             g = tile.h(footprint(xy, half, yaw))
-            veg.prims.append(foliage([*xy, g.mean() + hh - 0.2], [*half, hh + 0.2], rng.uniform(3, 8), yaw, shape="box"))
+            veg.prims.append(
+                foliage([*xy, g.mean() + hh - 0.2], [*half, hh + 0.2], rng.uniform(3, 8), yaw, shape="box")
+            )
         else:
             rad = rng.uniform(0.4, 1.5)
             xy = tile.spot(rng, np.array([rad, rad]), 0.0)
             if xy is None:
                 continue
-            veg = scene.add(LOW_VEGETATION, palette(rng, green, 4, 0.05), rng, texture=0.3, reflectance=0.4, smooth=True)
+            veg = scene.add(
+                LOW_VEGETATION, palette(rng, green, 4, 0.05), rng, texture=0.3, reflectance=0.4, smooth=True
+            )
             g = float(tile.h(xy)[0])
             for _ in range(int(rng.integers(1, 4))):
                 rr = rad * rng.uniform(0.6, 1.0, 3) * [1, 1, 0.7]
@@ -191,7 +217,11 @@ def _street(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
     for _ in range(int(rng.integers(0, 12))):
         length, width = rng.uniform(3.8, 4.9), rng.uniform(1.7, 1.95)
         side = rng.choice([-1, 1])
-        xy = tile.road_c + tile.road_dir * rng.uniform(-0.7, 0.7) * tile.S + tile.road_n * side * (tile.road_w / 2 - width / 2 - 0.3)
+        xy = (
+            tile.road_c
+            + tile.road_dir * rng.uniform(-0.7, 0.7) * tile.S
+            + tile.road_n * side * (tile.road_w / 2 - width / 2 - 0.3)
+        )
         yaw = road_yaw + rng.normal(0, 0.03) + rng.choice([0, np.pi])
         poly = footprint(xy, np.array([length / 2, width / 2]), yaw)
         if not tile.free(poly, road_margin=None, margin=0.3):
@@ -202,7 +232,11 @@ def _street(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
         car = scene.add(CAR, palette(rng, paint, 2, 0.02), rng, texture=0.5, mix=0.8, reflectance=rng.uniform(0.2, 0.8))
         hb = rng.uniform(0.55, 0.8)
         car.prims.append(box([*xy, g + 0.3 + hb / 2], [length / 2, width / 2, hb / 2], yaw))
-        cab = box([*(xy - rot_z(yaw)[:2, 0] * length * 0.08), g + 0.3 + hb + 0.27], [length * 0.27, width / 2 * 0.9, 0.27], yaw)
+        cab = box(
+            [*(xy - rot_z(yaw)[:2, 0] * length * 0.08), g + 0.3 + hb + 0.27],
+            [length * 0.27, width / 2 * 0.9, 0.27],
+            yaw,
+        )
         cab.palette = palette(rng, random_color(rng, sat=(0, 0.3), val=(0.05, 0.25)), 2, 0.02)
         car.prims.append(cab)
         for sx in (-1, 1):
@@ -221,7 +255,9 @@ def _street(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
         tile.polys.append(poly)
         g = float(tile.h(xy)[0])
         ph = rng.uniform(5, 10)
-        pole = scene.add(POLE, palette(rng, random_color(rng, sat=(0, 0.2), val=(0.3, 0.8)), 2, 0.02), rng, reflectance=0.6)
+        pole = scene.add(
+            POLE, palette(rng, random_color(rng, sat=(0, 0.2), val=(0.3, 0.8)), 2, 0.02), rng, reflectance=0.6
+        )
         pole.prims.append(cylinder([*xy, g + ph / 2 - 0.2], rng.uniform(0.07, 0.15), ph / 2 + 0.2))
         arm = rng.uniform(1.0, 2.5)
         pole.prims.append(box([*(xy - tile.road_n * side * arm / 2), g + ph - 0.1], [0.08, arm / 2, 0.06], road_yaw))
@@ -232,10 +268,20 @@ def _street(scene: Scene, tile: _Tile, rng: np.random.Generator) -> None:
             continue
         u = rot_z(yaw)[:2, 0]
         hf = rng.uniform(1.0, 2.0)
-        fence = scene.add(FENCE, palette(rng, random_color(rng, sat=(0, 0.4), val=(0.2, 0.7)), 2, 0.02), rng, reflectance=0.5)
+        fence = scene.add(
+            FENCE, palette(rng, random_color(rng, sat=(0, 0.4), val=(0.2, 0.7)), 2, 0.02), rng, reflectance=0.5
+        )
         ends = tile.h(np.array([xy - u * length / 2, xy + u * length / 2]))
         g = float(ends.mean())
-        fence.prims.append(foliage([*xy, g + hf / 2], [length / 2, 0.03, hf / 2 + abs(ends[1] - ends[0]) / 2], rng.uniform(2, 12), yaw, "box"))
+        fence.prims.append(
+            foliage(
+                [*xy, g + hf / 2],
+                [length / 2, 0.03, hf / 2 + abs(ends[1] - ends[0]) / 2],
+                rng.uniform(2, 12),
+                yaw,
+                "box",
+            )
+        )
         for s in np.arange(-length / 2, length / 2 + 0.01, rng.uniform(2.0, 3.5)):
             pxy = xy + u * s
             gp = float(tile.h(pxy)[0])
@@ -282,7 +328,11 @@ def _rays(sensor: str, tile: _Tile, rng: np.random.Generator, n_points: float):
     scans = []
     n_el = int(np.sqrt(n_points / 0.5 / ns / 2.4))
     for _ in range(ns):
-        xy = tile.road_c + tile.road_dir * rng.uniform(-0.35, 0.35) * S + tile.road_n * rng.uniform(-0.6, 0.6) * tile.road_w
+        xy = (
+            tile.road_c
+            + tile.road_dir * rng.uniform(-0.35, 0.35) * S
+            + tile.road_n * rng.uniform(-0.6, 0.6) * tile.road_w
+        )
         o = np.array([*xy, tile.h(xy)[0] + rng.uniform(1.5, 2.0)])
         scans.append((o, scanner.spherical_rays(int(2.4 * n_el), n_el, (-60.0, 85.0), rng)))
     return scans, 0.003, 0.0001, 150.0
@@ -306,7 +356,9 @@ def generate(
     tile = _Tile(rng, float(rng.uniform(60, 100) if size is None else size))
     scene = Scene()
     grd = random_color(rng, sat=(0.2, 0.6), val=(0.2, 0.5), hue=rng.uniform(0.08, 0.3))
-    ground = scene.add(GROUND, palette(rng, grd, 5, 0.05), rng, texture=rng.uniform(0.5, 3), mix=0.3, reflectance=0.35, smooth=True)
+    ground = scene.add(
+        GROUND, palette(rng, grd, 5, 0.05), rng, texture=rng.uniform(0.5, 3), mix=0.3, reflectance=0.35, smooth=True
+    )
     ground.prims.append(Prim("terrain", np.zeros(3), np.eye(3), np.zeros(3), terrain=tile.terrain))
     _buildings(scene, tile, rng)
     _street(scene, tile, rng)
@@ -324,7 +376,9 @@ def generate(
         parts.append((xyz[inside], dirs[inside], hits.select(inside)))
     xyz = np.concatenate([p[0] for p in parts])
     dirs = np.concatenate([p[1] for p in parts])
-    hits = scanner.Hits(*(np.concatenate([getattr(p[2], f) for p in parts]) for f in ("t", "normal", "obj", "prim", "volume")))
+    hits = scanner.Hits(
+        *(np.concatenate([getattr(p[2], f) for p in parts]) for f in ("t", "normal", "obj", "prim", "volume"))
+    )
 
     rgb = None
     if color:

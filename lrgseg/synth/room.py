@@ -56,7 +56,9 @@ class _Room:
         self.on_wall: list[list[tuple[float, float, float, float]]] = [[] for _ in range(4)]
 
     def inside(self, poly: np.ndarray, margin: float = 0.0) -> bool:
-        return bool((poly.min(axis=0) >= margin).all() and (poly.max(axis=0) <= [self.L - margin, self.W - margin]).all())
+        return bool(
+            (poly.min(axis=0) >= margin).all() and (poly.max(axis=0) <= [self.L - margin, self.W - margin]).all()
+        )
 
     def floor_free(self, poly: np.ndarray, margin: float = 0.03, ignore: int = 0) -> bool:
         """Inside the room and clear of everything but the last ``ignore`` footprints."""
@@ -70,13 +72,17 @@ class _Room:
             return None
         for _ in range(tries):
             s = self.rng.uniform(width / 2 + 0.1, length - width / 2 - 0.1)
-            if all(s + width / 2 + 0.05 < a or s - width / 2 - 0.05 > b or z1 < c or z0 > d for a, b, c, d in self.on_wall[w]):
+            if all(
+                s + width / 2 + 0.05 < a or s - width / 2 - 0.05 > b or z1 < c or z0 > d
+                for a, b, c, d in self.on_wall[w]
+            ):
                 self.on_wall[w].append((s - width / 2, s + width / 2, z0, z1))
                 return s
         return None
 
-    def against_wall(self, w: int, width: float, depth: float, height: float,
-                     gap: float) -> tuple[np.ndarray, float] | None:
+    def against_wall(
+        self, w: int, width: float, depth: float, height: float, gap: float
+    ) -> tuple[np.ndarray, float] | None:
         """Claim a free floor footprint ``width`` x ``depth`` standing ``gap`` off wall ``w`` and up to
         ``height`` on it; its centre's xy and yaw, or None where there is no room."""
         s = self.wall_slot(w, width, 0, height)
@@ -112,14 +118,26 @@ def _shell(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     L, W, H = room.L, room.W, room.H
     th = rng.uniform(0.15, 0.3)
     fcol = random_color(rng, sat=(0.0, 0.5), val=(0.2, 0.6))
-    floor = scene.add(FLOOR, palette(rng, fcol, 4, 0.03), rng, texture=rng.uniform(0.05, 0.5), mix=0.4, reflectance=0.3, smooth=True)
+    floor = scene.add(
+        FLOOR, palette(rng, fcol, 4, 0.03), rng, texture=rng.uniform(0.05, 0.5), mix=0.4, reflectance=0.3, smooth=True
+    )
     floor.prims.append(box([L / 2, W / 2, -0.05], [L / 2 + th, W / 2 + th, 0.05]))
     ccol = random_color(rng, sat=(0.0, 0.1), val=(0.75, 0.95))
-    ceil = scene.add(CEILING, palette(rng, ccol, 3, 0.03), rng, texture=rng.choice([0.6, 1.2]), mix=0.5, reflectance=0.7)
+    ceil = scene.add(
+        CEILING, palette(rng, ccol, 3, 0.03), rng, texture=rng.choice([0.6, 1.2]), mix=0.5, reflectance=0.7
+    )
     ceil.prims.append(box([L / 2, W / 2, H + 0.05], [L / 2 + th, W / 2 + th, 0.05]))
     wcol = random_color(rng, sat=(0.0, 0.3), val=(0.6, 0.95))
     for o, u, n, length in room.walls:
-        wall = scene.add(WALL, palette(rng, wcol + rng.normal(0, 0.01, 3), 3, 0.015), rng, texture=0.3, mix=0.6, reflectance=0.6, smooth=True)
+        wall = scene.add(
+            WALL,
+            palette(rng, wcol + rng.normal(0, 0.01, 3), 3, 0.015),
+            rng,
+            texture=0.3,
+            mix=0.6,
+            reflectance=0.6,
+            smooth=True,
+        )
         c = o + u * length / 2 - n * th / 2
         wall.prims.append(box([*c, H / 2], [length / 2 + th, th / 2, H / 2], float(np.arctan2(u[1], u[0]))))
 
@@ -143,7 +161,9 @@ def _wall_fixtures(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
         width, depth = rng.uniform(0.25, 0.5), rng.uniform(0.3, 0.6)
         pos = rng.uniform(0.5, pos_max - 0.5)
         c = [pos, room.W / 2, H - depth / 2] if along_x else [room.L / 2, pos, H - depth / 2]
-        beam = scene.add(BEAM, palette(rng, random_color(rng, sat=(0, 0.15), val=(0.6, 0.9)), 3, 0.02), rng, texture=0.3, mix=0.6)
+        beam = scene.add(
+            BEAM, palette(rng, random_color(rng, sat=(0, 0.15), val=(0.6, 0.9)), 3, 0.02), rng, texture=0.3, mix=0.6
+        )
         beam.prims.append(box(c, [width / 2, span / 2, depth / 2] if along_x else [span / 2, width / 2, depth / 2]))
     for _ in range(int(rng.integers(1, 3))):
         w = int(rng.integers(4))
@@ -163,7 +183,9 @@ def _wall_fixtures(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
         if s is None:
             continue
         glass = random_color(rng, sat=(0.1, 0.4), val=(0.15, 0.5), hue=rng.uniform(0.5, 0.65))
-        win = scene.add(WINDOW, palette(rng, glass, 4, 0.08), rng, texture=0.2, mix=0.6, reflectance=0.2, returns=0.6, smooth=True)
+        win = scene.add(
+            WINDOW, palette(rng, glass, 4, 0.08), rng, texture=0.2, mix=0.6, reflectance=0.2, returns=0.6, smooth=True
+        )
         fr = palette(rng, random_color(rng, sat=(0, 0.15), val=(0.6, 0.95)), 2, 0.01)
         _framed(win, room, w, s, width, z0, z1, rng.uniform(-0.05, 0.02), fr, rng)
     for _ in range(int(rng.integers(0, 3))):
@@ -173,21 +195,30 @@ def _wall_fixtures(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
         s = room.wall_slot(w, width, z0, z1)
         if s is None:
             continue
-        col = random_color(rng, sat=(0, 0.05), val=(0.85, 1.0)) if rng.random() < 0.7 else random_color(rng, val=(0.1, 0.3))
+        col = (
+            random_color(rng, sat=(0, 0.05), val=(0.85, 1.0))
+            if rng.random() < 0.7
+            else random_color(rng, val=(0.1, 0.3))
+        )
         board = scene.add(BOARD, palette(rng, col, 3, 0.02), rng, texture=0.2, mix=0.7, reflectance=0.8)
         d = rng.uniform(0.01, 0.03)
         xy, yaw = room.frame(w, s, d / 2)
         board.prims.append(box([*xy, (z0 + z1) / 2], [width / 2, d / 2, (z1 - z0) / 2], yaw))
 
 
-def _framed(obj: Obj, room: _Room, w: int, s: float, width: float, z0: float, z1: float, pane_out: float, fr, rng) -> None:
+def _framed(
+    obj: Obj, room: _Room, w: int, s: float, width: float, z0: float, z1: float, pane_out: float, fr, rng
+) -> None:
     """A door leaf or window pane standing ``pane_out`` proud of the wall, inside a frame 3-6 cm proud."""
     b, fo = rng.uniform(0.04, 0.08), rng.uniform(0.03, 0.06)
     xy, yaw = room.frame(w, s, pane_out / 2 if pane_out > 0 else 0.005)
     pane = box([*xy, (z0 + z1) / 2], [width / 2, max(abs(pane_out), 0.01) / 2, (z1 - z0) / 2], yaw)
     obj.prims.append(pane)
-    for ds, dz, hw, hh in ((-width / 2, 0, b / 2, (z1 - z0) / 2 + b / 2), (width / 2, 0, b / 2, (z1 - z0) / 2 + b / 2),
-                           (0, (z1 - z0) / 2, width / 2 + b / 2, b / 2)) + (((0, -(z1 - z0) / 2, width / 2 + b / 2, b / 2),) if z0 > 0 else ()):
+    for ds, dz, hw, hh in (
+        (-width / 2, 0, b / 2, (z1 - z0) / 2 + b / 2),
+        (width / 2, 0, b / 2, (z1 - z0) / 2 + b / 2),
+        (0, (z1 - z0) / 2, width / 2 + b / 2, b / 2),
+    ) + (((0, -(z1 - z0) / 2, width / 2 + b / 2, b / 2),) if z0 > 0 else ()):
         xyf, _ = room.frame(w, s + ds, fo / 2)
         p = box([*xyf, (z0 + z1) / 2 + dz], [hw, fo / 2, hh], yaw)
         p.palette = fr
@@ -202,7 +233,13 @@ def _chair(scene: Scene, rng, xy: np.ndarray, yaw: float, style: dict) -> None:
     _part(obj, xy, yaw, (0, -sd / 2 + 0.02, hs + 0.03 + bh / 2), (sw / 2 * 0.95, 0.02, bh / 2))
     if style["office"]:
         obj.prims.append(cylinder([*xy, (hs - 0.03 + 0.08) / 2], 0.03, (hs - 0.03 - 0.08) / 2))
-        obj.prims.append(cylinder([*xy, 0.05], 0.3, 0.03, ))
+        obj.prims.append(
+            cylinder(
+                [*xy, 0.05],
+                0.3,
+                0.03,
+            )
+        )
     else:
         for sx in (-1, 1):
             for sy in (-1, 1):
@@ -226,16 +263,29 @@ def _tables_and_chairs(scene: Scene, room: _Room, rng: np.random.Generator) -> N
         centers = [c0 + u * (i - (n - 1) / 2) * (tl + rng.uniform(0.0, 0.005)) for i in range(n)]
         room.floor.append(poly)
         tcol = random_color(rng, sat=(0.0, 0.5), val=(0.3, 0.9), hue=rng.uniform(0.03, 0.12))
-        style = {"pal": palette(rng, random_color(rng, sat=(0.1, 0.8), val=(0.1, 0.7)), 3, 0.03),
-                 "w": rng.uniform(0.42, 0.5), "d": rng.uniform(0.42, 0.5), "h": rng.uniform(0.42, 0.48),
-                 "back": rng.uniform(0.3, 0.5), "office": rng.random() < 0.5}
+        style = {
+            "pal": palette(rng, random_color(rng, sat=(0.1, 0.8), val=(0.1, 0.7)), 3, 0.03),
+            "w": rng.uniform(0.42, 0.5),
+            "d": rng.uniform(0.42, 0.5),
+            "h": rng.uniform(0.42, 0.48),
+            "back": rng.uniform(0.3, 0.5),
+            "office": rng.random() < 0.5,
+        }
         for c in centers:
-            table = scene.add(TABLE, palette(rng, tcol, 3, 0.02), rng, texture=0.1, mix=0.6, reflectance=0.5, smooth=True)
+            table = scene.add(
+                TABLE, palette(rng, tcol, 3, 0.02), rng, texture=0.1, mix=0.6, reflectance=0.5, smooth=True
+            )
             th = rng.uniform(0.025, 0.05)
             _part(table, c, yaw, (0, 0, h - th / 2), (tl / 2, tw / 2, th / 2))
             for sx in (-1, 1):
                 for sy in (-1, 1):
-                    _part(table, c, yaw, (sx * (tl / 2 - 0.06), sy * (tw / 2 - 0.06), (h - th) / 2), (0.025, 0.025, (h - th) / 2))
+                    _part(
+                        table,
+                        c,
+                        yaw,
+                        (sx * (tl / 2 - 0.06), sy * (tw / 2 - 0.06), (h - th) / 2),
+                        (0.025, 0.025, (h - th) / 2),
+                    )
             for side in (-1, 1):
                 if rng.random() < 0.25:
                     continue
@@ -289,7 +339,14 @@ def _wall_furniture(scene: Scene, room: _Room, rng: np.random.Generator) -> None
                 if rng.random() < 0.7:
                     bh, bd = (z1 - z0 - t) * rng.uniform(0.55, 0.95), depth * rng.uniform(0.6, 0.9)
                     books = np.array([random_color(rng, val=(0.1, 0.9)) for _ in range(5)])
-                    _part(bc, xy, yaw, (x + run / 2, -depth / 2 + 0.01 + bd / 2, z0 + t / 2 + bh / 2), (run / 2, bd / 2, bh / 2), books)
+                    _part(
+                        bc,
+                        xy,
+                        yaw,
+                        (x + run / 2, -depth / 2 + 0.01 + bd / 2, z0 + t / 2 + bh / 2),
+                        (run / 2, bd / 2, bh / 2),
+                        books,
+                    )
                 x += run
     for _ in range(int(rng.integers(0, 2))):
         w = int(rng.integers(4))
@@ -298,7 +355,15 @@ def _wall_furniture(scene: Scene, room: _Room, rng: np.random.Generator) -> None
         if placed is None:
             continue
         xy, yaw = placed
-        sofa = scene.add(SOFA, palette(rng, random_color(rng, val=(0.15, 0.8)), 3, 0.03), rng, texture=0.04, mix=0.6, reflectance=0.3, smooth=True)
+        sofa = scene.add(
+            SOFA,
+            palette(rng, random_color(rng, val=(0.15, 0.8)), 3, 0.03),
+            rng,
+            texture=0.04,
+            mix=0.6,
+            reflectance=0.3,
+            smooth=True,
+        )
         arm = rng.uniform(0.12, 0.25)
         _part(sofa, xy, yaw, (0, 0.05, 0.22), (width / 2 - arm, depth / 2 - 0.05, 0.22))
         _part(sofa, xy, yaw, (0, -depth / 2 + 0.1, 0.42), (width / 2 - arm, 0.1, 0.42))
@@ -336,8 +401,12 @@ def _floor_clutter(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
             hb = rng.uniform(0.3, 0.6)
             obj.prims.append(cylinder([*xy, hb / 2], r, hb / 2))
             if kind == "plant":
-                leaves = palette(rng, random_color(rng, sat=(0.4, 0.8), val=(0.2, 0.5), hue=rng.uniform(0.22, 0.38)), 4, 0.05)
-                p = foliage([*xy, hb + rng.uniform(0.3, 0.6)], rng.uniform(0.25, 0.5, 3) * [1, 1, 1.3], rng.uniform(15, 40))
+                leaves = palette(
+                    rng, random_color(rng, sat=(0.4, 0.8), val=(0.2, 0.5), hue=rng.uniform(0.22, 0.38)), 4, 0.05
+                )
+                p = foliage(
+                    [*xy, hb + rng.uniform(0.3, 0.6)], rng.uniform(0.25, 0.5, 3) * [1, 1, 1.3], rng.uniform(15, 40)
+                )
                 p.palette = leaves
                 obj.prims.append(p)
 

@@ -230,9 +230,7 @@ def shade(base: np.ndarray, normal: np.ndarray, dirs: np.ndarray, light: np.ndar
     return base * (ambient + (1 - ambient) * lam)[:, None]
 
 
-def lidar_intensity(
-    scene: Scene, hits: Hits, dirs: np.ndarray, rng: np.random.Generator, noise: float
-) -> np.ndarray:
+def lidar_intensity(scene: Scene, hits: Hits, dirs: np.ndarray, rng: np.random.Generator, noise: float) -> np.ndarray:
     """Intensity in [0, 1]: reflectance times cosine of incidence, plus speckle.
 
     No range term: scanners' exported intensities are usually range-corrected already.

@@ -12,7 +12,8 @@ A camera (160x120 depth frames, 58 degrees wide) is carried around the room at h
 at the walls and down at the furniture. Each depth frame has a structured-light sensor's faults:
 noise growing with z^2 (partly correlated over the image), disparity quantisation, no return beyond
 3.5-4.5 m, at grazing incidence, on glass and on dark surfaces. Colour frames change exposure and
-white balance from frame to frame (auto-exposure brightens frames of dim corners), some are motion-blurred, and colour is registered a pixel or two
+white balance from frame to frame (auto-exposure brightens frames of dim corners), some are
+motion-blurred, and colour is registered a pixel or two
 off the depth. The poses given to the fusion drift by a few millimetres per frame, as visual
 odometry does. Open3D's TSDF fusion (``open3d.t.geometry.VoxelBlockGrid``: the legacy
 ``ScalableTSDFVolume`` extracts empty meshes in Open3D 0.20) fuses the frames into a mesh (2 cm voxels); its
@@ -33,7 +34,7 @@ from lrgseg.errors import LrgsegError
 from lrgseg.optional import optional_import
 
 from . import scanner
-from .room import _chair, _rot2, _framed, _leg, _part, _Room, _shell, _tables_and_chairs, _wall_furniture
+from .room import _chair, _framed, _leg, _part, _Room, _rot2, _shell, _tables_and_chairs, _wall_furniture
 from .semantics import BOARD, BOOKCASE, CLUTTER, DOOR, SOFA, TABLE, WALL, WINDOW
 from .shapes import Scene, box, cylinder, dot, footprint, mul, palette, random_color
 from .tabletop import FOCAL_BASELINE, SMOOTH, WHITE, _depth_error
@@ -69,8 +70,18 @@ def _wall_items(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
             continue
         leaf = random_color(rng, sat=(0.0, 0.5), val=(0.3, 0.95), hue=rng.uniform(0.02, 0.12))
         door = scene.add(DOOR, palette(rng, leaf, 3, 0.02), rng, texture=0.1, mix=0.5)
-        _framed(door, room, w, s, width, 0.0, height, rng.uniform(0.01, 0.04),
-                palette(rng, random_color(rng, sat=(0, 0.2), val=(0.5, 0.95)), 2, 0.01), rng)
+        _framed(
+            door,
+            room,
+            w,
+            s,
+            width,
+            0.0,
+            height,
+            rng.uniform(0.01, 0.04),
+            palette(rng, random_color(rng, sat=(0, 0.2), val=(0.5, 0.95)), 2, 0.01),
+            rng,
+        )
     for _ in range(int(rng.integers(0, 3))):
         w = int(rng.integers(4))
         width, z0 = rng.uniform(0.8, 1.8), rng.uniform(0.8, 1.0)
@@ -80,11 +91,26 @@ def _wall_items(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
             continue
         glass = random_color(rng, sat=(0.1, 0.4), val=(0.3, 0.9), hue=rng.uniform(0.5, 0.65))
         win = scene.add(WINDOW, palette(rng, glass, 4, 0.08), rng, texture=0.2, mix=0.6, returns=0.3, smooth=True)
-        _framed(win, room, w, s, width, z0, z1, rng.uniform(-0.05, 0.02),
-                palette(rng, random_color(rng, sat=(0, 0.15), val=(0.6, 0.95)), 2, 0.01), rng)
+        _framed(
+            win,
+            room,
+            w,
+            s,
+            width,
+            z0,
+            z1,
+            rng.uniform(-0.05, 0.02),
+            palette(rng, random_color(rng, sat=(0, 0.15), val=(0.6, 0.95)), 2, 0.01),
+            rng,
+        )
         if rng.random() < 0.7:  # radiator under the window
-            rad = scene.add(CLUTTER, palette(rng, random_color(rng, sat=(0, 0.05), val=(0.8, 0.95)), 2, 0.01), rng,
-                            texture=0.03, mix=0.3)
+            rad = scene.add(
+                CLUTTER,
+                palette(rng, random_color(rng, sat=(0, 0.05), val=(0.8, 0.95)), 2, 0.01),
+                rng,
+                texture=0.03,
+                mix=0.3,
+            )
             rw, rh = width * rng.uniform(0.6, 1.0), min(z0 - 0.2, rng.uniform(0.4, 0.6))
             xy, yaw = room.frame(w, s, 0.06)
             rad.prims.append(box([*xy, 0.12 + rh / 2], [rw / 2, 0.04, rh / 2], yaw))
@@ -96,7 +122,9 @@ def _wall_items(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
                 for k in range(n):
                     along = s + side * (width / 2 + cw * (k + 0.5) / n)
                     xy, yaw = room.frame(w, along, 0.1 + 0.03 * (k % 2))
-                    curtain.prims.append(box([*xy, (z1 + 0.15) / 2 + 0.05], [cw / n / 2 + 0.01, 0.015, (z1 + 0.05) / 2], yaw))
+                    curtain.prims.append(
+                        box([*xy, (z1 + 0.15) / 2 + 0.05], [cw / n / 2 + 0.01, 0.015, (z1 + 0.05) / 2], yaw)
+                    )
     for _ in range(int(rng.integers(0, 4))):
         w = int(rng.integers(4))
         width, height, z0 = rng.uniform(0.3, 1.2), rng.uniform(0.3, 0.9), rng.uniform(1.2, 1.6)
@@ -131,9 +159,16 @@ def _sofa(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
         _part(sofa, xy, yaw, (x, 0.08, (0.24 + seat_h) / 2), (inner / n - 0.01, depth / 2 - 0.2, (seat_h - 0.24) / 2))
         _part(sofa, xy, yaw, (x, -depth / 2 + 0.25, seat_h + 0.22), (inner / n - 0.01, 0.07, 0.22))
     for _ in range(int(rng.integers(0, 3))):
-        pillow = scene.add(CLUTTER, palette(rng, random_color(rng, val=(0.2, 0.95)), 3, 0.05), rng, texture=0.05, mix=0.4)
-        _part(pillow, xy, yaw + rng.normal(0, 0.3), (rng.uniform(-0.7, 0.7) * inner, -depth / 2 + 0.38, seat_h + 0.2),
-              (0.2, 0.06, 0.18))
+        pillow = scene.add(
+            CLUTTER, palette(rng, random_color(rng, val=(0.2, 0.95)), 3, 0.05), rng, texture=0.05, mix=0.4
+        )
+        _part(
+            pillow,
+            xy,
+            yaw + rng.normal(0, 0.3),
+            (rng.uniform(-0.7, 0.7) * inner, -depth / 2 + 0.38, seat_h + 0.2),
+            (0.2, 0.06, 0.18),
+        )
 
 
 def _bed(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
@@ -144,16 +179,29 @@ def _bed(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     if placed is None:
         return
     xy, yaw = placed
-    bed = scene.add(SOFA, palette(rng, random_color(rng, sat=(0.1, 0.5), val=(0.2, 0.8), hue=rng.uniform(0.03, 0.12)),
-                                  3, 0.02), rng, texture=0.1, mix=0.6)
+    bed = scene.add(
+        SOFA,
+        palette(rng, random_color(rng, sat=(0.1, 0.5), val=(0.2, 0.8), hue=rng.uniform(0.03, 0.12)), 3, 0.02),
+        rng,
+        texture=0.1,
+        mix=0.6,
+    )
     top = rng.uniform(0.45, 0.6)
     _part(bed, xy, yaw, (0, 0, 0.15), (width / 2, length / 2, 0.15))
     _part(bed, xy, yaw, (0, -length / 2 + 0.03, 0.55), (width / 2, 0.03, 0.55))
     duvet = palette(rng, random_color(rng, sat=(0.0, 0.6), val=(0.4, 0.95)), 4, 0.04)
-    _part(bed, xy, yaw, (0, 0.15, (0.3 + top) / 2 + 0.02), (width / 2 + 0.03, length / 2 - 0.12, (top - 0.3) / 2 + 0.03), duvet)
+    _part(
+        bed,
+        xy,
+        yaw,
+        (0, 0.15, (0.3 + top) / 2 + 0.02),
+        (width / 2 + 0.03, length / 2 - 0.12, (top - 0.3) / 2 + 0.03),
+        duvet,
+    )
     for k in range(1 if width < 1.3 else 2):
-        pillow = scene.add(CLUTTER, palette(rng, random_color(rng, sat=(0, 0.3), val=(0.6, 1.0)), 2, 0.02), rng,
-                           texture=0.05, mix=0.6)
+        pillow = scene.add(
+            CLUTTER, palette(rng, random_color(rng, sat=(0, 0.3), val=(0.6, 1.0)), 2, 0.02), rng, texture=0.05, mix=0.6
+        )
         x = 0 if width < 1.3 else (k - 0.5) * width / 2
         _part(pillow, xy, yaw, (x, -length / 2 + 0.3, top + 0.07), (min(0.35, width / 4 + 0.1), 0.2, 0.07))
 
@@ -161,7 +209,9 @@ def _bed(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
 def _things_on(scene: Scene, rng: np.random.Generator, xy: np.ndarray, yaw: float, half: tuple, top: float) -> None:
     """0-4 small objects (books, cups, boxes) on a surface ``half`` = (x, y) half extents at height ``top``."""
     for _ in range(int(rng.integers(0, 5))):
-        thing = scene.add(CLUTTER, palette(rng, random_color(rng, val=(0.1, 0.95)), 3, 0.05), rng, texture=0.03, mix=0.4)
+        thing = scene.add(
+            CLUTTER, palette(rng, random_color(rng, val=(0.1, 0.95)), 3, 0.05), rng, texture=0.03, mix=0.4
+        )
         local = (rng.uniform(-0.8, 0.8) * half[0], rng.uniform(-0.7, 0.7) * half[1])
         if rng.random() < 0.5:
             d = np.array([rng.uniform(0.05, 0.25), rng.uniform(0.05, 0.2), rng.uniform(0.02, 0.2)])
@@ -180,8 +230,14 @@ def _desk(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     if placed is None:
         return
     xy, yaw = placed
-    desk = scene.add(TABLE, palette(rng, random_color(rng, sat=(0.0, 0.5), val=(0.2, 0.95)), 3, 0.02), rng,
-                     texture=0.1, mix=0.6, smooth=True)
+    desk = scene.add(
+        TABLE,
+        palette(rng, random_color(rng, sat=(0.0, 0.5), val=(0.2, 0.95)), 3, 0.02),
+        rng,
+        texture=0.1,
+        mix=0.6,
+        smooth=True,
+    )
     _part(desk, xy, yaw, (0, 0, h - 0.015), (width / 2, depth / 2, 0.015))
     for sx in (-1, 1):
         _part(desk, xy, yaw, (sx * (width / 2 - 0.02), 0, (h - 0.03) / 2), (0.02, depth / 2 - 0.02, (h - 0.03) / 2))
@@ -191,12 +247,19 @@ def _desk(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     _part(monitor, xy, yaw, (0, -depth / 2 + 0.15, h + 0.01), (0.1, 0.08, 0.01))
     _part(monitor, xy, yaw, (0, -depth / 2 + 0.15, h + 0.1), (0.02, 0.02, 0.1))
     _part(monitor, xy, yaw, (0, -depth / 2 + 0.18, h + 0.14 + 0.17), (mw / 2, 0.02, 0.17))
-    keyboard = scene.add(CLUTTER, palette(rng, random_color(rng, sat=(0, 0.1), val=(0.05, 0.9)), 2, 0.02), rng,
-                         texture=0.02, mix=0.5)
+    keyboard = scene.add(
+        CLUTTER, palette(rng, random_color(rng, sat=(0, 0.1), val=(0.05, 0.9)), 2, 0.02), rng, texture=0.02, mix=0.5
+    )
     _part(keyboard, xy, yaw, (rng.uniform(-0.1, 0.1), 0.05, h + 0.012), (0.22, 0.07, 0.012))
     _things_on(scene, rng, xy + _rot2(yaw) @ np.array([0.0, 0.1]), yaw, (width / 2 - 0.1, 0.15), h)
-    style = {"pal": palette(rng, random_color(rng, sat=(0.1, 0.8), val=(0.05, 0.6)), 3, 0.03), "w": 0.48, "d": 0.48,
-             "h": 0.46, "back": rng.uniform(0.35, 0.5), "office": True}
+    style = {
+        "pal": palette(rng, random_color(rng, sat=(0.1, 0.8), val=(0.05, 0.6)), 3, 0.03),
+        "w": 0.48,
+        "d": 0.48,
+        "h": 0.46,
+        "back": rng.uniform(0.35, 0.5),
+        "office": True,
+    }
     cxy = xy + _rot2(yaw) @ np.array([rng.uniform(-0.2, 0.2), depth / 2 + rng.uniform(-0.1, 0.25)])
     cpoly = footprint(cxy, np.array([0.3, 0.3]), yaw)
     if not room.floor_free(cpoly, 0.02, ignore=1):
@@ -209,8 +272,11 @@ def _cabinets_and_lamps(scene: Scene, room: _Room, rng: np.random.Generator) -> 
     """Cabinets (a body and door panels with handles, one instance) and floor lamps."""
     for _ in range(int(rng.integers(0, 3))):
         w = int(rng.integers(4))
-        width, depth, height = rng.uniform(0.5, 1.6), rng.uniform(0.35, 0.6), rng.choice([rng.uniform(0.5, 0.9),
-                                                                                        rng.uniform(1.6, 2.1)])
+        width, depth, height = (
+            rng.uniform(0.5, 1.6),
+            rng.uniform(0.35, 0.6),
+            rng.choice([rng.uniform(0.5, 0.9), rng.uniform(1.6, 2.1)]),
+        )
         placed = room.against_wall(w, width, depth, height, 0.01)
         if placed is None:
             continue
@@ -222,8 +288,14 @@ def _cabinets_and_lamps(scene: Scene, room: _Room, rng: np.random.Generator) -> 
         for k in range(n):
             x = -width / 2 + (k + 0.5) * width / n
             _part(cab, xy, yaw, (x, depth / 2 - 0.005, height / 2), (width / n / 2 - 0.005, 0.008, height / 2 - 0.02))
-            _part(cab, xy, yaw, (x + (width / n / 2 - 0.05) * (1 if k % 2 else -1), depth / 2 + 0.02, height * 0.6),
-                  (0.01, 0.015, 0.06), np.array([[0.6, 0.6, 0.6]]))
+            _part(
+                cab,
+                xy,
+                yaw,
+                (x + (width / n / 2 - 0.05) * (1 if k % 2 else -1), depth / 2 + 0.02, height * 0.6),
+                (0.01, 0.015, 0.06),
+                np.array([[0.6, 0.6, 0.6]]),
+            )
         if height < 1.0:
             _things_on(scene, rng, xy, yaw, (width / 2, depth / 2), height)
     for _ in range(int(rng.integers(0, 3))):
@@ -232,8 +304,9 @@ def _cabinets_and_lamps(scene: Scene, room: _Room, rng: np.random.Generator) -> 
         if not room.floor_free(footprint(xy, np.array([0.2, 0.2]), 0)):
             continue
         room.floor.append(footprint(xy, np.array([0.2, 0.2]), 0))
-        lamp = scene.add(CLUTTER, palette(rng, random_color(rng, sat=(0, 0.4), val=(0.6, 1.0)), 2, 0.02), rng,
-                         texture=0.05, mix=0.6)
+        lamp = scene.add(
+            CLUTTER, palette(rng, random_color(rng, sat=(0, 0.4), val=(0.6, 1.0)), 2, 0.02), rng, texture=0.05, mix=0.6
+        )
         h = rng.uniform(1.3, 1.7)
         lamp.prims.append(cylinder([*xy, 0.015], 0.15, 0.015))
         _leg(lamp, xy, 0.0, (0, 0), 0.012, h)
@@ -245,14 +318,19 @@ def _floor_things(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     for _ in range(int(rng.integers(1, 8))):
         xy = rng.uniform([0.3, 0.3], [room.L - 0.3, room.W - 0.3])
         yaw = rng.uniform(0, np.pi)
-        d = rng.choice([np.array([rng.uniform(0.2, 0.5), rng.uniform(0.2, 0.4), rng.uniform(0.03, 0.1)]),  # clothes
-                        np.array([rng.uniform(0.25, 0.45), rng.uniform(0.12, 0.25), rng.uniform(0.25, 0.45)])])  # bag
+        d = rng.choice(
+            [
+                np.array([rng.uniform(0.2, 0.5), rng.uniform(0.2, 0.4), rng.uniform(0.03, 0.1)]),  # clothes
+                np.array([rng.uniform(0.25, 0.45), rng.uniform(0.12, 0.25), rng.uniform(0.25, 0.45)]),
+            ]
+        )  # bag
         poly = footprint(xy, d[:2] / 2, yaw)
         if not room.floor_free(poly):
             continue
         room.floor.append(poly)
-        thing = scene.add(CLUTTER, palette(rng, random_color(rng, val=(0.05, 0.9)), 3, 0.06), rng, texture=0.05,
-                          mix=0.4, smooth=True)
+        thing = scene.add(
+            CLUTTER, palette(rng, random_color(rng, val=(0.05, 0.9)), 3, 0.06), rng, texture=0.05, mix=0.4, smooth=True
+        )
         thing.prims.append(box([*xy, d[2] / 2], d / 2, yaw))
 
 
@@ -306,8 +384,13 @@ def _camera_path(room: _Room, rng: np.random.Generator, n_frames: int) -> list[t
 def _lamps(room: _Room, rng: np.random.Generator) -> list[tuple[np.ndarray, float]]:
     """1-3 ceiling lights (position, power): indoor light falls off with distance, so one wall is
     bright near a lamp and dim in the far corner, and surfaces under furniture are dark."""
-    return [(np.array([rng.uniform(0.5, room.L - 0.5), rng.uniform(0.5, room.W - 0.5), room.H - 0.15]),
-             rng.uniform(1.5, 3.5)) for _ in range(int(rng.integers(1, 4)))]
+    return [
+        (
+            np.array([rng.uniform(0.5, room.L - 0.5), rng.uniform(0.5, room.W - 0.5), room.H - 0.15]),
+            rng.uniform(1.5, 3.5),
+        )
+        for _ in range(int(rng.integers(1, 4)))
+    ]
 
 
 def _irradiance(xyz, normal, dirs, lamps, ambient) -> np.ndarray:
@@ -317,7 +400,7 @@ def _irradiance(xyz, normal, dirs, lamps, ambient) -> np.ndarray:
     for lamp, power in lamps:
         to_lamp = lamp - xyz
         d2 = np.maximum(dot(to_lamp, to_lamp), 0.25)
-        total += power * np.clip(dot(n, to_lamp), 0, None) / d2 ** 1.5
+        total += power * np.clip(dot(n, to_lamp), 0, None) / d2**1.5
     return total
 
 
@@ -369,8 +452,14 @@ def generate(
     shift = rng.integers(-2, 3, 2)  # colour registered a pixel or two off the depth
     f = (WIDTH / 2) / np.tan(np.radians(FOV) / 2)
     intrinsic = o3c.Tensor([[f, 0, WIDTH / 2 - 0.5], [0, f, HEIGHT / 2 - 0.5], [0, 0, 1]], o3c.float64)
-    volume = o3d.t.geometry.VoxelBlockGrid(("tsdf", "weight", "color"), (o3c.float32, o3c.float32, o3c.float32),
-                                           (1, 1, 3), voxel_size=TSDF_VOXEL, block_resolution=8, block_count=BLOCKS)
+    volume = o3d.t.geometry.VoxelBlockGrid(
+        ("tsdf", "weight", "color"),
+        (o3c.float32, o3c.float32, o3c.float32),
+        (1, 1, 3),
+        voxel_size=TSDF_VOXEL,
+        block_resolution=8,
+        block_count=BLOCKS,
+    )
     drift_t, drift_r = np.zeros(3), np.zeros(3)
     true_xyz, true_obj = [], []
     for pos, rot in _camera_path(room, rng, n_frames):

@@ -270,7 +270,8 @@ class Obj:
 
     ``palette`` (k, 3) colours are assigned per texture cell of edge ``texture`` metres (a hash of
     the cell), so a box gets printed patches, a wall faint blotches; ``smooth`` blends neighbouring
-    cells instead (paint, grass); ``mix`` blends the palette with the first colour (0 = full pattern). ``reflectance`` drives lidar intensity, ``returns`` is the
+    cells instead (paint, grass); ``mix`` blends the palette with the first colour (0 = full pattern).
+    ``reflectance`` drives lidar intensity, ``returns`` is the
     chance a ray that hits it gives a point at all (glass, black plastic).
     """
 

@@ -82,8 +82,12 @@ def _object_color(rng: np.random.Generator, prev: np.ndarray | None, similar: fl
         base = random_color(rng)
     k = int(rng.integers(1, 5))
     pal = np.vstack([np.repeat(base[None], k, axis=0), [random_color(rng) for _ in range(k)]])
-    return {"palette": pal, "texture": float(rng.uniform(0.01, 0.06)), "smooth": bool(rng.random() < 0.4),
-            "mix": float(rng.choice([0.0, rng.uniform(0.3, 0.9)]))}
+    return {
+        "palette": pal,
+        "texture": float(rng.uniform(0.01, 0.06)),
+        "smooth": bool(rng.random() < 0.4),
+        "mix": float(rng.choice([0.0, rng.uniform(0.3, 0.9)])),
+    }
 
 
 def _shape(rng: np.random.Generator, flat: float) -> tuple[str, np.ndarray, float]:
@@ -285,4 +289,3 @@ def generate(
     elif frame != "world":
         raise ValueError(f"frame must be 'camera' or 'world', not {frame!r}")
     return scanner.to_cloud(scene, xyz, hits.obj, colors, inten)
-

@@ -30,14 +30,27 @@ from plyfile import PlyData
 from scipy.sparse.csgraph import connected_components
 
 from lrgseg.cloud import PointCloud
-from lrgseg.errors import InputError
 from lrgseg.core.voxel import voxel_thin
+from lrgseg.errors import InputError
 from lrgseg.grow.postprocess import renumber_by_first_point
 from lrgseg.io import SUPPORTED_EXTENSIONS, point_files, read
 
 #: S3DIS classes in the order of the dataset's own class list; ``semantic`` is the index in this tuple.
-S3DIS_CLASSES = ("ceiling", "floor", "wall", "beam", "column", "window", "door",
-                 "table", "chair", "sofa", "bookcase", "board", "clutter")
+S3DIS_CLASSES = (
+    "ceiling",
+    "floor",
+    "wall",
+    "beam",
+    "column",
+    "window",
+    "door",
+    "table",
+    "chair",
+    "sofa",
+    "bookcase",
+    "board",
+    "clutter",
+)
 #: SemanticKITTI ids from this one up are moving objects, which the paper's staging drops.
 KITTI_MOVING = 250
 
@@ -154,8 +167,9 @@ def read_s3dis_room(room_dir: str | Path) -> PointCloud:
     instance = np.repeat(np.arange(len(kept), dtype=np.int32), sizes)
     semantic = np.repeat(np.array([_s3dis_class(f.stem) for f, _ in kept], dtype=np.int32), sizes)
     rgb = np.clip(np.rint(rows[:, 3:6]), 0, 255).astype(np.uint8)
-    cloud = PointCloud.from_arrays(rows[:, :3], colors=rgb, red=rgb[:, 0], green=rgb[:, 1], blue=rgb[:, 2],
-                                   semantic=semantic, instance=instance)
+    cloud = PointCloud.from_arrays(
+        rows[:, :3], colors=rgb, red=rgb[:, 0], green=rgb[:, 1], blue=rgb[:, 2], semantic=semantic, instance=instance
+    )
     cloud.path = room_dir
     return cloud
 
@@ -179,8 +193,7 @@ def _scannet_files(path: Path) -> tuple[str, Path]:
         if not ply.is_file():
             found = sorted(path.glob(f"*{_SCANNET_PLY}"))
             if len(found) != 1:
-                raise InputError(f"{path}: expected one *{_SCANNET_PLY} in a ScanNet scene folder, "
-                                 f"found {len(found)}")
+                raise InputError(f"{path}: expected one *{_SCANNET_PLY} in a ScanNet scene folder, found {len(found)}")
             ply = found[0]
     else:
         ply = path

@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from lrgseg.cloud import PointCloud
-from lrgseg.grow.engine import GrowContext, centre, sample_indices
 from lrgseg.core.features import Scan, prepare_scan
+from lrgseg.grow.engine import GrowContext, centre, sample_indices
 
 
 @dataclass
@@ -77,8 +77,13 @@ class Samples:
             return cls(data["inliers"], data["neighbors"], data["remove"], data["add"])
 
 
-def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
-                  settings: SimulationSettings = SimulationSettings(), trace: list | None = None) -> Samples:
+def simulate_scan(
+    scan: Scan,
+    truth: np.ndarray,
+    rng: np.random.Generator,
+    settings: SimulationSettings = SimulationSettings(),
+    trace: list | None = None,
+) -> Samples:
     """Grow noisy regions over one prepared scan and record samples of their steps.
 
     Sequential mode grows from every seed in turn and finishes each region, as inference does, so
@@ -107,8 +112,9 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
     isolated = rng.random() < s.isolated_share
     if isolated:  # a few seeds per instance, each region grown as if it were the first
         per_instance = [np.nonzero(truth == k)[0] for k in np.unique(truth[truth >= 0])]
-        order = np.concatenate([rng.choice(m, min(len(m), s.regions_per_instance), replace=False)
-                                for m in per_instance])
+        order = np.concatenate(
+            [rng.choice(m, min(len(m), s.regions_per_instance), replace=False) for m in per_instance]
+        )
         order = rng.permutation(order)
     else:
         order = rng.permutation(len(scan)) if rng.random() < 0.5 else ctx.seeds()
@@ -134,9 +140,19 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
                     intruder, detour_left = int(rng.choice(others)), int(rng.integers(1, s.detour_steps + 1))
                     detours += 1
             if trace is not None:
-                trace.append({"seed": int(seed), "target": target, "inliers": inl, "neighbors": nb,
-                              "median": med, "p_add": float(p_add), "p_remove": float(p_rem), "calm": calm,
-                              "detour": intruder if detour_left else -1})
+                trace.append(
+                    {
+                        "seed": int(seed),
+                        "target": target,
+                        "inliers": inl,
+                        "neighbors": nb,
+                        "median": med,
+                        "p_add": float(p_add),
+                        "p_remove": float(p_rem),
+                        "calm": calm,
+                        "detour": intruder if detour_left else -1,
+                    }
+                )
             cand = ctx.removal_candidates(region)
             cand_truth = truth[cand]
             add_gt = front == target
@@ -161,11 +177,19 @@ def simulate_scan(scan: Scan, truth: np.ndarray, rng: np.random.Generator,
             break
     if not rows:
         f = feats.shape[1]
-        return Samples(np.zeros((0, s.inlier_points, f), np.float16), np.zeros((0, s.neighbor_points, f), np.float16),
-                       np.zeros((0, s.inlier_points), np.uint8), np.zeros((0, s.neighbor_points), np.uint8))
+        return Samples(
+            np.zeros((0, s.inlier_points, f), np.float16),
+            np.zeros((0, s.neighbor_points, f), np.float16),
+            np.zeros((0, s.inlier_points), np.uint8),
+            np.zeros((0, s.neighbor_points), np.uint8),
+        )
     inliers, neighbors, remove, add = zip(*rows)
-    return Samples(np.stack(inliers).astype(np.float16), np.stack(neighbors).astype(np.float16),
-                   np.stack(remove).astype(np.uint8), np.stack(add).astype(np.uint8))
+    return Samples(
+        np.stack(inliers).astype(np.float16),
+        np.stack(neighbors).astype(np.float16),
+        np.stack(remove).astype(np.uint8),
+        np.stack(add).astype(np.uint8),
+    )
 
 
 def _keep_informative(steps: list[tuple], s: SimulationSettings, rng: np.random.Generator) -> list[tuple]:
@@ -173,8 +197,9 @@ def _keep_informative(steps: list[tuple], s: SimulationSettings, rng: np.random.
     informative = [i for i, st in enumerate(steps) if st[2].any() or not st[3].all()]
     plain = [i for i, st in enumerate(steps) if not (st[2].any() or not st[3].all())]
     n_inf = min(len(informative), s.max_samples_per_region)
-    n_plain = min(len(plain), max(1, int(s.plain_fraction * s.max_samples_per_region)),
-                  s.max_samples_per_region - n_inf + 1)
+    n_plain = min(
+        len(plain), max(1, int(s.plain_fraction * s.max_samples_per_region)), s.max_samples_per_region - n_inf + 1
+    )
     chosen = list(rng.choice(informative, n_inf, replace=False)) if n_inf else []
     chosen += list(rng.choice(plain, n_plain, replace=False)) if n_plain else []
     return [steps[i] for i in sorted(chosen)]
@@ -191,8 +216,9 @@ class Augmentation:
     colour_dropout: float = 0.25  #: probability that a scan is used without colour or intensity
     illumination: float = 0.4  #: largest amplitude of a smooth brightness field over the scene (0: off)
 
-    def apply(self, cloud: PointCloud, voxel_size: float, rng: np.random.Generator,
-              field: str = "instance") -> PointCloud:
+    def apply(
+        self, cloud: PointCloud, voxel_size: float, rng: np.random.Generator, field: str = "instance"
+    ) -> PointCloud:
         xyz = cloud.local_xyz()
         n = len(xyz)
         keep = rng.random(n) < rng.uniform(self.keep_min, 1.0) if self.keep_min < 1 else np.ones(n, bool)
@@ -238,9 +264,15 @@ def illumination_field(xyz: np.ndarray, rng: np.random.Generator, amplitude: flo
     return 1.0 + amplitude * field / waves
 
 
-def simulate_cloud(cloud: PointCloud, voxel_size: float, rng: np.random.Generator, *,
-                   field: str = "instance", augmentation: Augmentation | None = None,
-                   settings: SimulationSettings = SimulationSettings()) -> Samples:
+def simulate_cloud(
+    cloud: PointCloud,
+    voxel_size: float,
+    rng: np.random.Generator,
+    *,
+    field: str = "instance",
+    augmentation: Augmentation | None = None,
+    settings: SimulationSettings = SimulationSettings(),
+) -> Samples:
     """Augment (optionally), prepare and simulate one labelled cloud."""
     if augmentation is not None:
         cloud = augmentation.apply(cloud, voxel_size, rng, field)

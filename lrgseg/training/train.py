@@ -28,7 +28,6 @@ from lrgseg.errors import LrgsegError
 from lrgseg.io.atomic import atomic_output
 from lrgseg.training.simulate import Augmentation, Samples, SimulationSettings, simulate_cloud
 
-
 #: Fine-tuning defaults (``init`` given): the rgbd recipe's. With plain training settings (lr 1e-3,
 #: simulation at the network's reach 2, no blending) two epochs on 13 real rooms made the default
 #: network worse on those same rooms (mIoU .345 -> .211) and on 10 others (.282 -> .164); with these
@@ -63,7 +62,9 @@ class TrainConfig:
     plane_distance: bool = True  #: the plane-distance input (see lrgseg.grow.network.RegionFrame)
     normal_reach: int = 1  #: the normals' voxel block (see lrgseg.core.features.voxel_block_normals)
     max_samples_per_scene: int = 4000
-    detour_probability: float = 0.0  #: patch-shaped simulation mistakes per step (see lrgseg.training.simulate.simulate_scan)
+    detour_probability: float = (
+        0.0  #: patch-shaped simulation mistakes per step (see lrgseg.training.simulate.simulate_scan)
+    )
     max_hours: float = 0.0  #: stop after this much training time (0: no limit); the last epoch is kept
     #: start from this network (a bundled name such as "rgbd", or a checkpoint file) instead of random
     #: weights; its shape and input settings replace the config's (see :func:`_init_network`)
@@ -77,8 +78,11 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         """Resolve the settings left to None, so that a saved config names what ran."""
-        tuned = FINE_TUNE if self.init is not None else {"learning_rate": 1e-3, "simulation_reach": self.reach,
-                                                         "init_share": 0.0}
+        tuned = (
+            FINE_TUNE
+            if self.init is not None
+            else {"learning_rate": 1e-3, "simulation_reach": self.reach, "init_share": 0.0}
+        )
         for name, value in tuned.items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
@@ -138,8 +142,12 @@ def _scans(spec: str, field: str) -> Iterator[tuple[int, object]]:
     from lrgseg.training.datasets import iter_scans
 
     for k, (_, cloud) in enumerate(iter_scans(spec, field=field)):
-        yield k, PointCloud.from_arrays(cloud.xyz, colors=cloud.colors, intensity=cloud.intensity,
-                                        **{field: cloud.fields[field]})
+        yield (
+            k,
+            PointCloud.from_arrays(
+                cloud.xyz, colors=cloud.colors, intensity=cloud.intensity, **{field: cloud.fields[field]}
+            ),
+        )
 
 
 def augmentation(config: TrainConfig) -> Augmentation | None:
@@ -159,8 +167,7 @@ def _simulate_job(args) -> int:
         from lrgseg.synth import generate_scene
 
         scene = generate_scene(*scene)
-    samples = simulate_cloud(scene, voxel, rng, field=field_name, augmentation=augment,
-                             settings=settings)
+    samples = simulate_cloud(scene, voxel, rng, field=field_name, augmentation=augment, settings=settings)
     samples.save(shard)
     return len(samples)
 
@@ -170,11 +177,14 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
 
     At most two scans per worker are in flight, so a large dataset is never held in memory at once."""
     folder.mkdir(parents=True, exist_ok=True)
-    settings = SimulationSettings(inlier_points=config.inlier_points, neighbor_points=config.neighbor_points,
-                                  max_samples_per_scene=config.max_samples_per_scene,
-                                  detour_probability=config.detour_probability,
-                                  normal_reach=config.normal_reach,
-                                  reach=config.reach if config.simulation_reach is None else config.simulation_reach)
+    settings = SimulationSettings(
+        inlier_points=config.inlier_points,
+        neighbor_points=config.neighbor_points,
+        max_samples_per_scene=config.max_samples_per_scene,
+        detour_probability=config.detour_probability,
+        normal_reach=config.normal_reach,
+        reach=config.reach if config.simulation_reach is None else config.simulation_reach,
+    )
     augment = augmentation(config)
     workers = max(1, config.workers)
     shards: list[Path] = []
@@ -199,8 +209,7 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
                 shards.append(shard)
                 if shard.exists():
                     continue
-                job = (scene, voxel, src_index * 1_000_000 + k, config.field, augment, settings,
-                       config.seed, shard)
+                job = (scene, voxel, src_index * 1_000_000 + k, config.field, augment, settings, config.seed, shard)
                 pending.add(pool.submit(_simulate_job, job))
                 if len(pending) >= 2 * workers:
                     collect(block=True)
@@ -226,7 +235,7 @@ def _prior(targets: np.ndarray) -> float:
 def _batches(n: int, batch: int, rng: np.random.Generator) -> Iterator[np.ndarray]:
     order = rng.permutation(n)
     for start in range(0, n - batch + 1, batch):
-        yield order[start:start + batch]
+        yield order[start : start + batch]
 
 
 def _evaluate(model, samples: Samples, device, batch: int = 256) -> dict:
@@ -285,16 +294,31 @@ def _running_average(average: dict | None, model, index: int) -> dict | None:
 
 
 #: the TrainConfig fields that describe the network rather than the run: an ``init`` network brings its own
-NETWORK_FIELDS = ("encoder_widths", "head_widths", "inlier_points", "neighbor_points", "region_radius", "reach",
-                  "plane_distance", "normal_reach")
+NETWORK_FIELDS = (
+    "encoder_widths",
+    "head_widths",
+    "inlier_points",
+    "neighbor_points",
+    "region_radius",
+    "reach",
+    "plane_distance",
+    "normal_reach",
+)
 
 
 def _fresh_network(config: TrainConfig, samples: Samples):
     """A randomly initialised network shaped by the config, with the samples' class priors."""
     from lrgseg.grow.network import LRGNet, ModelConfig
 
-    return LRGNet(ModelConfig.from_dict({**{name: getattr(config, name) for name in NETWORK_FIELDS},
-                                         "add_prior": _prior(samples.add), "remove_prior": _prior(samples.remove)}))
+    return LRGNet(
+        ModelConfig.from_dict(
+            {
+                **{name: getattr(config, name) for name in NETWORK_FIELDS},
+                "add_prior": _prior(samples.add),
+                "remove_prior": _prior(samples.remove),
+            }
+        )
+    )
 
 
 def _init_network(config: TrainConfig):
@@ -325,8 +349,12 @@ def _blend(model, init_state: dict | None, share: float):
     if init_state is None:
         return model
     blended = copy.deepcopy(model)
-    blended.load_state_dict({k: share * init_state[k] + (1 - share) * v if v.is_floating_point() else v
-                             for k, v in model.state_dict().items()})
+    blended.load_state_dict(
+        {
+            k: share * init_state[k] + (1 - share) * v if v.is_floating_point() else v
+            for k, v in model.state_dict().items()
+        }
+    )
     return blended
 
 
@@ -346,8 +374,11 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     device = resolve_device(config.device)
     torch.manual_seed(config.seed)
     train_samples = load_samples(build_samples(config.sources, config, out / "samples" / "train", log))
-    val_samples = (load_samples(build_samples(config.validation, config, out / "samples" / "val", log))
-                   if config.validation else None)
+    val_samples = (
+        load_samples(build_samples(config.validation, config, out / "samples" / "val", log))
+        if config.validation
+        else None
+    )
     log(f"{len(train_samples)} training samples" + (f", {len(val_samples)} validation" if val_samples else ""))
 
     model = (start if start is not None else _fresh_network(config, train_samples)).to(device)
@@ -390,8 +421,12 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
             optimizer.step()
             losses.append(float(loss.detach()))
         seconds = time.time() - t0
-        record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)) if losses else float("nan"),
-                  "samples_per_s": len(losses) * config.batch_size / max(seconds, 1e-9), "epoch_s": seconds}
+        record = {
+            "epoch": epoch + 1,
+            "train_loss": float(np.mean(losses)) if losses else float("nan"),
+            "samples_per_s": len(losses) * config.batch_size / max(seconds, 1e-9),
+            "epoch_s": seconds,
+        }
         if config.average_epochs > 1:
             average = _running_average(average, model, epoch - (config.epochs - config.average_epochs))
         shipped = model
@@ -404,8 +439,10 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
         meta = {"epoch": epoch + 1, "train_config": asdict(config), "log": record}
         save_checkpoint(shipped, out / "model.pt", meta)
         with atomic_output(state_path) as stream:
-            torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
-                        "average": average}, stream)
+            torch.save(
+                {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch, "average": average},
+                stream,
+            )
         with open(log_path, "a") as fh:
             fh.write(json.dumps(record) + "\n")
         log(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()))

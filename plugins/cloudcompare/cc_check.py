@@ -74,9 +74,7 @@ def scalar_fields(src: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description="List the scalar fields CloudCompare loads from a point cloud file."
-    )
+    parser = argparse.ArgumentParser(description="List the scalar fields CloudCompare loads from a point cloud file.")
     parser.add_argument("file", type=Path)
     args = parser.parse_args(argv)
     try:
@@ -93,8 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, values in fields.items():
         ids = np.unique(values[values >= 0])
         print(
-            f"{name}: {len(values)} points, {len(ids)} distinct non-negative values, "
-            f"{int((values < 0).sum())} negative"
+            f"{name}: {len(values)} points, {len(ids)} distinct non-negative values, {int((values < 0).sum())} negative"
         )
     return 0
 
