@@ -132,7 +132,7 @@ def smoothness_segments(
     angle: float = 10.0,
     curvature: float = 0.05,
     normals_k: int | None = 30,
-    neighbours_k: int | None = 30,
+    neighbors_k: int | None = 30,
 ) -> np.ndarray:
     """Region growing with a smoothness constraint, with the semantics of ``pcl::RegionGrowing``
     (smooth mode, curvature test on, residual test off).
@@ -153,23 +153,23 @@ def smoothness_segments(
 
     Defaults are PCL's and the mOSD reference's: normals and curvature by PCA over the
     ``normals_k`` = 30 nearest kept points (``NormalEstimation::setKSearch(30)``), growing over the
-    ``neighbours_k`` = 30 nearest.  ``None`` uses the scan's own voxel-block normals and the
+    ``neighbors_k`` = 30 nearest.  ``None`` uses the scan's own voxel-block normals and the
     26-voxel adjacency instead (faster, but a band of high-curvature points two voxels wide, as
     Kinect depth steps make, then cuts a surface apart, where 30 neighbours reach across it).
     """
     n_pts = len(scan)
-    k = max(normals_k or 0, neighbours_k or 0)
+    k = max(normals_k or 0, neighbors_k or 0)
     idx = _knn(scan.points, k) if k else None  # one search serves normals and growing
     if normals_k is None:
         normals, curv = scan.normals.astype(np.float64), scan.curvature.astype(np.float64)
     else:
         normals, curv = neighborhood_normals(scan.points, idx[:, :normals_k])
-    if neighbours_k is None:
+    if neighbors_k is None:
         rows, cols = _edges(scan)
     else:
         # Pairs of the k-NN graph, each once or twice; PCL's graph is directed, which would make
         # the result depend on the visiting order, so the pairs are taken both ways.
-        nk = idx[:, 1:neighbours_k]  # PCL's k neighbours include the point itself
+        nk = idx[:, 1:neighbors_k]  # PCL's k neighbours include the point itself
         rows, cols = np.repeat(np.arange(n_pts), nk.shape[1]), nk.ravel().astype(np.int64)
     rows, cols = _smooth_pairs(normals, rows, cols, math.cos(math.radians(angle)))
     order = np.argsort(curv, kind="stable")  # PCL sorts (curvature, index) pairs

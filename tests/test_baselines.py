@@ -154,7 +154,7 @@ def test_smoothness_equals_sequential_region_growing(angle, max_curv, knn):
         normals, curv = scan.normals.astype(np.float64), scan.curvature.astype(np.float64)
         coo = scan.neighbors.tocoo()
         pairs = list(zip(coo.row, coo.col))
-        params = {"normals_k": None, "neighbours_k": None}
+        params = {"normals_k": None, "neighbors_k": None}
     want = _pcl_region_growing(normals, curv, pairs, angle, max_curv)
     got = bl.smoothness_segments(scan, angle=angle, curvature=max_curv, **params)
     assert _same_partition(got, want)
@@ -225,7 +225,7 @@ def test_registry_parameters_and_errors(planes_and_box):
         "angle": 10.0,
         "curvature": 0.05,
         "normals_k": 30,
-        "neighbours_k": 30,
+        "neighbors_k": 30,
     }
     with pytest.raises(LrgsegError, match="unknown baseline 'watershed'"):
         bl.run_baseline("watershed", scan)

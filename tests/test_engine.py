@@ -10,7 +10,7 @@ from lrgseg.cloud import PointCloud
 from lrgseg.core.features import prepare_scan
 from lrgseg.errors import LrgsegError
 from lrgseg.evaluation.scores import evaluate_scan
-from lrgseg.grow.engine import GrowContext, csr_neighbours
+from lrgseg.grow.engine import GrowContext, csr_neighbors
 from lrgseg.grow.network import LRGNet, ModelConfig, load_checkpoint, save_checkpoint
 from lrgseg.grow.postprocess import renumber_by_first_point
 from lrgseg.grow.search import STRATEGIES, NetworkPolicy, segment_scan
@@ -48,7 +48,7 @@ def test_csr_neighbours_matches_rows():
     scan = prepare_scan(boxes_on_floor(), 0.05)
     rows = np.array([0, 5, 17])
     expected = np.concatenate([scan.neighbors[r].indices for r in rows])
-    assert np.array_equal(csr_neighbours(scan.neighbors.indptr, scan.neighbors.indices, rows), expected)
+    assert np.array_equal(csr_neighbors(scan.neighbors.indptr, scan.neighbors.indices, rows), expected)
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)

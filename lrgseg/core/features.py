@@ -131,7 +131,7 @@ def knn_normals(
     return normals, curvature
 
 
-def colour_channels(cloud: PointCloud) -> np.ndarray | None:
+def color_channels(cloud: PointCloud) -> np.ndarray | None:
     """RGB in [0, 1], else intensity as grey, else None."""
     if cloud.colors is not None:
         return cloud.colors
@@ -170,7 +170,7 @@ class Scan:
     def neighbors(self) -> sparse.csr_matrix:
         """(M, M) 26-voxel adjacency, built on first use: networks growing with a wider reach
         (lrgseg.grow.engine) never need it, the classical baselines do."""
-        return self.grid.neighbours()
+        return self.grid.neighbors()
 
 
 def prepare_scan(
@@ -192,7 +192,7 @@ def prepare_scan(
     density rather than the voxel block.
     """
     xyz = cloud.xyz - (cloud.origin if origin is None else origin)
-    colors = colour_channels(cloud)
+    colors = color_channels(cloud)
     if points_mask is not None:
         xyz = xyz[points_mask]
         colors = None if colors is None else colors[points_mask]

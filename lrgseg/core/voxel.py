@@ -29,7 +29,7 @@ def cube_offsets(reach: int, *, centre: bool = False) -> np.ndarray:
 
 
 #: The 26 offsets of a voxel's neighbourhood (the voxel itself excluded).
-NEIGHBOUR_OFFSETS = cube_offsets(1)
+NEIGHBOR_OFFSETS = cube_offsets(1)
 
 
 def voxel_keys(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
@@ -61,7 +61,7 @@ class VoxelGrid:
         """Labels for every input point from labels of the kept points."""
         return np.asarray(voxel_labels)[self.inverse]
 
-    def neighbours(self) -> sparse.csr_matrix:
+    def neighbors(self) -> sparse.csr_matrix:
         """Boolean (M, M) adjacency of the 26-voxel neighbourhood, by sorted-key look-ups."""
         return adjacency(self.keys)
 
@@ -97,12 +97,12 @@ def isolated_share(keys: np.ndarray, sample: int = 10_000, seed: int = 0) -> flo
     sorted_keys = np.sort(pack_keys(keys))
     probes = keys[np.random.default_rng(seed).choice(len(keys), min(sample, len(keys)), replace=False)]
     found = np.zeros(len(probes), bool)
-    for off in NEIGHBOUR_OFFSETS:
+    for off in NEIGHBOR_OFFSETS:
         found |= _find(sorted_keys, probes + off)[0]
     return float(1.0 - found.mean()) if len(probes) else 0.0
 
 
-def adjacency(keys: np.ndarray, offsets: np.ndarray = NEIGHBOUR_OFFSETS) -> sparse.csr_matrix:
+def adjacency(keys: np.ndarray, offsets: np.ndarray = NEIGHBOR_OFFSETS) -> sparse.csr_matrix:
     """Sparse adjacency between distinct voxel keys that differ by one of ``offsets``.
 
     Each offset is one vectorised ``searchsorted`` of all keys, so the cost is O(M log M) per offset

@@ -36,7 +36,7 @@ from lrgseg.core.features import Scan
 from lrgseg.core.voxel import adjacency, cube_offsets
 
 
-def csr_neighbours(indptr: np.ndarray, indices: np.ndarray, rows: np.ndarray) -> np.ndarray:
+def csr_neighbors(indptr: np.ndarray, indices: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """All column indices of the given CSR rows, concatenated (vectorised, duplicates kept)."""
     starts, ends = indptr[rows], indptr[rows + 1]
     lengths = ends - starts
@@ -101,7 +101,7 @@ class GrowContext:
             box_min=self.keys[seed].copy(),
             box_max=self.keys[seed].copy(),
         )
-        region.frontier = self._available(csr_neighbours(self.indptr, self.indices, members), region)
+        region.frontier = self._available(csr_neighbors(self.indptr, self.indices, members), region)
         if len(region.frontier) == 0:
             region.stop = "noneighbor"
         return region
@@ -138,7 +138,7 @@ class GrowContext:
         )
         # Frontier: old frontier minus what was added, plus the available neighbours of the added points.
         keep = region.frontier[~_contains(add, region.frontier)] if len(add) else region.frontier
-        fresh = self._available(csr_neighbours(self.indptr, self.indices, add), new) if len(add) else keep[:0]
+        fresh = self._available(csr_neighbors(self.indptr, self.indices, add), new) if len(add) else keep[:0]
         new.frontier = np.union1d(keep, fresh)
         if len(add) == 0:
             new.stop = "noexpand"

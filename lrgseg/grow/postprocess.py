@@ -9,7 +9,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from lrgseg.core.features import Scan
-from lrgseg.grow.engine import GrowContext, Region, csr_neighbours
+from lrgseg.grow.engine import GrowContext, Region, csr_neighbors
 
 MIN_SEGMENT = 10  #: segments with at most this many points are dropped and filled in
 
@@ -127,7 +127,7 @@ def _touching_borders(
     for lo in range(0, len(points), chunk):
         rows = points[lo : lo + chunk]
         degree = ctx.indptr[rows + 1] - ctx.indptr[rows]
-        cols = csr_neighbours(ctx.indptr, ctx.indices, rows)
+        cols = csr_neighbors(ctx.indptr, ctx.indices, rows)
         la, lb = np.repeat(labels[rows], degree), labels[cols]
         cross = big[cols] & (la != lb)
         found.append(np.stack([la[cross].astype(np.int64) * n_labels + lb[cross], cols[cross]], axis=1))

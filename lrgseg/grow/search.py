@@ -43,8 +43,8 @@ class NetworkPolicy:
         self.device = device
         self.features = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32)).to(device)
         self.features_np = features
-        self.I = model.config.inlier_points
-        self.J = model.config.neighbor_points
+        self.inlier_points = model.config.inlier_points
+        self.neighbor_points = model.config.neighbor_points
         self.reach = model.config.reach  #: the growing neighbourhood the network was trained with
 
     @torch.inference_mode()
@@ -52,8 +52,8 @@ class NetworkPolicy:
         b = len(regions)
         inl_idx, nb_idx, medians, cands = [], [], [], []
         for r in regions:
-            inl_idx.append(sample_indices(r.members, self.I, rng))
-            nb_idx.append(sample_indices(r.frontier, self.J, rng))
+            inl_idx.append(sample_indices(r.members, self.inlier_points, rng))
+            nb_idx.append(sample_indices(r.frontier, self.neighbor_points, rng))
             medians.append(centre(self.features_np, r.members))
             cands.append(ctx.removal_candidates(r))
         med = torch.from_numpy(np.stack(medians).astype(np.float32)).to(self.device)  # (B, F)

@@ -20,7 +20,7 @@ import numpy as np
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
 from lrgseg.evaluation.preview import GREY, palette
-from lrgseg.io.common import normalise_colors, normalise_intensity
+from lrgseg.io.common import normalize_colors, normalize_intensity
 from lrgseg.optional import optional_import
 from lrgseg.pipeline import Segmenter
 
@@ -55,7 +55,7 @@ def from_open3d(pcd: Any) -> PointCloud:
     """
     if _kind(pcd) == "legacy":
         xyz = np.asarray(pcd.points, dtype=np.float64)
-        colors = normalise_colors(np.asarray(pcd.colors)) if pcd.has_colors() else None
+        colors = normalize_colors(np.asarray(pcd.colors)) if pcd.has_colors() else None
         extra = {"normals": np.asarray(pcd.normals, dtype=np.float64)} if pcd.has_normals() else {}
         return PointCloud.from_arrays(xyz, colors=colors, **extra)
 
@@ -63,8 +63,8 @@ def from_open3d(pcd: Any) -> PointCloud:
     xyz = attrs.pop("positions").astype(np.float64)
     n = len(xyz)
     attrs = {k: (v.reshape(n) if v.ndim == 2 and v.shape[1] == 1 else v) for k, v in attrs.items()}
-    colors = normalise_colors(attrs.pop("colors")) if "colors" in attrs else None
-    intensity = normalise_intensity(attrs.pop("intensity")) if "intensity" in attrs else None
+    colors = normalize_colors(attrs.pop("colors")) if "colors" in attrs else None
+    intensity = normalize_intensity(attrs.pop("intensity")) if "intensity" in attrs else None
     return PointCloud.from_arrays(xyz, colors=colors, intensity=intensity, **attrs)
 
 

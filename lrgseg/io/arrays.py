@@ -27,8 +27,8 @@ from lrgseg.io.common import (
     coordinate_columns,
     export_fields,
     extra_fields,
-    normalise_colors,
-    normalise_intensity,
+    normalize_colors,
+    normalize_intensity,
     table_cloud_parts,
 )
 
@@ -45,9 +45,9 @@ def _structured_cloud(path: Path, arr: np.ndarray) -> PointCloud:
     colors = None
     for triple in (COLOR_NAMES, ("r", "g", "b")):
         if all(c in names for c in triple):
-            colors = normalise_colors(np.stack([fields[names[c]] for c in triple], axis=1))
+            colors = normalize_colors(np.stack([fields[names[c]] for c in triple], axis=1))
             break
-    intensity = normalise_intensity(fields[names["intensity"]]) if "intensity" in names else None
+    intensity = normalize_intensity(fields[names["intensity"]]) if "intensity" in names else None
     return PointCloud(xyz=xyz, colors=colors, intensity=intensity, fields=fields)
 
 
@@ -103,16 +103,16 @@ def read_npz(path: Path, columns: str | None = None) -> PointCloud:
     fields = dict(base.fields)
     color_key = next((k for k in COLOR_KEYS if k in arrays and arrays[k].shape == (n, 3)), None)
     if color_key is not None:
-        base.colors = normalise_colors(arrays[color_key])
+        base.colors = normalize_colors(arrays[color_key])
         fields.update({c: arrays[color_key][:, k] for k, c in enumerate(COLOR_NAMES)})
         taken.add(color_key)
     if "intensity" in arrays and arrays["intensity"].shape == (n,):
-        base.intensity = normalise_intensity(arrays["intensity"])
+        base.intensity = normalize_intensity(arrays["intensity"])
     for name, values in arrays.items():
         if name not in taken and values.ndim >= 1 and len(values) == n:
             fields[name] = values
     if base.colors is None and all(c in fields for c in COLOR_NAMES):
-        base.colors = normalise_colors(np.stack([fields[c] for c in COLOR_NAMES], axis=1))
+        base.colors = normalize_colors(np.stack([fields[c] for c in COLOR_NAMES], axis=1))
     crs = arrays.get(_CRS_KEY)
     if crs is not None and crs.ndim == 0 and crs.dtype.kind == "U":
         base.crs = str(crs)

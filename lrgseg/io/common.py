@@ -89,7 +89,7 @@ def check_field_name(name: str) -> str:
     return name
 
 
-def normalise_colors(rgb: np.ndarray, top: float | None = None) -> np.ndarray | None:
+def normalize_colors(rgb: np.ndarray, top: float | None = None) -> np.ndarray | None:
     """(N,3) colour values of any type -> float32 in [0,1].
 
     Integers (and integral floats above 1) are 8-bit when their maximum is <= 255 (also 8-bit values
@@ -108,7 +108,7 @@ def normalise_colors(rgb: np.ndarray, top: float | None = None) -> np.ndarray | 
     return np.clip(rgb.astype(np.float64) / scale, 0.0, 1.0).astype(np.float32)
 
 
-def normalise_intensity(values: np.ndarray, top: float | None = None, low: float | None = None) -> np.ndarray:
+def normalize_intensity(values: np.ndarray, top: float | None = None, low: float | None = None) -> np.ndarray:
     """Intensity -> float32 in [0,1]: by 255 when it looks 8-bit, by 65535 for 16-bit, else by its maximum.
 
     ``top`` and ``low`` are the whole input's maximum and minimum when ``values`` is only part of it."""
@@ -194,6 +194,6 @@ def table_cloud_parts(
     fields = {name: table[:, k] for k, name in enumerate(names)}
     colors = None
     if all(c in fields for c in COLOR_NAMES):
-        colors = normalise_colors(np.stack([fields[c] for c in COLOR_NAMES], axis=1))
-    intensity = normalise_intensity(fields["intensity"]) if "intensity" in fields else None
+        colors = normalize_colors(np.stack([fields[c] for c in COLOR_NAMES], axis=1))
+    intensity = normalize_intensity(fields["intensity"]) if "intensity" in fields else None
     return fields, colors, intensity

@@ -28,8 +28,8 @@ from lrgseg.io.common import (
     colors_as,
     export_fields,
     extra_fields,
-    normalise_colors,
-    normalise_intensity,
+    normalize_colors,
+    normalize_intensity,
 )
 
 LABEL_DESCRIPTION = "lrgseg instance id"
@@ -62,8 +62,8 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
         rgb = np.stack([fields[c] for c in COLOR_NAMES], axis=1)
         # Point formats with colour slots are often written with all-zero colour: that is no colour.
         if rgb.any():
-            colors = normalise_colors(rgb)
-    intensity = normalise_intensity(fields["intensity"]) if fields["intensity"].any() else None
+            colors = normalize_colors(rgb)
+    intensity = normalize_intensity(fields["intensity"]) if fields["intensity"].any() else None
     return PointCloud(
         xyz=xyz,
         colors=colors,

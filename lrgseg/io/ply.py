@@ -28,8 +28,8 @@ from lrgseg.io.common import (
     coordinate_columns,
     export_fields,
     extra_fields,
-    normalise_colors,
-    normalise_intensity,
+    normalize_colors,
+    normalize_intensity,
 )
 
 # Triangle lists are the common case; knowing their length lets plyfile read faces without a Python loop.
@@ -148,9 +148,9 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
     colors = None
     for triple in COLOR_SETS:
         if all(c in fields for c in triple):
-            colors = normalise_colors(np.stack([fields[c] for c in triple], axis=1))
+            colors = normalize_colors(np.stack([fields[c] for c in triple], axis=1))
             break
-    intensity = next((normalise_intensity(fields[n]) for n in INTENSITY_NAMES if n in fields), None)
+    intensity = next((normalize_intensity(fields[n]) for n in INTENSITY_NAMES if n in fields), None)
     crs = next((c[len(_CRS_COMMENT) :].strip() for c in data.comments if c.startswith(_CRS_COMMENT)), None)
     return PointCloud(
         xyz=xyz, colors=colors, intensity=intensity, fields=fields, source=data, format="ply", path=path, crs=crs

@@ -23,7 +23,7 @@ from lrgseg.io.common import (
     coordinate_columns,
     export_fields,
     extra_fields,
-    normalise_intensity,
+    normalize_intensity,
     table_cloud_parts,
 )
 
@@ -123,7 +123,7 @@ def read(path: Path, columns: str | None = None) -> PointCloud:
         chosen = column_names(path, ncols, columns)
     fields, colors, intensity = table_cloud_parts(path, table, chosen)
     if intensity is not None and path.suffix.lower() == ".pts" and fields["intensity"].min() < 0:
-        intensity = normalise_intensity(np.clip(fields["intensity"] + 2048.0, 0, 4095) / 4095.0)
+        intensity = normalize_intensity(np.clip(fields["intensity"] + 2048.0, 0, 4095) / 4095.0)
     sep = delimiter or ("\t" if "\t" in lines[first] else " ")
     source = TextSource(
         lines=lines,

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lrgseg.io.common import normalise_colors, normalise_intensity
+from lrgseg.io.common import normalize_colors, normalize_intensity
 
 RECORDS = "points.bin"
 
@@ -146,12 +146,12 @@ class TileStore:
         return records["xyz"] - self.origin
 
     def colors(self, records: np.ndarray) -> np.ndarray | None:
-        return None if self.colour_top is None else normalise_colors(records["colors"], top=self.colour_top)
+        return None if self.colour_top is None else normalize_colors(records["colors"], top=self.colour_top)
 
     def intensity(self, records: np.ndarray) -> np.ndarray | None:
         if self.intensity_top is None:
             return None
-        return normalise_intensity(records["intensity"], top=self.intensity_top, low=self.intensity_low)
+        return normalize_intensity(records["intensity"], top=self.intensity_top, low=self.intensity_low)
 
     def densest(self) -> int:
         return max(self.spans, key=self.count)

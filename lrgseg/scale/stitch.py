@@ -51,9 +51,9 @@ class Stitcher:
     large inputs) in file order.
     """
 
-    def __init__(self, nodes: np.ndarray, neighbours, min_share: float = MIN_SHARE):
+    def __init__(self, nodes: np.ndarray, neighbors, min_share: float = MIN_SHARE):
         self.nodes = nodes
-        self.neighbours = neighbours  # tile -> the non-empty tiles around it
+        self.neighbors = neighbors  # tile -> the non-empty tiles around it
         self.min_share = min_share
         self.firsts: list[np.ndarray] = []
         self.edges: list[np.ndarray] = [np.zeros((0, 2), np.int64)]
@@ -79,13 +79,13 @@ class Stitcher:
         first[ids[ids >= 0]] = core_index[at[ids >= 0]]
         self.firsts.append(first)
         band_nodes = np.where(band_labels >= 0, band_labels + offset, -1)
-        for nb in self.neighbours(tile):
+        for nb in self.neighbors(tile):
             if nb in self.borders:
                 self.edges.append(self._pairs((band_index, band_nodes, band_core), self.borders[nb]))
         self.borders[tile] = (band_index, band_nodes, band_core)
         self.done.add(tile)
-        for t in [tile, *self.neighbours(tile)]:
-            if t in self.borders and self.done.issuperset(self.neighbours(t)):
+        for t in [tile, *self.neighbors(tile)]:
+            if t in self.borders and self.done.issuperset(self.neighbors(t)):
                 del self.borders[t]
 
     def _pairs(self, one, other) -> np.ndarray:

@@ -331,7 +331,7 @@ def _stuff_instances(xyz: np.ndarray, semantic: np.ndarray, voxel: float, min_vo
     for cls in np.unique(semantic):
         idx = np.flatnonzero(semantic == cls)
         grid = voxel_thin(xyz[idx], voxel)
-        _, comp = connected_components(grid.neighbours(), directed=False)
+        _, comp = connected_components(grid.neighbors(), directed=False)
         big = np.bincount(comp) > min_voxels
         ids = np.full(len(big), -1, np.int64)
         ids[big] = np.arange(next_id, next_id + big.sum())

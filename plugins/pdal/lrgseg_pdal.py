@@ -24,7 +24,7 @@ import numpy as np
 
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
-from lrgseg.io.common import normalise_colors, normalise_intensity
+from lrgseg.io.common import normalize_colors, normalize_intensity
 from lrgseg.pipeline import OPTION_NAMES, Segmenter, SegmentOptions
 
 # PDAL replaces this with the stage's "pdalargs" before calling the function.
@@ -56,9 +56,9 @@ def cloud_from_dimensions(ins: dict[str, np.ndarray]) -> PointCloud:
     colors = None
     if all(d in ins for d in ("Red", "Green", "Blue")):
         rgb = np.stack([ins["Red"], ins["Green"], ins["Blue"]], axis=1)
-        colors = normalise_colors(rgb) if rgb.any() else None
+        colors = normalize_colors(rgb) if rgb.any() else None
     intensity = ins.get("Intensity")
-    intensity = normalise_intensity(intensity) if intensity is not None and intensity.any() else None
+    intensity = normalize_intensity(intensity) if intensity is not None and intensity.any() else None
     fields = {d: np.asarray(ins[d]) for d in ("Classification", "Withheld") if d in ins}
     return PointCloud.from_arrays(xyz, colors=colors, intensity=intensity, **fields)
 
