@@ -5,9 +5,8 @@ Every step costs O(size of the region and its frontier), never O(points in the s
 * the neighbourhood graph is built once per scan: the 26-voxel adjacency of
   :class:`lrgseg.core.features.Scan`, or with ``reach`` r > 1 every voxel within Chebyshev distance r.
   A reach of 2 bridges the one-voxel gaps that real sensors leave in a surface (occlusion shadows,
-  Kinect depth-quantisation stripes, LiDAR scan lines): measured on mOSD test at 5 mm, the table of
-  test32 is 121 components of the 26-adjacency and one of the reach-2 graph.  The reference bridges
-  them with its box-shaped neighbour set (reference notes 3.5), which also reaches far off the surface;
+  Kinect depth-quantisation stripes, LiDAR scan lines; docs/design.md).  The reference bridges
+  them with its box-shaped neighbour set, which also reaches far off the surface;
 * a region is a sorted index array; its frontier (neighbours not in the region, not in a finished
   region, not rejected by this region) is maintained incrementally from the points added each step;
 * the add decision is taken for **every** frontier point, not only the J sampled ones: the sampled

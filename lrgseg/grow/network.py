@@ -161,8 +161,8 @@ class RegionFrame:
     """Per-sample quantities derived from the sampled inliers that every input of the sample uses.
 
     The plane distance exists because the median-centred features hide the region's absolute
-    orientation: measured on mOSD learn20, the object points a table region wrongly took had the
-    table's normal (|n| within 0.05 of its median) and differed only in their height above it.
+    orientation: the object points a table region wrongly takes have the table's normal and differ
+    only in their height above it (docs/design.md).
     """
 
     scale: torch.Tensor  #: (B,) coordinate divisor

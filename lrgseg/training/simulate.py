@@ -9,10 +9,10 @@ repair them.  Stored targets are always the exact ground truth; only the path is
 
 Most steps of a region are plain growth inside one object; the decisions that matter happen where a
 region meets another instance.  A region keeps its *informative* steps (some neighbour or inlier
-has a negative target) first and only a few plain ones (``max_samples_per_region``).  Measured on a
-synthetic table-top scene before this: 99 % positive add targets, no wrong inlier at all.
+has a negative target) first and only a few plain ones (``max_samples_per_region``); kept in order,
+the samples would be almost all positive add targets with no wrong inlier.
 
-Fixes of the reference (reference_implementation_notes.md section 12): mistakes are paused only for
+Fixes of the reference (docs/design.md): mistakes are paused only for
 the step after a stalled one, not for the rest of the region (bug 7); medians come from the whole
 region as at inference (bug 11); regions of any size are marked finished as at inference (bug 8).
 
@@ -97,9 +97,8 @@ def simulate_scan(
     ``detour_probability`` per step a region follows one neighbouring instance for a few steps as
     if it belonged to it (adding its frontier points, keeping them), then goes back to the truth:
     the recorded steps should teach the add head to stop at a patch already taken by mistake and
-    the remove head to drop it.  Measured with ``detour_probability`` 0.1 after one epoch: absorbed
-    mOSD learn objects 39 -> 36 of 144, but tables fragmented (NMI .718 -> .584), so it is off by
-    default and the bundled network is trained without it.
+    the remove head to drop it.  It fragmented tables more than it saved objects (docs/design.md),
+    so it is off by default and the bundled network is trained without it.
 
     ``trace``, when given, receives one dict per simulated step (indices, target, mistake
     probabilities, the instance a detour follows or -1) so that tests can check the targets, the
@@ -249,10 +248,8 @@ def illumination_field(xyz: np.ndarray, rng: np.random.Generator, amplitude: flo
     ``waves`` random plane waves, wavelengths 0.5-2 scene extents).
 
     Why: the generator lights a scene with one directional light, so a flat surface comes out evenly
-    bright, while real light falls off and vignettes.  Measured at 5 mm: the colour of mOSD scans
-    strays 0.03-0.07 (median per point) from the scan's median colour against 0.014 in synthetic
-    table-tops, and the network trained without this did better on mOSD learn with colour contrast
-    halved (NMI .788 -> .846, mIoU .780 -> .839).
+    bright, while real light falls off and vignettes; without this the network reads lighting
+    changes as boundaries (docs/design.md).
     """
     extent = max(float(np.ptp(xyz, axis=0).max()), 1e-9) if len(xyz) else 1.0
     field = np.zeros(len(xyz))

@@ -271,7 +271,7 @@ def _evaluate(model, samples: Samples, device, batch: int = 256) -> dict:
 
 def _learning_rate(config: TrainConfig, epoch: int, progress: float) -> float:
     """Constant, then a half cosine to 0 over the last ``anneal_epochs`` epochs.  Why: at a constant
-    rate, mOSD learn mIoU swung .652 -> .767 -> .716 over epochs 1-3, so the last epoch is a lucky draw."""
+    rate the last epoch's quality is a lucky draw (docs/design.md)."""
     first = config.epochs - config.anneal_epochs
     if config.anneal_epochs <= 0 or epoch < first:
         return config.learning_rate
@@ -281,8 +281,8 @@ def _learning_rate(config: TrainConfig, epoch: int, progress: float) -> float:
 
 def _running_average(average: dict | None, model, index: int) -> dict | None:
     """The mean of the weights after each averaged epoch, ``index`` the count of averaged epochs before
-    this one (negative: not averaging yet).  Why: on mOSD learn the mean of epochs 2 and 3 beat each
-    alone (NMI .788 against .771 and .634; 19 objects absorbed against 29 and 36)."""
+    this one (negative: not averaging yet).  Why: the mean of the last epochs' weights beats each
+    epoch alone (docs/design.md)."""
     if index < 0:
         return None
     current = {k: v.detach().clone() for k, v in model.state_dict().items()}
