@@ -55,8 +55,6 @@ class Region:
     rejected: np.ndarray  #: sorted indices removed from this region (never re-added by it)
     seed: int = -1  #: the point the region grew from
     recent: list = field(default_factory=list)  #: indices added in each of the last steps
-    box_min: np.ndarray = None
-    box_max: np.ndarray = None
     stuck: int = 0
     steps: int = 0
     loglik: float = 0.0
@@ -68,14 +66,13 @@ class Region:
 
 
 class GrowContext:
-    """Per-scan state shared by all regions: adjacency, voxel keys, finished points."""
+    """Per-scan state shared by all regions: adjacency and finished points."""
 
     def __init__(self, scan: Scan, *, reach: int = 1, remove_window: int = 2, max_steps: int = 2000):
         self.scan = scan
         graph = scan.neighbors if reach == 1 else adjacency(scan.grid.keys, cube_offsets(reach))
         self.indptr = graph.indptr.astype(np.int64)
         self.indices = graph.indices.astype(np.int64)
-        self.keys = scan.grid.keys
         self.visited = np.zeros(len(scan), dtype=bool)
         self.remove_window = remove_window
         self.max_steps = max_steps
@@ -97,8 +94,6 @@ class GrowContext:
             rejected=np.zeros(0, np.int64),
             seed=int(seed),
             recent=[members],
-            box_min=self.keys[seed].copy(),
-            box_max=self.keys[seed].copy(),
         )
         region.frontier = self._available(csr_neighbors(self.indptr, self.indices, members), region)
         if len(region.frontier) == 0:
@@ -129,8 +124,6 @@ class GrowContext:
             rejected=rejected,
             seed=region.seed,
             recent=recent,
-            box_min=region.box_min,
-            box_max=region.box_max,
             stuck=region.stuck,
             steps=region.steps + 1,
             loglik=region.loglik + loglik,
@@ -142,9 +135,6 @@ class GrowContext:
         if len(add) == 0:
             new.stop = "noexpand"
             return new
-        lo = np.minimum(region.box_min, self.keys[add].min(axis=0))
-        hi = np.maximum(region.box_max, self.keys[add].max(axis=0))
-        new.box_min, new.box_max = lo, hi
         new.stuck = 0 if len(members) > len(region.members) else region.stuck + 1
         if new.stuck >= 2:
             new.stop = "stuck"
