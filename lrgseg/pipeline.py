@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from lrgseg.baselines import METHODS, run_baseline
-from lrgseg.classes import NOISE, parse_classes, put_back, selection
+from lrgseg.classes import parse_classes, put_back, selection
 from lrgseg.cloud import PointCloud
 from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size
 from lrgseg.core.voxel import isolated_share
@@ -185,8 +185,9 @@ class SegmentOptions:
         _check_int(self.normals_k, "normals_k")
         for name in ("restarts", "beam_width"):
             _check_int(getattr(self, name), name, least=1)
-        if not isinstance(self.merge_planes, (bool, np.bool_)):
-            raise LrgsegError(f"merge_planes {self.merge_planes!r}: expected true or false", param="merge_planes")
+        for name in ("merge_planes", "ground_instance"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise LrgsegError(f"{name} {getattr(self, name)!r}: expected true or false", param=name)
         check_length(self.tile_size, "tile_size", zero_is_none=True)
         if self.tile_size:
             buffer = DEFAULT_BUFFER_FRACTION * self.tile_size if self.tile_buffer is None else self.tile_buffer
@@ -201,10 +202,6 @@ class SegmentOptions:
         if self.ignore_classes is not None:
             canonical = ",".join(map(str, parse_classes(self.ignore_classes)))
             object.__setattr__(self, "ignore_classes", canonical or "none")
-        if not isinstance(self.ground_instance, (bool, np.bool_)):
-            raise LrgsegError(
-                f"ground_instance {self.ground_instance!r}: must be true or false", param="ground_instance"
-            )
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any], *, parse_strings: bool = False) -> SegmentOptions:
@@ -232,7 +229,7 @@ class SegmentOptions:
     @property
     def ignored_classes(self) -> tuple[int, ...]:
         """The classes left out of growing: the option, else noise (7, 18)."""
-        return NOISE if self.ignore_classes is None else parse_classes(self.ignore_classes)
+        return parse_classes(self.ignore_classes)
 
 
 #: the names :class:`SegmentOptions` accepts, in order
@@ -252,10 +249,6 @@ def _parse(name: str, value: Any) -> Any:
         return value  # parsed by SegmentOptions: "none" there means no class, not the default
     if "None" in annotation and value.strip().lower() in ("", "none", "null"):
         return None
-    if annotation == "bool":
-        if value.strip().lower() not in ("true", "false", "1", "0"):
-            raise LrgsegError(f"{name} {value!r}: expected true or false", param=name)
-        return value.strip().lower() in ("true", "1")
     kind = float if "float" in annotation else int if "int" in annotation else str
     try:
         return kind(value)

@@ -22,7 +22,7 @@ not fit in memory.
   tile whose points fall into fewer than two voxels (labelled -1), and growing from each tile's own
   seeds: greedy region growing takes seeds in curvature order over the whole scan, so a region
   larger than the buffer can come out in different pieces inside a tile too, not only at its
-  border (see docs/notes/issue18.md); methods whose segments are connected components
+  border (see docs/scale.md); methods whose segments are connected components
   (smoothness, DBSCAN) come out the same.
 
 Tiling is opt-in here (``tile_size`` None: the whole cloud at once); the command line chooses a

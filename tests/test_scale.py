@@ -177,3 +177,27 @@ def test_streamed_noise_takes_no_part(tmp_path: Path, capsys, scene_las: Path) -
     labels = _labels(tmp_path / "out.laz")
     out = noise | (np.asarray(las.withheld) > 0)
     assert (labels[out] == -1).all() and (labels[~out] >= 0).all()
+
+
+def test_streamed_output_never_replaces_a_file_that_appeared_meanwhile(tmp_path: Path, scene_las: Path) -> None:
+    """The streamed writer publishes without clobbering, as the one-pass writer does without --force."""
+    from lrgseg.errors import OutputError
+
+    dst = tmp_path / "out.laz"
+    segmenter = Segmenter(tile_size=7.0, tile_buffer=1.5, voxel_size=0.2, method="dbscan")
+    headers = tiled.las_headers([scene_las], "instance", False)
+    dst.write_bytes(b"someone else's file")  # appears after the command's own checks
+    with pytest.raises(OutputError, match="already exists"):
+        tiled.segment_las(
+            [scene_las],
+            [dst],
+            headers,
+            segmenter,
+            field="instance",
+            workers=1,
+            scheduler=None,
+            progress=False,
+            replace=False,
+        )
+    assert dst.read_bytes() == b"someone else's file"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.laz"]  # no tile store, no temporary file left

@@ -28,6 +28,8 @@ from lrgseg.errors import LrgsegError
 from lrgseg.io.outputs import check_outputs
 from lrgseg.pipeline import VOXEL_LOG, Segmenter, SegmentOptions
 from lrgseg.provenance import record, sidecar_for
+from lrgseg.scale import tiled as scale
+from lrgseg.scale.binning import finite_bounds
 
 
 @app.command()
@@ -95,8 +97,6 @@ def segment(
     still run. Files too big for one pass are tiled (LAS/LAZ streamed in chunks) without --tile-size.
     Exit status: 0 done, 2 bad usage or input, 1 unexpected error.
     """
-    from lrgseg.scale import tiled as scale
-
     lio.check_field_name(field)
     if scheduler is not None and scheduler != "local" and "://" not in scheduler:
         raise LrgsegError(f"--scheduler {scheduler!r}: use 'local' or a Dask scheduler address like tcp://HOST:8786")
@@ -148,6 +148,7 @@ def segment(
                 scheduler=scheduler,
                 progress=not quiet,
                 provenance=lambda voxel: record(tiles.options, voxel_size=voxel, unit=unit, field=field),
+                replace=force,
             )
         for k, (count, unlabelled) in zip(indices, summary):
             report(k, outputs[k], count, unlabelled, start)
@@ -180,8 +181,6 @@ def segment(
         cloud = lio.read(src, columns=columns)
         lio.check_writable(cloud, dst, field, replace_field=force)
         unit = lio.linear_unit(cloud)
-        from lrgseg.scale.binning import finite_bounds
-
         tiles = scale.choose_tiling(
             segmenter, len(cloud), *finite_bounds(cloud.xyz), workers, auto=auto, tiled=scheduler is not None
         )

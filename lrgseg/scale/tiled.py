@@ -234,6 +234,7 @@ def segment_las(
     progress: bool,
     provenance: Callable[[float], dict] | None = None,
     min_share: float = MIN_SHARE,
+    replace: bool = True,
 ) -> list[tuple[int, int]]:
     """Segment LAS/LAZ ``inputs`` as one merge in the segmenter's tiles and write each to its output
     with the label field (and ``provenance(voxel size)``).
@@ -241,7 +242,8 @@ def segment_las(
     Instance ids are unique over all inputs (with ``ground_instance`` the ground is the last id).  The
     tile store and the stitching state live in a hidden folder beside the first output (the place a
     Dask cluster's workers must reach: shared storage), removed at the end.  Returns (instances,
-    unlabelled points) of each output."""
+    unlabelled points) of each output.  ``replace=False`` refuses an output that appeared meanwhile
+    (:func:`lrgseg.io.atomic.atomic_output`)."""
     counts = [int(h.point_count) for h in headers]
     lo, hi = header_extent(headers)
     scratch = Path(
@@ -272,7 +274,7 @@ def segment_las(
                     at += len(points)
                     yield points.array, labels
 
-            with atomic_output(dst) as stream:
+            with atomic_output(dst, replace=replace) as stream:
                 write_exact(
                     stream,
                     header,
