@@ -36,7 +36,9 @@ from lrgseg.errors import InputError, LrgsegError
 from lrgseg.grow import STRATEGIES
 from lrgseg.grow.models import check_device, load_model, model_file
 from lrgseg.grow.postprocess import MIN_SEGMENT, fill_unlabelled, join_split_regions, renumber_by_first_point
+from lrgseg.profiles import ScanProfile, cloud_profile, scan_profile
 
+AUTO = "auto"  #: the ``model`` that picks a network per scan (:mod:`lrgseg.profiles`)
 #: every value ``method`` takes: the network, the ground-truth oracle, and the classical baselines
 ALL_METHODS = ("lrgnet", "oracle", *METHODS)
 DEFAULT_BUFFER_FRACTION = 0.1  #: default ``tile_buffer`` as a fraction of ``tile_size``
@@ -55,20 +57,24 @@ class SegmentOptions:
     ----------
     method : ``lrgnet`` (the network), ``oracle`` (decisions from a ground-truth field) or a
         classical baseline (:data:`lrgseg.baselines.METHODS`).
-    model : a bundled network's name (``lrgseg models``; None: ``default``) or a checkpoint file.
+    model : ``auto`` (the network and settings :mod:`lrgseg.profiles` picks for each scan; see
+        :meth:`Segmenter.for_cloud`), a bundled network's name (``lrgseg models``) or a checkpoint file.
     search : the region search strategy, one of :data:`lrgseg.grow.STRATEGIES`.
     device : ``auto`` | ``cpu`` | ``cuda`` | ``cuda:N``.
-    seed : makes the stochastic strategies reproducible (greedy ignores it).
+    seed : makes the sampling of the network's inputs, and so every strategy, reproducible.
     voxel_size : the cloud is thinned to one point per voxel of this size (file units); None picks
         1.5 times the median point spacing, rounded to a 1-2-5 step, and larger where the points are
-        too sparse to fill that grid (:func:`lrgseg.core.features.suggest_voxel_size`).
+        too sparse to fill that grid (:func:`lrgseg.core.features.suggest_voxel_size`), and at least
+        the profile's room voxel (0.1 m) for room scans under ``model="auto"``.
     min_points : segments of at most this many voxel points are dissolved into their neighbours
         (None: the network's own; 0 keeps every segment).
     join_min_points : touching segments of at least this many voxel points that the network would
         grow into each other are joined after growing (None: the network's own; 0 never).
-    normals_k : > 0: normals over the k nearest raw points before thinning instead of the voxel block.
+    normals_k : > 0: normals over the k nearest raw points before thinning instead of the voxel block
+        (None: the profile's under ``model="auto"``, else the network's own).
     merge_planes : after growing, join nearby coplanar segments of one colour
-        (:func:`lrgseg.grow.merge.merge_coplanar`; lrgnet only).
+        (:func:`lrgseg.grow.merge.merge_coplanar`; lrgnet only; None: the profile's under
+        ``model="auto"``, else off).
     restarts, beam_width : the sizes of the ``restart-*`` and ``beam-*`` searches.
     tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer``
         overlap (file units; default 10 % of the tile) to bound memory (None: no tiling).
@@ -82,9 +88,15 @@ class SegmentOptions:
         default="lrgnet",
         metadata={"help": (f"Segmentation method: {', '.join(m for m in ALL_METHODS if m != 'oracle')}.")},
     )
-    model: str | None = field(
-        default=None,
-        metadata={"help": ("Network: a bundled one by name (see 'lrgseg models') or a .pt written by 'lrgseg train'.")},
+    model: str = field(
+        default=AUTO,
+        metadata={
+            "help": (
+                "Network: auto (picked per scan from its extent, colour and density, with the settings that "
+                "suit it; printed on stderr), a bundled one by name (see 'lrgseg models') or a .pt written by "
+                "'lrgseg train'."
+            )
+        },
     )
     search: str = field(default="greedy", metadata={"help": f"Region search strategy: {', '.join(STRATEGIES)}."})
     device: str = field(default="auto", metadata={"help": "Where the network runs: auto, cpu, cuda or cuda:N."})
@@ -110,21 +122,22 @@ class SegmentOptions:
             )
         },
     )
-    normals_k: int = field(
-        default=0,
+    normals_k: int | None = field(
+        default=None,
         metadata={
             "help": (
                 "Estimate normals over this many nearest raw points (before thinning, as PCL does) instead of the "
-                "network's voxel block (0)."
+                "network's voxel block (0). Default: 15 on evenly sampled room scans with --model auto, else the "
+                "network's own."
             )
         },
     )
-    merge_planes: bool = field(
-        default=False,
+    merge_planes: bool | None = field(
+        default=None,
         metadata={
             "help": (
                 "After growing, join nearby segments that are one plane in one colour (pieces of a wall split by "
-                "lighting or by an object in front of it)."
+                "lighting or by an object in front of it). Default: on for room scans with --model auto, else off."
             )
         },
     )
@@ -172,21 +185,20 @@ class SegmentOptions:
             raise LrgsegError(f"method {self.method!r}: unknown; choose from {', '.join(ALL_METHODS)}", param="method")
         if self.search not in STRATEGIES:
             raise LrgsegError(f"search {self.search!r}: unknown; choose from {', '.join(STRATEGIES)}", param="search")
-        if isinstance(self.model, Path):
-            object.__setattr__(self, "model", str(self.model))
-        if self.model is not None and self.method == "lrgnet":
+        if self.model is None or isinstance(self.model, Path):
+            object.__setattr__(self, "model", AUTO if self.model is None else str(self.model))
+        if self.model != AUTO and self.method == "lrgnet":
             model_file(self.model)
         check_device(str(self.device))
         _check_int(self.seed, "seed")
         check_length(self.voxel_size, "voxel_size")
-        for name in ("min_points", "join_min_points"):
+        for name in ("min_points", "join_min_points", "normals_k"):
             if getattr(self, name) is not None:
                 _check_int(getattr(self, name), name)
-        _check_int(self.normals_k, "normals_k")
         for name in ("restarts", "beam_width"):
             _check_int(getattr(self, name), name, least=1)
-        for name in ("merge_planes", "ground_instance"):
-            if not isinstance(getattr(self, name), (bool, np.bool_)):
+        for name, value in (("merge_planes", self.merge_planes), ("ground_instance", self.ground_instance)):
+            if not isinstance(value, (bool, np.bool_)) and not (value is None and name == "merge_planes"):
                 raise LrgsegError(f"{name} {getattr(self, name)!r}: expected true or false", param=name)
         check_length(self.tile_size, "tile_size", zero_is_none=True)
         if self.tile_size:
@@ -223,6 +235,11 @@ class SegmentOptions:
         return SegmentOptions.from_mapping({**dataclasses.asdict(self), **changes})
 
     @property
+    def automatic(self) -> bool:
+        """The network and its settings are picked per scan (``model="auto"`` with the network)."""
+        return self.method == "lrgnet" and self.model == AUTO
+
+    @property
     def tiled(self) -> bool:
         return bool(self.tile_size)
 
@@ -241,14 +258,14 @@ def _parse(name: str, value: Any) -> Any:
     if not isinstance(value, str):
         return value
     annotation = str(next(f.type for f in dataclasses.fields(SegmentOptions) if f.name == name))
-    if annotation == "bool":
+    if name == "ignore_classes":
+        return value  # parsed by SegmentOptions: "none" there means no class, not the default
+    if "None" in annotation and value.strip().lower() in ("", "none", "null", "auto"):
+        return None
+    if annotation.startswith("bool"):
         if value.strip().lower() not in ("true", "false", "1", "0", "yes", "no"):
             raise LrgsegError(f"{name} {value!r}: expected true or false", param=name)
         return value.strip().lower() in ("true", "1", "yes")
-    if name == "ignore_classes":
-        return value  # parsed by SegmentOptions: "none" there means no class, not the default
-    if "None" in annotation and value.strip().lower() in ("", "none", "null"):
-        return None
     kind = float if "float" in annotation else int if "int" in annotation else str
     try:
         return kind(value)
@@ -314,6 +331,8 @@ class Segmenter:
         elif overrides:
             options = options.replace(**overrides)
         self.options = options
+        #: the profile that picked this segmenter's settings (see :meth:`for_cloud`), else None
+        self.profile: ScanProfile | None = None
 
     def __repr__(self) -> str:
         changed = {
@@ -323,11 +342,44 @@ class Segmenter:
         }
         return f"Segmenter({', '.join(f'{k}={v!r}' for k, v in changed.items())})"
 
+    def replace(self, **changes: Any) -> Segmenter:
+        """A segmenter with ``changes`` to its options and the same :attr:`profile`."""
+        changed = type(self)(self.options.replace(**changes))
+        changed.profile = self.profile
+        return changed
+
     def __getstate__(self) -> dict:
-        return {"options": self.options}
+        return {"options": self.options, "profile": self.profile}
 
     def __setstate__(self, state: dict) -> None:
-        self.options = state["options"]
+        self.__init__(state["options"])
+        self.profile = state.get("profile")
+
+    # --- model="auto": the settings for one scan ------------------------------------------------
+
+    def for_cloud(self, cloud: PointCloud) -> Segmenter:
+        """The segmenter that runs on ``cloud``: this one, or with ``model="auto"`` one with the network and
+        settings :func:`lrgseg.profiles.cloud_profile` picks for it (its :attr:`profile` says why)."""
+        if not self.options.automatic:
+            return self
+        from lrgseg.io import linear_unit
+
+        xyz = cloud.local_xyz()[cloud.finite_mask()]
+        if not len(xyz):
+            return self.picked(scan_profile(np.zeros(3), np.zeros(3), unit=None, coloured=False))
+        coloured = cloud.colors is not None and bool(np.ptp(cloud.colors) > 0)
+        return self.picked(cloud_profile(xyz, unit=linear_unit(cloud), coloured=coloured))
+
+    def picked(self, profile: ScanProfile) -> Segmenter:
+        """This segmenter with ``profile``'s settings where its options leave them automatic (the
+        networks are loaded once per process whichever segmenter asks, :func:`~lrgseg.grow.models.load_model`)."""
+        if not self.options.automatic:
+            return self
+        settings = {"model": "default", **dict(profile.settings)}
+        unset = {name: value for name, value in settings.items() if getattr(self.options, name) in (None, AUTO)}
+        chosen = type(self)(self.options.replace(**unset))
+        chosen.profile = profile
+        return chosen
 
     # --- the network and the settings it carries --------------------------------------------------
 
@@ -336,6 +388,11 @@ class Segmenter:
         """(checkpoint, torch.device) for ``lrgnet``; None for the other methods."""
         if self.options.method != "lrgnet":
             return None
+        if self.options.automatic:
+            raise LrgsegError(
+                "model 'auto' picks a network per scan: use Segmenter.segment, or Segmenter.for_cloud(cloud) first",
+                param="model",
+            )
         return load_model(self.options.model, self.options.device)
 
     @property
@@ -350,6 +407,13 @@ class Segmenter:
     def normal_reach(self) -> int:
         """The voxel block normals are estimated over: the network's own, else 3x3x3 (1)."""
         return self._network_setting("normal_reach", 1)
+
+    @property
+    def normals_k(self) -> int:
+        """kNN normals (> 0) or the voxel block's (0): the option, else the network's own, else 0."""
+        if self.options.normals_k is not None:
+            return int(self.options.normals_k)
+        return self._network_setting("normals_k", 0)
 
     @property
     def min_points(self) -> int:
@@ -370,17 +434,23 @@ class Segmenter:
     def voxel_size_for(self, name: str, sample_xyz: Callable[[], np.ndarray]) -> float:
         """The voxel size: the option, or one suggested from ``sample_xyz()`` (called only then).
 
-        Logged on :data:`VOXEL_LOG` (record attributes ``voxel_size``, ``chosen``), so that a front end
-        can show and record it."""
+        Logged on :data:`VOXEL_LOG` (record attributes ``voxel_size``, ``chosen`` and ``how``, a phrase
+        saying where it came from), so that a front end can show and record it."""
         chosen = self.options.voxel_size is None
         if chosen:
             try:
                 voxel_size = suggest_voxel_size(sample_xyz())
             except ValueError:
                 raise InputError(f"{name}: all points are identical; there is nothing to segment") from None
+            how = "chosen from the point spacing"
+            if self.profile is not None and self.profile.min_voxel is not None and voxel_size < self.profile.min_voxel:
+                how = f"the {self.profile.kind} profile's (the point spacing suggests {voxel_size:g})"
+                voxel_size = self.profile.min_voxel
         else:
-            voxel_size = float(self.options.voxel_size)
-        VOXEL_LOG.info("%s: voxel size %g", name, voxel_size, extra={"voxel_size": voxel_size, "chosen": chosen})
+            voxel_size, how = float(self.options.voxel_size), "as given"
+        VOXEL_LOG.info(
+            "%s: voxel size %g", name, voxel_size, extra={"voxel_size": voxel_size, "chosen": chosen, "how": how}
+        )
         return voxel_size
 
     def prepare(
@@ -400,7 +470,7 @@ class Segmenter:
                 points_mask=finite,
                 normal_reach=self.normal_reach,
                 origin=origin,
-                normals_k=self.options.normals_k,
+                normals_k=self.normals_k,
             )
         except ValueError as exc:  # voxel keys out of range: a voxel far too small for the extent
             raise InputError(f"{name}: {exc}") from None
@@ -475,6 +545,8 @@ class Segmenter:
         (and withheld ones) take no part (:mod:`lrgseg.classes`).  ``tiling``: how tiles run
         (``workers``, ``scheduler``, ``scratch`` of :func:`lrgseg.tiling.segment_tiled`)."""
         cloud = as_cloud(cloud, colors)
+        if self.options.automatic:
+            return self.for_cloud(cloud).segment(cloud, truth_field=truth_field, progress=progress, **tiling)
         keep, ground = selection(
             cloud,
             self.options.ignored_classes,
@@ -582,6 +654,7 @@ class progress_bar:
 
 __all__ = [
     "ALL_METHODS",
+    "AUTO",
     "OPTION_NAMES",
     "VOXEL_LOG",
     "Prepared",

@@ -74,7 +74,7 @@ def test_rgbd_is_a_fine_tuned_default_that_carries_its_rgbd_settings(shared_data
     assert same_shape == default.config  # same network and priors; only the weights moved
     assert any(not torch.equal(a, b) for a, b in zip(default.state_dict().values(), rgbd.state_dict().values()))
     assert Segmenter(model="rgbd").min_points == 40 and Segmenter(method="smoothness", model="rgbd").min_points == 10
-    assert Segmenter(model="rgbd").join_min_points == 2000 and Segmenter().join_min_points == 0
+    assert Segmenter(model="rgbd").join_min_points == 2000 and Segmenter(model="default").join_min_points == 0
     assert Segmenter(method="smoothness", model="rgbd").join_min_points == 0
     cloud = read(shared_data / "mosd" / "test" / "test0.ply")
     labels = segment(cloud, voxel_size=0.005, device="cpu", model="rgbd")

@@ -71,13 +71,13 @@ def test_segment_takes_arrays_as_well_as_clouds() -> None:
 
 def test_room_settings_knn_normals_and_plane_merge_run_through_the_segmenter() -> None:
     cloud = boxes_on_floor()
-    plain = Segmenter(voxel_size=0.05, device="cpu")
-    tuned = Segmenter(voxel_size=0.05, device="cpu", normals_k=15, merge_planes=True)
+    plain = Segmenter(model="default", voxel_size=0.05, device="cpu")
+    tuned = plain.replace(normals_k=15, merge_planes=True)
     scan = tuned.prepare(cloud).scan
     assert not np.allclose(scan.normals, plain.prepare(cloud).scan.normals)
     labels = tuned.segment(cloud)
     assert labels.dtype == np.int32 and len(labels) == len(cloud) and labels.min() >= 0
-    knn_only = Segmenter(voxel_size=0.05, device="cpu", normals_k=15).segment(cloud)
+    knn_only = plain.replace(normals_k=15).segment(cloud)
     assert len(np.unique(labels)) <= len(np.unique(knn_only))  # the merge only joins segments
 
 

@@ -21,6 +21,7 @@ voxel size the segmenter grows on.
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import sys
 import time
@@ -30,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 
-from lrgseg.core.features import suggest_voxel_size
 from lrgseg.errors import InputError
 from lrgseg.evaluation import report
 from lrgseg.evaluation.scores import METRICS, evaluate_scan, mean_row
@@ -51,14 +51,19 @@ def maxrss_mib() -> float:
     return rss / 2**20 if sys.platform == "darwin" else rss / 2**10  # bytes on macOS, KiB on Linux
 
 
+def finite_rows(xyz: np.ndarray) -> np.ndarray:
+    return xyz[np.isfinite(xyz).all(axis=1)]
+
+
 def _segment_files(files: Sequence[Path], voxel_sizes: Sequence[float], segmenter: Segmenter) -> dict:
     """Worker: segment every file with one segmenter; labels, seconds per scan and memory."""
-    segmenter.network  # noqa: B018 - load the network before timing
-    base = maxrss_mib()
+    base = None
     labels, seconds = [], []
     for path, size in zip(files, voxel_sizes):
         cloud = read(path)
-        at_size = type(segmenter)(segmenter.options.replace(voxel_size=size))
+        at_size = segmenter.replace(voxel_size=size)
+        at_size.for_cloud(cloud).network  # noqa: B018 - load the network (once per process) before timing
+        base = maxrss_mib() if base is None else base
         start = time.perf_counter()
         out = at_size.segment(cloud)
         seconds.append(time.perf_counter() - start)
@@ -115,16 +120,16 @@ def benchmark(
     ``scan="mean"`` row per segmenter that adds ``peak_mib`` and ``extra_mib``.
     """
     files = scan_files(paths)
-    truths, points = [], []
-    for path in files:
-        cloud = read(path)
-        xyz = cloud.local_xyz()
-        truths.append(cloud.require_field(gt_field))
-        points.append(xyz)
+    clouds = [read(path) for path in files]
+    truths = [cloud.require_field(gt_field) for cloud in clouds]
+    points = [cloud.local_xyz() for cloud in clouds]
     rows: list[dict[str, object]] = []
     for name, segmenter in segmenters.items():
         options = segmenter.options
-        sizes = [options.voxel_size or suggest_voxel_size(xyz[np.isfinite(xyz).all(axis=1)]) for xyz in points]
+        sizes = [
+            segmenter.for_cloud(cloud).voxel_size_for(path.name, functools.partial(finite_rows, xyz))
+            for path, cloud, xyz in zip(files, clouds, points)
+        ]
         if log:
             log(f"{name}: {len(files)} scans")
         if isolate:
@@ -133,7 +138,7 @@ def benchmark(
         else:
             result = _segment_files(files, sizes, segmenter)
             result["peak_mib"] = result["base_mib"] = float("nan")
-        network = (options.model or "default") if options.method in SEARCHED else None
+        network = options.model if options.method in SEARCHED else None
         scan_rows = []
         for path, xyz, gt, size, labels, seconds in zip(
             files, points, truths, sizes, result["labels"], result["seconds"]

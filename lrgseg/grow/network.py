@@ -46,6 +46,7 @@ class ModelConfig:
     remove_prior: float = 0.5  #: share of positive remove targets in the training samples
     colour_scale: float = 1.0  #: colour inputs (region-centred) are multiplied by this (see LRGNet._inputs)
     normal_reach: int = 1  #: the voxel block of the normals it is given (see lrgseg.core.features.voxel_block_normals)
+    normals_k: int = 0  #: > 0: it was given normals over this many nearest raw points instead (see knn_normals)
     min_points: int = 10  #: the fill-in it was chosen with: the default of ``--min-points`` (see lrgseg.baselines)
     #: touching segments of at least this many points that it would grow into each other are joined after
     #: growing (0: never): the default of ``--join-min-points`` (see lrgseg.grow.search.join_split_regions)
@@ -99,7 +100,7 @@ class ModelConfig:
         for key in ("inlier_points", "neighbor_points", "reach", "normal_reach"):
             if not (integer(getattr(self, key)) and getattr(self, key) >= 1):
                 raise bad(key, "an integer >= 1")
-        for key in ("min_points", "join_min_points"):
+        for key in ("min_points", "join_min_points", "normals_k"):
             if not (integer(getattr(self, key)) and getattr(self, key) >= 0):
                 raise bad(key, "an integer >= 0")
         if not (integer(self.skip_layer) and 0 <= self.skip_layer < len(self.encoder_widths)):

@@ -25,9 +25,11 @@ from lrgseg.classes import selection
 from lrgseg.cloud import PointCloud
 from lrgseg.core.voxel import pack_keys, voxel_keys
 from lrgseg.errors import InputError, LrgsegError
+from lrgseg.io import las
 from lrgseg.io.atomic import atomic_output
 from lrgseg.io.las import write_exact
 from lrgseg.pipeline import Segmenter, finite_points
+from lrgseg.profiles import ScanProfile, scan_profile
 from lrgseg.scale.binning import Chunk, TileGrid, TileStore, bin_chunks, cloud_chunks, finite_bounds
 from lrgseg.scale.executor import run_tiles
 from lrgseg.scale.stitch import MIN_SHARE, Stitcher
@@ -217,6 +219,12 @@ def _raw_chunks(path: Path) -> Iterator:
         yield from reader.chunk_iterator(CHUNK_POINTS)
 
 
+def header_profile(header: laspy.LasHeader, lo: np.ndarray, hi: np.ndarray) -> ScanProfile:
+    """The ``model="auto"`` profile from a header alone (extent, unit, colour in the point format)."""
+    coloured = "red" in header.point_format.dimension_names
+    return scan_profile(lo, hi, unit=las.linear_unit(header), coloured=coloured)
+
+
 def header_extent(headers: Sequence[laspy.LasHeader]) -> tuple[np.ndarray, np.ndarray]:
     """The union of the headers' bounds."""
     return (np.min([h.mins for h in headers], axis=0), np.max([h.maxs for h in headers], axis=0))
@@ -311,7 +319,7 @@ def choose_tiling(
     size = auto_tile_size(points, float(np.prod(extent)), workers) if auto else None
     if size is None and tiled:
         size = float(max(extent.max(), 1.0)) * 1.01
-    return segmenter if size is None else Segmenter(segmenter.options.replace(tile_size=size, tile_buffer=None))
+    return segmenter if size is None else segmenter.replace(tile_size=size, tile_buffer=None)
 
 
 def las_headers(paths: Sequence[Path], field: str, replace_field: bool) -> list[laspy.LasHeader]:

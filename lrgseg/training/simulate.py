@@ -44,6 +44,7 @@ class SimulationSettings:
     max_detours: int = 2  #: per region
     reach: int = 1  #: growing neighbourhood in voxels, as at inference (see lrgseg.grow.engine)
     normal_reach: int = 1  #: the normals' voxel block, as at inference (see lrgseg.core.features.voxel_block_normals)
+    normals_k: int = 0  #: > 0: normals over this many nearest raw points, as at inference (see knn_normals)
     max_samples_per_region: int = 40  #: informative steps first, so big regions don't dominate
     plain_fraction: float = 0.25  #: share of a region's kept samples that may be plain growth
     isolated_share: float = 0.5  #: share of scans simulated in isolated mode (see simulate_scan)
@@ -274,6 +275,8 @@ def simulate_cloud(
     if augmentation is not None:
         cloud = augmentation.apply(cloud, voxel_size, rng, field)
     finite = cloud.finite_mask()
-    scan = prepare_scan(cloud, voxel_size, points_mask=finite, normal_reach=settings.normal_reach)
+    scan = prepare_scan(
+        cloud, voxel_size, points_mask=finite, normal_reach=settings.normal_reach, normals_k=settings.normals_k
+    )
     truth = np.asarray(cloud.fields[field])[finite][scan.grid.kept]
     return simulate_scan(scan, truth, rng, settings)

@@ -61,6 +61,7 @@ class TrainConfig:
     simulation_reach: int | None = None
     plane_distance: bool = True  #: the plane-distance input (see lrgseg.grow.network.RegionFrame)
     normal_reach: int = 1  #: the normals' voxel block (see lrgseg.core.features.voxel_block_normals)
+    normals_k: int = 0  #: > 0: normals over this many nearest raw points instead (stored in the network)
     max_samples_per_scene: int = 4000
     detour_probability: float = (
         0.0  #: patch-shaped simulation mistakes per step (see lrgseg.training.simulate.simulate_scan)
@@ -183,6 +184,7 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
         max_samples_per_scene=config.max_samples_per_scene,
         detour_probability=config.detour_probability,
         normal_reach=config.normal_reach,
+        normals_k=config.normals_k,
         reach=config.reach if config.simulation_reach is None else config.simulation_reach,
     )
     augment = augmentation(config)
@@ -303,6 +305,7 @@ NETWORK_FIELDS = (
     "reach",
     "plane_distance",
     "normal_reach",
+    "normals_k",
 )
 
 
