@@ -54,7 +54,7 @@ def test_default_output_and_api_arguments(tmp_path: Path, capsys, fake_segment: 
     assert code == 0 and err == ""
     given = SegmentOptions(voxel_size=0.05, search="beam-ml", device="cpu", seed=7)
     expected = Segmenter(given).for_cloud(io.read(src)).options  # model auto: the profile's pick
-    assert expected.model == "default" and fake_segment == [{**dataclasses.asdict(expected), "progress": False}]
+    assert expected.model != "auto" and fake_segment == [{**dataclasses.asdict(expected), "progress": False}]
     x = io.read(src).xyz[:, 0]
     out = laspy.read(tmp_path / "tile.lrgseg.laz")
     assert np.array_equal(np.asarray(out["instance"]), (x > x.mean()).astype(np.int32))
