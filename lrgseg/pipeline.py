@@ -92,7 +92,7 @@ class SegmentOptions:
         default=AUTO,
         metadata={
             "help": (
-                "Network: auto (picked per scan from its extent, colour and density, with the settings that "
+                "Network: auto (picked per scan from its extent and density, with the settings that "
                 "suit it; printed on stderr), a bundled one by name (see 'lrgseg models') or a .pt written by "
                 "'lrgseg train'."
             )
@@ -366,9 +366,8 @@ class Segmenter:
 
         xyz = cloud.local_xyz()[cloud.finite_mask()]
         if not len(xyz):
-            return self.picked(scan_profile(np.zeros(3), np.zeros(3), unit=None, coloured=False))
-        coloured = cloud.colors is not None and bool(np.ptp(cloud.colors) > 0)
-        return self.picked(cloud_profile(xyz, unit=linear_unit(cloud), coloured=coloured))
+            return self.picked(scan_profile(np.zeros(3), np.zeros(3), unit=None))
+        return self.picked(cloud_profile(xyz, unit=linear_unit(cloud)))
 
     def picked(self, profile: ScanProfile) -> Segmenter:
         """This segmenter with ``profile``'s settings where its options leave them automatic (the

@@ -4,7 +4,7 @@ Each bundled network is made for one kind of scan (lrgseg/models/MODEL_CARD.md),
 that help one kind hurt another (docs/experiments/real-rooms.md): kNN normals on the raw points help
 reconstructed rooms and Kinect scans but hurt laser scans, whose raw density swings with the range.
 The signature is what every file tells without labels: how far the scan reaches (in metres, from the
-file's unit), whether it has colour, and how evenly its points are spread.  The rules were chosen
+file's unit) and how evenly its points are spread.  The rules were chosen
 on generated scenes and mOSD learn, never on mOSD test.
 """
 
@@ -46,7 +46,6 @@ def scan_profile(
     hi: np.ndarray,
     *,
     unit: str | None,
-    coloured: bool,
     density_cv: float | None = None,
 ) -> ScanProfile:
     """The profile of a scan with bounding box ``lo``-``hi`` (file units).
@@ -56,10 +55,8 @@ def scan_profile(
     per_metre = METRES_PER_UNIT.get(unit, 1.0)
     reach = float(np.max(np.asarray(hi, float) - np.asarray(lo, float))) * per_metre
     across = f"{reach:.3g} m across"
-    if reach < CLOSE_RANGE_M:
-        if coloured:
-            return ScanProfile("close-range", f"a close-range colour scan ({across}): rgbd", (("model", "rgbd"),))
-        return ScanProfile("close-range", f"a close-range scan without colour ({across}): default")
+    if reach < CLOSE_RANGE_M:  # rgbd leads with or without colour (mOSD learn stripped of colour too)
+        return ScanProfile("close-range", f"a close-range scan ({across}): rgbd", (("model", "rgbd"),))
     if reach <= ROOM_MAX_M:
         merge = (("merge_planes", True),)
         voxel = ROOM_VOXEL_M / per_metre
@@ -68,24 +65,22 @@ def scan_profile(
             return ScanProfile(
                 "room", f"a room-sized scan of uneven density ({across}, a laser scan): default, {grid}", merge, voxel
             )
-        network = (("model", "rgbd"),) if coloured else ()
         return ScanProfile(
             "room",
-            f"a room-sized, evenly sampled scan ({across}, an RGB-D reconstruction): "
-            f"{'rgbd' if coloured else 'default'}, kNN-15 normals, {grid}",
-            (*network, ("normals_k", 15), *merge),
+            f"a room-sized, evenly sampled scan ({across}, an RGB-D reconstruction): rgbd, kNN-15 normals, {grid}",
+            (("model", "rgbd"), ("normals_k", 15), *merge),
             voxel,
         )
     return ScanProfile("outdoor", f"a large scan ({across}, outdoor or building): default")
 
 
-def cloud_profile(xyz: np.ndarray, *, unit: str | None, coloured: bool) -> ScanProfile:
+def cloud_profile(xyz: np.ndarray, *, unit: str | None) -> ScanProfile:
     """:func:`scan_profile` of finite points ``xyz`` (file units), measuring the density only for rooms."""
     lo, hi = xyz.min(axis=0), xyz.max(axis=0)
     per_metre = METRES_PER_UNIT.get(unit, 1.0)
     reach = float(np.max(hi - lo)) * per_metre
     spread = density_variation(xyz, DENSITY_BLOCK_M / per_metre) if CLOSE_RANGE_M <= reach <= ROOM_MAX_M else None
-    return scan_profile(lo, hi, unit=unit, coloured=coloured, density_cv=spread)
+    return scan_profile(lo, hi, unit=unit, density_cv=spread)
 
 
 def density_variation(xyz: np.ndarray, block: float) -> float:

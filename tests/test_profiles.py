@@ -18,22 +18,21 @@ def _box(metres: float) -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(3), np.array([metres, metres / 2, 1.0])
 
 
-def test_the_extent_in_metres_colour_and_density_decide() -> None:
-    close = scan_profile(*_box(1.2), unit=None, coloured=True)
+def test_the_extent_in_metres_and_the_density_decide() -> None:
+    close = scan_profile(*_box(1.2), unit=None)
     assert close.kind == "close-range" and dict(close.settings) == {"model": "rgbd"} and "1.2 m across" in close.reason
-    assert dict(scan_profile(*_box(1.2), unit=None, coloured=False).settings) == {}  # rgbd reads colour
-    reconstructed = scan_profile(*_box(7.0), unit=None, coloured=True, density_cv=0.5)
+    reconstructed = scan_profile(*_box(7.0), unit=None, density_cv=0.5)
     assert dict(reconstructed.settings) == {"model": "rgbd", "normals_k": 15, "merge_planes": True}
     assert reconstructed.min_voxel == pytest.approx(0.1)
-    laser = scan_profile(*_box(7.0), unit=None, coloured=True, density_cv=1.8)
+    laser = scan_profile(*_box(7.0), unit=None, density_cv=1.8)
     assert dict(laser.settings) == {"merge_planes": True} and laser.min_voxel == pytest.approx(0.1)
-    assert scan_profile(*_box(7.0), unit=None, coloured=True).settings == laser.settings  # density unknown: uneven
-    outdoor = scan_profile(*_box(300.0), unit=None, coloured=True)
+    assert scan_profile(*_box(7.0), unit=None).settings == laser.settings  # density unknown: taken as uneven
+    outdoor = scan_profile(*_box(300.0), unit=None)
     assert outdoor.kind == "outdoor" and outdoor.settings == () and outdoor.min_voxel is None
     # a 30 ft room is 9.1 m: a room, and its voxel is 0.1 m in feet
-    feet = scan_profile(*_box(30.0), unit="foot", coloured=False)
+    feet = scan_profile(*_box(30.0), unit="foot")
     assert feet.kind == "room" and feet.min_voxel == pytest.approx(0.1 / 0.3048) and "9.14 m" in feet.reason
-    assert scan_profile(*_box(30.0), unit=None, coloured=False).kind == "outdoor"  # 30 m
+    assert scan_profile(*_box(30.0), unit=None).kind == "outdoor"  # 30 m
 
 
 def test_density_variation_tells_an_even_sample_from_a_laser_scan() -> None:
@@ -41,17 +40,15 @@ def test_density_variation_tells_an_even_sample_from_a_laser_scan() -> None:
     even = np.c_[rng.random((40_000, 2)) * 4, np.zeros(40_000)]  # a 4 m floor sampled evenly
     station = np.c_[rng.normal(0, 0.6, (40_000, 2)), np.zeros(40_000)]  # dense near the scanner, sparse far off
     assert density_variation(even, 0.05) < 1.0 < density_variation(station, 0.05)
-    assert cloud_profile(even * [2, 2, 1], unit=None, coloured=True).kind == "room"
+    assert dict(cloud_profile(even * [2, 2, 1], unit=None).settings)["normals_k"] == 15
 
 
 def test_auto_fills_only_what_the_user_left_automatic() -> None:
-    cloud = boxes_on_floor()  # 2 m across, no colour
+    cloud = boxes_on_floor()  # 2 m across
     auto = Segmenter(voxel_size=0.05)
     assert auto.options.model == "auto" and auto.options.automatic
     picked = auto.for_cloud(cloud)
-    assert picked.options.model == "default" and picked.profile.kind == "close-range"
-    coloured = PointCloud.from_arrays(cloud.xyz, colors=np.random.default_rng(0).random((len(cloud), 3)))
-    assert auto.for_cloud(coloured).options.model == "rgbd"
+    assert picked.options.model == "rgbd" and picked.profile.kind == "close-range"
     room = PointCloud.from_arrays(cloud.xyz * 4)  # 8 m across: a room of uneven density
     chosen = Segmenter(merge_planes=False).for_cloud(room)
     assert chosen.options.merge_planes is False and chosen.profile.kind == "room"  # the user's word stands
@@ -74,5 +71,5 @@ def test_segment_says_what_auto_picked_and_records_the_network(tmp_path, capsys)
     colours = np.random.default_rng(1).random((len(cloud), 3))
     io.write(PointCloud.from_arrays(cloud.xyz, colors=colours), tmp_path / "scan.ply")
     code, _, err = run(capsys, "segment", tmp_path / "scan.ply", "-o", tmp_path / "out.ply", "--voxel-size", "0.05")
-    assert code == 0 and "model auto: a close-range colour scan (2 m across): rgbd" in err
+    assert code == 0 and "model auto: a close-range scan (2 m across): rgbd" in err
     assert '"network":"rgbd"' in plyfile.PlyData.read(tmp_path / "out.ply").comments[-1]

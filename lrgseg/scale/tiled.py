@@ -220,9 +220,8 @@ def _raw_chunks(path: Path) -> Iterator:
 
 
 def header_profile(header: laspy.LasHeader, lo: np.ndarray, hi: np.ndarray) -> ScanProfile:
-    """The ``model="auto"`` profile from a header alone (extent, unit, colour in the point format)."""
-    coloured = "red" in header.point_format.dimension_names
-    return scan_profile(lo, hi, unit=las.linear_unit(header), coloured=coloured)
+    """The ``model="auto"`` profile from a header alone (its extent and unit)."""
+    return scan_profile(lo, hi, unit=las.linear_unit(header))
 
 
 def header_extent(headers: Sequence[laspy.LasHeader]) -> tuple[np.ndarray, np.ndarray]:
