@@ -67,8 +67,8 @@ def scan_profile(
             )
         return ScanProfile(
             "room",
-            f"a room-sized, evenly sampled scan ({across}, an RGB-D reconstruction): rgbd, kNN-15 normals, {grid}",
-            (("model", "rgbd"), ("normals_k", 15), *merge),
+            f"a room-sized, evenly sampled scan ({across}, an RGB-D reconstruction): rooms, {grid}",
+            (("model", "rooms"), *merge),
             voxel,
         )
     return ScanProfile("outdoor", f"a large scan ({across}, outdoor or building): default")

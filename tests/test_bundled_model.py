@@ -27,7 +27,9 @@ def test_bundled_checkpoints_describe_themselves(name):
     assert sources and all(s.startswith("synth:") for s in sources)  # synthetic data only
 
 
-@pytest.mark.parametrize(("name", "recipe"), [("default", "recipe.json"), ("rgbd", "recipe-rgbd.json")])
+@pytest.mark.parametrize(
+    ("name", "recipe"), [("default", "recipe.json"), ("rgbd", "recipe-rgbd.json"), ("rooms", "recipe-rooms.json")]
+)
 def test_each_bundled_network_records_the_recipe_shipped_beside_it(name, recipe):
     """``lrgseg train --config lrgseg/models/RECIPE`` is the run the checkpoint says made it (the network's
     shape comes from an init network where there is one, so it is not compared)."""
@@ -80,3 +82,10 @@ def test_rgbd_is_a_fine_tuned_default_that_carries_its_rgbd_settings(shared_data
     labels = segment(cloud, voxel_size=0.005, device="cpu", model="rgbd")
     s = evaluate_scan(cloud.xyz, np.asarray(cloud.fields["instance"]), labels, 0.005)
     assert s["ari"] > 0.8 and s["rcl"] >= 2 / 3
+
+
+def test_rooms_is_a_fine_tuned_rgbd_that_brings_its_knn_normals():
+    rgbd, rooms = load_model("rgbd", "cpu")[0].model, load_model("rooms", "cpu")[0].model
+    assert rooms.config.normals_k == 15 and rgbd.config.normals_k == 0
+    assert dataclasses.replace(rooms.config, normals_k=0) == rgbd.config  # same shape, priors and settings
+    assert Segmenter(model="rooms").normals_k == 15 and Segmenter(model="rooms", normals_k=0).normals_k == 0

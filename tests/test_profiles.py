@@ -22,7 +22,7 @@ def test_the_extent_in_metres_and_the_density_decide() -> None:
     close = scan_profile(*_box(1.2), unit=None)
     assert close.kind == "close-range" and dict(close.settings) == {"model": "rgbd"} and "1.2 m across" in close.reason
     reconstructed = scan_profile(*_box(7.0), unit=None, density_cv=0.5)
-    assert dict(reconstructed.settings) == {"model": "rgbd", "normals_k": 15, "merge_planes": True}
+    assert dict(reconstructed.settings) == {"model": "rooms", "merge_planes": True}
     assert reconstructed.min_voxel == pytest.approx(0.1)
     laser = scan_profile(*_box(7.0), unit=None, density_cv=1.8)
     assert dict(laser.settings) == {"merge_planes": True} and laser.min_voxel == pytest.approx(0.1)
@@ -40,7 +40,7 @@ def test_density_variation_tells_an_even_sample_from_a_laser_scan() -> None:
     even = np.c_[rng.random((40_000, 2)) * 4, np.zeros(40_000)]  # a 4 m floor sampled evenly
     station = np.c_[rng.normal(0, 0.6, (40_000, 2)), np.zeros(40_000)]  # dense near the scanner, sparse far off
     assert density_variation(even, 0.05) < 1.0 < density_variation(station, 0.05)
-    assert dict(cloud_profile(even * [2, 2, 1], unit=None).settings)["normals_k"] == 15
+    assert dict(cloud_profile(even * [2, 2, 1], unit=None).settings)["model"] == "rooms"
 
 
 def test_auto_fills_only_what_the_user_left_automatic() -> None:

@@ -11,8 +11,12 @@ from lrgseg.cli.common import app, guarded
 from lrgseg.grow.models import BUNDLED_MODELS, load_model
 
 #: the carried settings a user meets as options or behaviour, in the order shown
-SHOWN = ("normal_reach", "min_points", "join_min_points", "colour_scale", "reach")
-PURPOSE = {"default": "rooms, outdoor LiDAR, synthetic scenes", "rgbd": "RGB-D camera scans (Kinect, RealSense)"}
+SHOWN = ("normal_reach", "normals_k", "min_points", "join_min_points", "colour_scale", "reach")
+PURPOSE = {
+    "default": "laser-scanned rooms, outdoor LiDAR, synthetic scenes",
+    "rgbd": "RGB-D camera scans (Kinect, RealSense)",
+    "rooms": "rooms reconstructed from RGB-D video (ScanNet-style meshes)",
+}
 
 
 @app.command()
@@ -40,13 +44,12 @@ def models(
         return
     for row in rows:
         print(f"{row['name']}: {row['for']} ({row['file']}, sha256 {row['sha256']})")
+        normals = (
+            f"the {row['normals_k']} nearest raw points"
+            if row["normals_k"]
+            else "{0}x{0}x{0} voxels".format(2 * row["normal_reach"] + 1)
+        )
         print(
-            "  normals over {0}x{0}x{0} voxels, min_points {1}, join_min_points {2}, colour_scale {3:g}, "
-            "reach {4}".format(
-                2 * row["normal_reach"] + 1,
-                row["min_points"],
-                row["join_min_points"],
-                row["colour_scale"],
-                row["reach"],
-            )
+            f"  normals over {normals}, min_points {row['min_points']}, join_min_points {row['join_min_points']}, "
+            f"colour_scale {row['colour_scale']:g}, reach {row['reach']}"
         )

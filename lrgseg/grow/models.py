@@ -11,7 +11,7 @@ from lrgseg.errors import LrgsegError
 #: Names ``model=`` accepts besides a file: the networks shipped in the package.  Each file carries
 #: its own settings (normal block, fill-in and join sizes); ``lrgseg models`` lists them, and
 #: lrgseg/models/MODEL_CARD.md says what each is for.
-BUNDLED_MODELS = {"default": "lrgnet-default.pt", "rgbd": "lrgnet-rgbd.pt"}
+BUNDLED_MODELS = {"default": "lrgnet-default.pt", "rgbd": "lrgnet-rgbd.pt", "rooms": "lrgnet-rooms.pt"}
 
 DEVICES = ("auto", "cpu", "cuda")
 
