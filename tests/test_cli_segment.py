@@ -158,7 +158,7 @@ def test_refusals_leave_everything_untouched(tmp_path: Path, capsys, fake_segmen
         (["--field", "my field"], "--field 'my field'"),
         (["--columns", "xyzq"], "unknown letter 'q'"),
         (["--model", "missing.pt"], "--model 'missing.pt': no such file"),
-        (["--model", "Default"], "--model 'Default': no such file (bundled: default, rgbd)"),
+        (["--model", "Default"], "--model 'Default': no such file (bundled: default, rgbd, rooms)"),
         (["--method", "magic"], "--method 'magic': unknown"),
         (["--min-points", "-1"], "--min-points -1: must be a whole number, 0 or more"),
     ],
