@@ -364,7 +364,12 @@ CASES = [
         ["info", "r.txt"],
         message="line 2 has 2 columns, the first row 3",
     ),
-    Case("--model Default", _scan, ["segment", "scan.ply", "--model", "Default"], message="(bundled: default, rgbd, rooms)"),
+    Case(
+        "--model Default",
+        _scan,
+        ["segment", "scan.ply", "--model", "Default"],
+        message="(bundled: default, rgbd, rooms)",
+    ),
     Case("a FIFO as input", lambda t: os.mkfifo(t / "f.ply"), ["info", "f.ply"], message="is not a regular file"),
     # 11: names the file system cannot take
     Case(
