@@ -216,9 +216,93 @@ def test_split_head_equals_concatenated_layer(plane):
     joined = torch.cat([g[:, None].expand(-1, 32, -1), nb_early], dim=-1) @ weight.T + head.global_proj.bias
     expected = head.rest(joined).squeeze(-1)
     assert torch.allclose(model(x, y)[1], expected, atol=1e-5)
-    owner = torch.arange(3).repeat_interleave(32)
-    scored = model.score_points(g, frame, y.reshape(-1, TINY.num_features), owner, "add").reshape(3, 32)
-    assert torch.allclose(scored, expected, atol=1e-5)
+
+
+@pytest.mark.parametrize("plane", [False, True])
+def test_step_logits_are_the_forward_pass_on_distinct_points(plane):
+    """Samples padded with duplicates (pools smaller than I or J) give, through step_logits on their
+    distinct points only, the forward pass's logits: max-pooling is blind to the duplicates."""
+    from lrgseg.grow.engine import sample_positions
+
+    model = LRGNet(dataclasses.replace(TINY, plane_distance=plane, region_radius=4.0)).eval()
+    rng = np.random.default_rng(0)
+    sizes = [(5, 40), (32, 7), (50, 60)]  # (members, frontier) of three samples: below, at and above 32
+    members = [torch.randn(n, TINY.num_features) * 3 for n, _ in sizes]
+    frontier = [torch.randn(m, TINY.num_features) * 3 for _, m in sizes]
+    inl_pos = [torch.from_numpy(sample_positions(len(p), 32, rng)) for p in members]
+    nb_pos = [torch.from_numpy(sample_positions(len(p), 32, rng)) for p in frontier]
+    x = torch.stack([p[i] for p, i in zip(members, inl_pos)])
+    y = torch.stack([p[i] for p, i in zip(frontier, nb_pos)])
+
+    def owner(parts):
+        return torch.arange(len(parts)).repeat_interleave(torch.tensor([len(p) for p in parts]))
+
+    starts = np.cumsum([0] + [len(p) for p in frontier])
+    sampled = torch.cat([start + i[: len(p)] for start, i, p in zip(starts, nb_pos, frontier)])
+    inliers = [p[i[: len(p)]] for p, i in zip(members, inl_pos)]
+    with torch.inference_mode():
+        remove, add = model(x, y)
+        step_rem, step_add = model.step_logits(
+            model.region_frame(x),
+            torch.cat(inliers),
+            owner(inliers),
+            torch.cat(frontier),
+            owner(frontier),
+            sampled,
+            x.reshape(-1, TINY.num_features),  # remove candidates: the padded inlier samples
+            owner(list(x)),
+        )
+    for b in range(3):  # the frontier's logits, read at the sampled positions, are the add logits
+        got = step_add[starts[b] : starts[b + 1]][nb_pos[b]]
+        assert torch.allclose(got, add[b] + model.prior_logit("add"), atol=1e-5)
+    assert torch.allclose(step_rem.reshape(3, 32), remove + model.prior_logit("remove"), atol=1e-5)
+
+
+def test_network_policy_is_the_forward_pass_of_its_samples():
+    """On regions whose members and frontier fit in one sample (every point is in it), the policy's
+    decisions are the forward pass's probabilities for the same samples, drawn from the same stream."""
+    from lrgseg.grow.engine import Region, centre, sample_indices
+
+    scan = prepare_scan(boxes_on_floor(), 0.05)
+    config = dataclasses.replace(TINY, inlier_points=256, neighbor_points=256, plane_distance=True, region_radius=3.0)
+    torch.manual_seed(0)
+    model = LRGNet(config).eval()
+    policy = NetworkPolicy(model, torch.device("cpu"), scan.features)
+    regions = []
+    for members, frontier in ((np.arange(0, 300, 3), np.arange(1, 160, 2)), (np.arange(500, 756), np.arange(900, 920))):
+        regions.append(Region(members=members, frontier=frontier, rejected=members[:0], recent=[members[-30:]]))
+    rng = np.random.default_rng(5)
+    decisions = policy(GrowContext(scan), regions, rng)
+    again = np.random.default_rng(5)
+    feats = torch.from_numpy(scan.features.astype(np.float32))
+    x, y, samples = [], [], []
+    for r in regions:
+        inl, nb = sample_indices(r.members, 256, again), sample_indices(r.frontier, 256, again)
+        samples.append((inl, nb))
+        med = torch.from_numpy(centre(scan.features, r.members).astype(np.float32))
+        x.append(feats[inl] - med)
+        y.append(feats[nb] - med)
+    with torch.inference_mode():
+        remove, add = model(torch.stack(x), torch.stack(y))
+    assert rng.random() == again.random()  # the same draws, in the same order
+    for b, (r, d, (inl, nb)) in enumerate(zip(regions, decisions, samples)):
+        # every point is in its sample: read each one's logit where it was drawn
+        add_rows = [np.flatnonzero(nb == p)[0] for p in r.frontier]
+        remove_rows = [np.flatnonzero(inl == c)[0] for c in d.candidates]
+        expected_add = torch.sigmoid(add[b, add_rows] + model.prior_logit("add")).double().numpy()
+        expected_remove = torch.sigmoid(remove[b, remove_rows] + model.prior_logit("remove")).double().numpy()
+        assert np.array_equal(d.candidates, r.members[-30:])
+        assert np.allclose(d.p_add, expected_add, atol=1e-6)
+        assert np.allclose(d.p_remove, expected_remove, atol=1e-6)
+
+
+def test_quantile_90_is_torch_quantile():
+    from lrgseg.grow.network import _quantile_90
+
+    values = torch.rand(50, 256) * 10
+    values[::2] = values[::2].round()  # ties
+    for n in (1, 2, 9, 10, 11, 256):
+        assert torch.equal(_quantile_90(values[:, :n]), torch.quantile(values[:, :n], 0.9, dim=-1))
 
 
 def test_colour_scale_is_the_same_network_on_lower_contrast_colour(tmp_path):

@@ -10,7 +10,7 @@ Every step costs O(size of the region and its frontier), never O(points in the s
 * a region is a sorted index array; its frontier (neighbours not in the region, not in a finished
   region, not rejected by this region) is maintained incrementally from the points added each step;
 * the add decision is taken for **every** frontier point, not only the J sampled ones: the sampled
-  sets only form the global feature (:meth:`lrgseg.grow.network.LRGNet.score_points`).  The reference can
+  sets only form the global feature (:meth:`lrgseg.grow.network.LRGNet.step_logits`).  The reference can
   add at most J points a step, so a large wall takes hundreds of steps; here a region grows by its
   whole frontier ring per step (steps ~ region radius in voxels);
 * removal is decided for the points added in the last ``remove_window`` steps (older members have
@@ -78,8 +78,7 @@ class GrowContext:
         self.max_steps = max_steps
 
     def _available(self, candidates: np.ndarray, region: Region) -> np.ndarray:
-        cand = np.unique(candidates)
-        cand = cand[~self.visited[cand]]
+        cand = np.unique(candidates[~self.visited[candidates]])
         if len(region.members):
             cand = cand[~_contains(region.members, cand)]
         if len(region.rejected):
@@ -105,19 +104,20 @@ class GrowContext:
         return np.concatenate(region.recent) if region.recent else region.members[:0]
 
     def apply(self, region: Region, add: np.ndarray, remove: np.ndarray, loglik: float = 0.0) -> Region:
-        """A new region after adding frontier points ``add`` and removing members ``remove``."""
-        add = np.unique(add)
+        """A new region after adding frontier points ``add`` (sorted, as a masked frontier is) and
+        removing members ``remove``.  Sorted arrays are merged by insertion: a step moves O(region)
+        memory but sorts only what it adds, never the whole region."""
         remove = np.unique(remove)
         members = region.members
         if len(remove) >= len(members):  # never remove every point (the seed region must survive)
             remove = remove[:0]
+        recent = ([add] + region.recent)[: self.remove_window]
+        rejected = region.rejected
         if len(remove):
             members = members[~_contains(remove, members)]
-        members = np.union1d(members, add)
-        rejected = np.union1d(region.rejected, remove) if len(remove) else region.rejected
-        recent = ([add] + region.recent)[: self.remove_window]
-        if len(remove):
+            rejected = _merge(rejected, remove)
             recent = [r[~_contains(remove, r)] for r in recent]
+        members = _merge(members, add)
         new = Region(
             members=members,
             frontier=region.frontier,
@@ -128,13 +128,13 @@ class GrowContext:
             steps=region.steps + 1,
             loglik=region.loglik + loglik,
         )
-        # Frontier: old frontier minus what was added, plus the available neighbours of the added points.
-        keep = region.frontier[~_contains(add, region.frontier)] if len(add) else region.frontier
-        fresh = self._available(csr_neighbors(self.indptr, self.indices, add), new) if len(add) else keep[:0]
-        new.frontier = np.union1d(keep, fresh)
         if len(add) == 0:
             new.stop = "noexpand"
             return new
+        # Frontier: old frontier minus what was added, plus the available neighbours of the added points.
+        keep = region.frontier[~_contains(add, region.frontier)]
+        fresh = self._available(csr_neighbors(self.indptr, self.indices, add), new)
+        new.frontier = _merge(keep, fresh[~_contains(keep, fresh)])
         new.stuck = 0 if len(members) > len(region.members) else region.stuck + 1
         if new.stuck >= 2:
             new.stop = "stuck"
@@ -153,6 +153,11 @@ class GrowContext:
         return np.lexsort((np.arange(len(self.scan)), self.scan.curvature))
 
 
+def _merge(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The sorted union of two sorted arrays with no value in common."""
+    return np.insert(a, np.searchsorted(a, b), b) if len(b) else a
+
+
 def _contains(sorted_array: np.ndarray, values: np.ndarray) -> np.ndarray:
     """Vectorised membership test of ``values`` in a sorted unique array."""
     if len(sorted_array) == 0:
@@ -162,13 +167,18 @@ def _contains(sorted_array: np.ndarray, values: np.ndarray) -> np.ndarray:
     return sorted_array[pos] == values
 
 
+def sample_positions(n: int, size: int, rng: np.random.Generator) -> np.ndarray:
+    """``size`` positions in a pool of ``n``: without replacement when the pool is large enough,
+    otherwise every position once (first) and the rest drawn with replacement (max-pooling is blind
+    to the duplicates, so only the first ``min(n, size)`` are distinct)."""
+    if n >= size:
+        return rng.choice(n, size, replace=False)
+    return np.concatenate([np.arange(n), rng.integers(0, n, size - n)])
+
+
 def sample_indices(pool: np.ndarray, size: int, rng: np.random.Generator) -> np.ndarray:
-    """``size`` indices from ``pool``: without replacement when it is large enough, otherwise every
-    point once and the rest drawn with replacement (max-pooling is blind to the duplicates)."""
-    if len(pool) >= size:
-        return pool[rng.choice(len(pool), size, replace=False)]
-    extra = pool[rng.integers(0, len(pool), size - len(pool))]
-    return np.concatenate([pool, extra])
+    """``size`` indices from ``pool``, drawn as :func:`sample_positions` draws them."""
+    return pool[sample_positions(len(pool), size, rng)]
 
 
 def centre(features: np.ndarray, members: np.ndarray) -> np.ndarray:

@@ -42,7 +42,7 @@ class ModelConfig:
     region_radius: float = 0.0  #: > 0: shrink xyz of regions wider than this many voxels (see LRGNet.region_frame)
     reach: int = 1  #: growing neighbourhood (Chebyshev voxels) this network runs with (see lrgseg.grow.engine)
     plane_distance: bool = False  #: add each point's distance to the inliers' plane as an input (see RegionFrame)
-    add_prior: float = 0.5  #: share of positive add targets in the training samples (see score_points)
+    add_prior: float = 0.5  #: share of positive add targets in the training samples (see step_logits)
     remove_prior: float = 0.5  #: share of positive remove targets in the training samples
     colour_scale: float = 1.0  #: colour inputs (region-centred) are multiplied by this (see LRGNet._inputs)
     normal_reach: int = 1  #: the voxel block of the normals it is given (see lrgseg.core.features.voxel_block_normals)
@@ -152,6 +152,10 @@ class Head(nn.Module):
         """``global_part``: (..., H) already projected; ``point_feature``: (..., P, S) -> logits (..., P)."""
         return self.rest(self.point_proj(point_feature) + global_part.unsqueeze(-2)).squeeze(-1)
 
+    def rows(self, g: torch.Tensor, point_feature: torch.Tensor, owner: torch.Tensor) -> torch.Tensor:
+        """Logits (N,) of point features (N, S), row n belonging to sample ``owner[n]`` of ``g`` (B, G)."""
+        return self.rest(self.point_proj(point_feature) + self.global_proj(g)[owner]).squeeze(-1)
+
 
 #: Plane distances are clipped at this many voxels: beyond it a point is simply "off the plane".
 PLANE_CLIP = 8.0
@@ -206,7 +210,7 @@ class LRGNet(nn.Module):
         """
         xyz = inliers[..., :3]
         if self.config.region_radius > 0:
-            radius = torch.quantile(xyz.norm(dim=-1), 0.9, dim=-1)
+            radius = _quantile_90(xyz.norm(dim=-1))
             scale = torch.clamp(radius / self.config.region_radius, min=1.0)
         else:
             scale = inliers.new_ones(inliers.shape[:-2])
@@ -247,19 +251,38 @@ class LRGNet(nn.Module):
         add = self.add_head(self.add_head.global_proj(g), nb_early)
         return remove, add
 
-    def score_points(
-        self, g: torch.Tensor, frame: RegionFrame, points: torch.Tensor, owner: torch.Tensor, head: str
-    ) -> torch.Tensor:
-        """Logits for any number of points (N, F), each belonging to sample ``owner[n]`` of ``g`` (B, G).
+    def step_logits(
+        self,
+        frame: RegionFrame,
+        inliers: torch.Tensor,
+        inlier_owner: torch.Tensor,
+        neighbors: torch.Tensor,
+        neighbor_owner: torch.Tensor,
+        sampled: torch.Tensor,
+        candidates: torch.Tensor,
+        candidate_owner: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Remove logits for ``candidates`` and add logits for ``neighbors``: what :meth:`forward`
+        gives them with the same global feature, :meth:`prior_logit` included.
 
-        Used by the engine to decide on every frontier point, not only the J sampled ones; the logits
-        include :meth:`prior_logit`.
+        Rows (N, F) of several samples, ``*_owner`` naming each row's sample.  The engine decides on
+        every frontier point, not only the J sampled ones.  ``inliers`` are the distinct points of
+        each inlier sample and ``neighbors[sampled]`` those of each neighbour sample: max-pooling is
+        blind to the duplicates a small pool is padded with, so each point goes through the encoder
+        once, and the neighbours' early features serve both the add head and the pooling.
+        ``frame`` comes from the full (padded) inlier samples, which it does see.
         """
-        encoder = self.neighbor_encoder if head == "add" else self.inlier_encoder
-        mod = self.add_head if head == "add" else self.remove_head
-        early = encoder.early(self._inputs(points, frame, owner))
-        hidden = mod.point_proj(early) + mod.global_proj(g)[owner]
-        return mod.rest(hidden).squeeze(-1) + self.prior_logit(head)
+        batch = len(frame.scale)
+        in_early = self.inlier_encoder.early(
+            self._inputs(torch.cat([inliers, candidates]), frame, torch.cat([inlier_owner, candidate_owner]))
+        )
+        in_pool = _segment_max(self.inlier_encoder.late(in_early[: len(inliers)]), inlier_owner, batch)
+        nb_early = self.neighbor_encoder.early(self._inputs(neighbors, frame, neighbor_owner))
+        nb_pool = _segment_max(self.neighbor_encoder.late(nb_early[sampled]), neighbor_owner[sampled], batch)
+        g = torch.cat([in_pool, nb_pool], dim=-1)
+        remove = self.remove_head.rows(g, in_early[len(inliers) :], candidate_owner) + self.prior_logit("remove")
+        add = self.add_head.rows(g, nb_early, neighbor_owner) + self.prior_logit("add")
+        return remove, add
 
     def prior_logit(self, head: str) -> float:
         """Logit offset that turns the class-balanced training's scores into probabilities under the
@@ -268,6 +291,24 @@ class LRGNet(nn.Module):
         bundled model's samples); without the offset greedy growing stops far too early."""
         prior = self.config.add_prior if head == "add" else self.config.remove_prior
         return math.log(prior / (1.0 - prior))
+
+
+def _quantile_90(values: torch.Tensor) -> torch.Tensor:
+    """``torch.quantile(values, 0.9, dim=-1)`` from the top tenth only: a partial top-k is cheaper
+    than the full sort that quantile does, for the same two order statistics and the same
+    interpolation weight (computed in the values' precision, as quantile computes it)."""
+    n = values.shape[-1]
+    rank = torch.tensor(0.9, dtype=values.dtype) * (n - 1)
+    lo = int(rank.floor())
+    top = values.topk(n - lo, dim=-1).values  # descending: [-1] is sorted[lo], [-2] is sorted[lo + 1]
+    upper = top[..., -2] if n - lo > 1 else top[..., -1]
+    return torch.lerp(top[..., -1], upper, float(rank - lo))
+
+
+def _segment_max(values: torch.Tensor, owner: torch.Tensor, batch: int) -> torch.Tensor:
+    """Per-sample max (batch, W) of rows ``values`` (N, W), row n belonging to sample ``owner[n]``."""
+    out = values.new_zeros(batch, values.shape[1])
+    return out.scatter_reduce_(0, owner[:, None].expand(-1, values.shape[1]), values, "amax", include_self=False)
 
 
 def _balanced_bce(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from lrgseg.grow import STRATEGIES
-from lrgseg.grow.engine import GrowContext, Region, centre, sample_indices
+from lrgseg.grow.engine import GrowContext, Region, centre, sample_positions
 from lrgseg.grow.network import LRGNet
 
 _EPS = 1e-6
@@ -49,33 +49,35 @@ class NetworkPolicy:
 
     @torch.inference_mode()
     def __call__(self, ctx: GrowContext, regions: list[Region], rng: np.random.Generator) -> list[Decision]:
-        b = len(regions)
-        inl_idx, nb_idx, medians, cands = [], [], [], []
+        padded, inliers, frontier, sampled, medians, cands = [], [], [], [], [], []
+        offset = 0
         for r in regions:
-            inl_idx.append(sample_indices(r.members, self.inlier_points, rng))
-            nb_idx.append(sample_indices(r.frontier, self.neighbor_points, rng))
+            pos = sample_positions(len(r.members), self.inlier_points, rng)
+            padded.append(r.members[pos])
+            inliers.append(r.members[pos[: len(r.members)]])  # the distinct ones (see sample_positions)
+            pos = sample_positions(len(r.frontier), self.neighbor_points, rng)
+            sampled.append(offset + pos[: len(r.frontier)])
+            offset += len(r.frontier)
+            frontier.append(r.frontier)
             medians.append(centre(self.features_np, r.members))
             cands.append(ctx.removal_candidates(r))
-        med = torch.from_numpy(np.stack(medians).astype(np.float32)).to(self.device)  # (B, F)
-        feats = self.features
-        inl = feats[torch.from_numpy(np.stack(inl_idx)).to(self.device)] - med[:, None]
-        nb = feats[torch.from_numpy(np.stack(nb_idx)).to(self.device)] - med[:, None]
-        g, _, _, frame = self.model.global_feature(inl, nb)
-        front_all = np.concatenate([r.frontier for r in regions])
-        cand_all = np.concatenate(cands)
-        front_owner = np.repeat(np.arange(b), [len(r.frontier) for r in regions])
-        cand_owner = np.repeat(np.arange(b), [len(c) for c in cands])
-        fo = torch.from_numpy(front_owner).to(self.device)
-        co = torch.from_numpy(cand_owner).to(self.device)
-        add = self.model.score_points(g, frame, feats[torch.from_numpy(front_all).to(self.device)] - med[fo], fo, "add")
-        rem = self.model.score_points(
-            g, frame, feats[torch.from_numpy(cand_all).to(self.device)] - med[co], co, "remove"
+        med = self._tensor(np.stack(medians).astype(np.float32))  # (B, F)
+        frame = self.model.region_frame(self.features[self._tensor(np.stack(padded))] - med[:, None])
+        rows = {}
+        for name, parts in (("inlier", inliers), ("neighbor", frontier), ("candidate", cands)):
+            owner = self._tensor(np.repeat(np.arange(len(parts)), [len(p) for p in parts]))
+            rows[name] = (self.features[self._tensor(np.concatenate(parts))] - med[owner], owner)
+        remove, add = self.model.step_logits(
+            frame, *rows["inlier"], *rows["neighbor"], self._tensor(np.concatenate(sampled)), *rows["candidate"]
         )
         p_add = torch.sigmoid(add).double().cpu().numpy()
-        p_rem = torch.sigmoid(rem).double().cpu().numpy()
-        a_split = np.cumsum([len(r.frontier) for r in regions])[:-1]
+        p_rem = torch.sigmoid(remove).double().cpu().numpy()
+        a_split = np.cumsum([len(f) for f in frontier])[:-1]
         c_split = np.cumsum([len(c) for c in cands])[:-1]
         return [Decision(pa, pr, c) for pa, pr, c in zip(np.split(p_add, a_split), np.split(p_rem, c_split), cands)]
+
+    def _tensor(self, array: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(array).to(self.device)
 
 
 class OraclePolicy:
