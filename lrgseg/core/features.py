@@ -85,8 +85,8 @@ def voxel_block_normals(xyz: np.ndarray, grid: VoxelGrid, reach: int = 1) -> tup
         # Packing is linear in the key, so the probes are the packed keys plus one constant.
         probe = packed + int(pack_keys(off[None])[0] - pack_keys(np.zeros((1, 3), np.int64))[0])
         pos = np.minimum(np.searchsorted(packed, probe), max(m - 1, 0))
-        found = (packed[pos] == probe).astype(np.float64)
-        total += (stats[pos] * found[:, None]) @ _shift_matrix(off).T
+        hit = np.flatnonzero(packed[pos] == probe)  # most probes of a surface find an empty voxel
+        total[hit] += stats[pos[hit]] @ _shift_matrix(off).T
     n_tot = total[:, 0]
     mean = total[:, 1:4] / n_tot[:, None]
     cov = np.empty((m, 3, 3))

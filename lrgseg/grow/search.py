@@ -103,12 +103,10 @@ class OraclePolicy:
 
 
 def _decide(ctx: GrowContext, region: Region, d: Decision, rng, stochastic: bool) -> Region:
-    if stochastic:
-        take_add = rng.random(len(d.p_add)) < d.p_add
-        take_rem = rng.random(len(d.p_remove)) < d.p_remove
-    else:
-        take_add = d.p_add > 0.5
-        take_rem = d.p_remove > 0.5
+    if not stochastic:  # greedy: no strategy reads its log-likelihood
+        return ctx.apply(region, region.frontier[d.p_add > 0.5], d.candidates[d.p_remove > 0.5])
+    take_add = rng.random(len(d.p_add)) < d.p_add
+    take_rem = rng.random(len(d.p_remove)) < d.p_remove
     loglik = _step_loglik(d.p_add, take_add) + _step_loglik(d.p_remove, take_rem)
     return ctx.apply(region, region.frontier[take_add], d.candidates[take_rem], loglik)
 
