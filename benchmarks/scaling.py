@@ -93,12 +93,13 @@ def _scaling_job(args) -> dict:
     segmenter = Segmenter(model=model, search=search, device=device, voxel_size=voxel)
     segmenter.network  # noqa: B018 - load before timing
     cloud = tiled_scene(tiles)
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     scan = segmenter.prepare(cloud).scan
     prep = time.perf_counter() - t
     t = time.perf_counter()
     labels = segmenter.segment_scan(scan)
     grow = time.perf_counter() - t
+    cpu = time.process_time() - cpu  # this worker's own CPU time: the machine may be shared
     return {
         "tiles": tiles,
         "points": len(cloud),
@@ -107,6 +108,7 @@ def _scaling_job(args) -> dict:
         "prepare_s": prep,
         "grow_s": grow,
         "us_per_point": 1e6 * (prep + grow) / len(scan),
+        "cpu_us_per_point": 1e6 * cpu / len(scan),
         "peak_mb": maxrss_mib(),
     }
 
@@ -149,7 +151,7 @@ def main() -> None:
     print(f"search {args.search}; device {args.device}; model {args.model or 'default'}")
     print(
         f"{'tiles':>6} {'points':>11} {'voxel pts':>10} {'instances':>9} {'prepare s':>9} {'grow s':>8} "
-        f"{'us/pt':>7} {'peak MB':>8}"
+        f"{'us/pt':>7} {'cpu us/pt':>9} {'peak MB':>8}"
     )
     rows = bench_scaling(
         [int(t) for t in args.tiles.split(",")],
@@ -161,7 +163,8 @@ def main() -> None:
     for r in rows:
         print(
             f"{r['tiles']:>6} {r['points']:>11,} {r['voxel_points']:>10,} {r['instances']:>9} "
-            f"{r['prepare_s']:>9.2f} {r['grow_s']:>8.2f} {r['us_per_point']:>7.0f} {r['peak_mb']:>8.0f}",
+            f"{r['prepare_s']:>9.2f} {r['grow_s']:>8.2f} {r['us_per_point']:>7.0f} {r['cpu_us_per_point']:>9.0f} "
+            f"{r['peak_mb']:>8.0f}",
             flush=True,
         )
 
