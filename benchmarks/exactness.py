@@ -8,8 +8,9 @@ interpreter has; run it from outside a checkout so that the current directory do
     /path/to/new/.venv/bin/python benchmarks/exactness.py labels NEW_DIR --mosd M --rooms R --outdoor O
     python benchmarks/exactness.py compare OLD_DIR NEW_DIR
 
-The scans: every third mOSD test scan (5 mm, ``rgbd`` and the default network), every file of the room
-folder at 0.1 m and of the outdoor folder at 0.3 m, each segmented as ``lrgseg segment`` does.
+The scans: every third mOSD test scan (5 mm, the ``rgbd`` and ``default`` networks), every file of the
+room folder at 0.1 m (``default`` and ``auto``) and of the outdoor folder at 0.3 m (``default``), each
+segmented as ``lrgseg segment`` does.
 """
 
 from __future__ import annotations
@@ -29,11 +30,11 @@ def cases(
     out = []
     if mosd is not None:
         scans = sorted(mosd.glob("test*.ply"), key=lambda p: int(p.stem[4:]))[::step]
-        for model in ("rgbd", None):
-            out += [(f"mosd-{model or 'default'}-{p.stem}", p, model, 0.005) for p in scans]
-    for folder, voxel in ((rooms, 0.1), (outdoor, 0.3)):
+        for model in ("rgbd", "default"):
+            out += [(f"mosd-{model}-{p.stem}", p, model, 0.005) for p in scans]
+    for folder, voxel, models in ((rooms, 0.1, ("default", "auto")), (outdoor, 0.3, ("default",))):
         if folder is not None:
-            out += [(p.stem, p, None, voxel) for p in sorted(folder.glob("*.ply"))]
+            out += [(f"{p.stem}-{m}", p, m, voxel) for m in models for p in sorted(folder.glob("*.ply"))]
     return out
 
 
@@ -49,8 +50,8 @@ def write_labels(out: Path, todo: list[tuple[str, Path, str | None, float]]) -> 
         key = (model, voxel)
         if key not in segmenters:
             segmenters[key] = lrgseg.Segmenter(model=model, voxel_size=voxel, device="cpu")
-            segmenters[key].network  # noqa: B018 - load outside the timing
         cloud = read(path)
+        segmenters[key].for_cloud(cloud).network  # noqa: B018 - load outside the timing (once per process)
         t = time.process_time()
         labels = segmenters[key].segment(cloud)
         times[name] = time.process_time() - t
