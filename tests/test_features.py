@@ -148,3 +148,20 @@ def test_knn_normals_option_takes_the_normals_from_the_raw_points():
     assert np.allclose(knn.normals, direct)
     assert not np.allclose(knn.normals, block.normals)
     assert np.allclose(knn.features[:, 6:9], np.abs(direct))
+
+
+def test_adjacency_is_every_pair_of_keys_one_offset_apart():
+    """Probing with packed keys plus a constant finds exactly the key pairs that differ by an offset,
+    and keys whose neighbours would leave the packed range are refused as before."""
+    from lrgseg.core.voxel import _HALF, adjacency, cube_offsets
+
+    rng = np.random.default_rng(3)
+    keys = np.unique(rng.integers(-6, 6, (400, 3)), axis=0)
+    offsets = cube_offsets(2)
+    graph = adjacency(keys, offsets)
+    index = {tuple(k): i for i, k in enumerate(keys)}
+    expected = {(i, index[tuple(k + off)]) for i, k in enumerate(keys) for off in offsets if tuple(k + off) in index}
+    assert set(zip(*graph.nonzero())) == expected
+    edge = np.array([[0, 0, 0], [0, 0, _HALF - 1]])  # the last key in range: its neighbour is not
+    with pytest.raises(ValueError, match="out of range"):
+        adjacency(edge)

@@ -25,7 +25,7 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from lrgseg.cloud import PointCloud
-from lrgseg.core.voxel import VoxelGrid, cube_offsets, pack_keys, voxel_keys, voxel_thin
+from lrgseg.core.voxel import VoxelGrid, cube_offsets, pack_keys, packed_offsets, voxel_keys, voxel_thin
 
 #: Names of the feature columns, in order.
 FEATURE_COLUMNS = ("x", "y", "z", "r", "g", "b", "nx", "ny", "nz", "curvature")
@@ -81,9 +81,9 @@ def voxel_block_normals(xyz: np.ndarray, grid: VoxelGrid, reach: int = 1) -> tup
 
     packed = pack_keys(grid.keys)  # voxel_thin leaves the keys sorted by their packed value
     total = np.zeros((m, 10))
-    for off in cube_offsets(reach, centre=True):
-        # Packing is linear in the key, so the probes are the packed keys plus one constant.
-        probe = packed + int(pack_keys(off[None])[0] - pack_keys(np.zeros((1, 3), np.int64))[0])
+    offsets = cube_offsets(reach, centre=True)
+    for off, shift in zip(offsets, packed_offsets(offsets)):
+        probe = packed + shift  # packing is linear in the key
         pos = np.minimum(np.searchsorted(packed, probe), max(m - 1, 0))
         hit = np.flatnonzero(packed[pos] == probe)  # most probes of a surface find an empty voxel
         total[hit] += stats[pos[hit]] @ _shift_matrix(off).T

@@ -82,9 +82,13 @@ def voxel_thin(xyz: np.ndarray, voxel_size: float) -> VoxelGrid:
     )
 
 
-def _find(sorted_keys: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Which of ``keys`` (M, 3) are among the packed ``sorted_keys``, and where."""
-    probe = pack_keys(keys)
+def packed_offsets(offsets: np.ndarray) -> np.ndarray:
+    """What each key offset (K, 3) adds to a packed key: packing is linear while no axis leaves its range."""
+    return pack_keys(np.asarray(offsets, dtype=np.int64).reshape(-1, 3)) - pack_keys(np.zeros((1, 3), np.int64))
+
+
+def _find(sorted_keys: np.ndarray, probe: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which of the packed keys ``probe`` are among the packed ``sorted_keys``, and where."""
     pos = np.searchsorted(sorted_keys, probe)
     pos[pos == len(sorted_keys)] = 0
     hit = sorted_keys[pos] == probe if len(sorted_keys) else np.zeros(len(probe), bool)
@@ -98,7 +102,7 @@ def isolated_share(keys: np.ndarray, sample: int = 10_000, seed: int = 0) -> flo
     probes = keys[np.random.default_rng(seed).choice(len(keys), min(sample, len(keys)), replace=False)]
     found = np.zeros(len(probes), bool)
     for off in NEIGHBOR_OFFSETS:
-        found |= _find(sorted_keys, probes + off)[0]
+        found |= _find(sorted_keys, pack_keys(probes + off))[0]
     return float(1.0 - found.mean()) if len(probes) else 0.0
 
 
@@ -106,15 +110,17 @@ def adjacency(keys: np.ndarray, offsets: np.ndarray = NEIGHBOR_OFFSETS) -> spars
     """Sparse adjacency between distinct voxel keys that differ by one of ``offsets``.
 
     Each offset is one vectorised ``searchsorted`` of all keys, so the cost is O(M log M) per offset
-    and no Python loop runs over points.
+    and no Python loop runs over points; its probes are the packed keys plus one constant.
     """
     m = len(keys)
     packed = pack_keys(keys)
     order = np.argsort(packed)
     sorted_keys = packed[order]
+    if m and len(offsets):  # keys + offsets out of range raise here, as packing them would
+        pack_keys(np.stack([keys.min(axis=0) + offsets.min(axis=0), keys.max(axis=0) + offsets.max(axis=0)]))
     rows, cols = [], []
-    for off in offsets:
-        hit, pos = _find(sorted_keys, keys + off)
+    for shift in packed_offsets(offsets):
+        hit, pos = _find(sorted_keys, packed + shift)
         rows.append(np.nonzero(hit)[0])
         cols.append(order[pos[hit]])
     r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
