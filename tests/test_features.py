@@ -165,3 +165,15 @@ def test_adjacency_is_every_pair_of_keys_one_offset_apart():
     edge = np.array([[0, 0, 0], [0, 0, _HALF - 1]])  # the last key in range: its neighbour is not
     with pytest.raises(ValueError, match="out of range"):
         adjacency(edge)
+
+
+def test_isolated_share_counts_voxels_without_a_neighbour():
+    from lrgseg.core.voxel import isolated_share, voxel_thin
+
+    rng = np.random.default_rng(4)
+    keys = voxel_thin(rng.integers(-40, 40, (600, 3)).astype(float), 1.0).keys  # sparse: many alone
+    occupied = {tuple(k) for k in keys}
+    steps = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)]
+    alone = [all((k[0] + a, k[1] + b, k[2] + c) not in occupied for a, b, c in steps) for k in keys]
+    assert 0 < np.mean(alone) < 1
+    assert isolated_share(keys, sample=len(keys)) == pytest.approx(np.mean(alone))

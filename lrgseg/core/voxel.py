@@ -87,6 +87,12 @@ def packed_offsets(offsets: np.ndarray) -> np.ndarray:
     return pack_keys(np.asarray(offsets, dtype=np.int64).reshape(-1, 3)) - pack_keys(np.zeros((1, 3), np.int64))
 
 
+def _check_shifted_range(keys: np.ndarray, offsets: np.ndarray) -> None:
+    """Raise as packing would if any key plus offset leaves the packed range (checked on the extremes)."""
+    if len(keys) and len(offsets):
+        pack_keys(np.stack([keys.min(axis=0) + offsets.min(axis=0), keys.max(axis=0) + offsets.max(axis=0)]))
+
+
 def _find(sorted_keys: np.ndarray, probe: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Which of the packed keys ``probe`` are among the packed ``sorted_keys``, and where."""
     pos = np.searchsorted(sorted_keys, probe)
@@ -98,12 +104,15 @@ def _find(sorted_keys: np.ndarray, probe: np.ndarray) -> tuple[np.ndarray, np.nd
 def isolated_share(keys: np.ndarray, sample: int = 10_000, seed: int = 0) -> float:
     """Share of (a sample of) the voxels ``keys`` none of whose 26 neighbours is occupied: near 1 when the
     voxel is far smaller than the point spacing, so that no region can grow."""
-    sorted_keys = np.sort(pack_keys(keys))
-    probes = keys[np.random.default_rng(seed).choice(len(keys), min(sample, len(keys)), replace=False)]
-    found = np.zeros(len(probes), bool)
-    for off in NEIGHBOR_OFFSETS:
-        found |= _find(sorted_keys, pack_keys(probes + off))[0]
-    return float(1.0 - found.mean()) if len(probes) else 0.0
+    packed = pack_keys(keys)
+    sorted_keys = np.sort(packed)
+    # Probes in index order, which for voxel_thin's keys is packed order: the look-ups walk the keys once.
+    picked = np.sort(np.random.default_rng(seed).choice(len(keys), min(sample, len(keys)), replace=False))
+    _check_shifted_range(keys[picked], NEIGHBOR_OFFSETS)
+    found = np.zeros(len(picked), bool)
+    for shift in packed_offsets(NEIGHBOR_OFFSETS):
+        found |= _find(sorted_keys, packed[picked] + shift)[0]
+    return float(1.0 - found.mean()) if len(picked) else 0.0
 
 
 def adjacency(keys: np.ndarray, offsets: np.ndarray = NEIGHBOR_OFFSETS) -> sparse.csr_matrix:
@@ -116,8 +125,7 @@ def adjacency(keys: np.ndarray, offsets: np.ndarray = NEIGHBOR_OFFSETS) -> spars
     packed = pack_keys(keys)
     order = np.argsort(packed)
     sorted_keys = packed[order]
-    if m and len(offsets):  # keys + offsets out of range raise here, as packing them would
-        pack_keys(np.stack([keys.min(axis=0) + offsets.min(axis=0), keys.max(axis=0) + offsets.max(axis=0)]))
+    _check_shifted_range(keys, offsets)
     rows, cols = [], []
     for shift in packed_offsets(offsets):
         hit, pos = _find(sorted_keys, packed + shift)
