@@ -148,3 +148,32 @@ def test_knn_normals_option_takes_the_normals_from_the_raw_points():
     assert np.allclose(knn.normals, direct)
     assert not np.allclose(knn.normals, block.normals)
     assert np.allclose(knn.features[:, 6:9], np.abs(direct))
+
+
+def test_adjacency_is_every_pair_of_keys_one_offset_apart():
+    """Probing with packed keys plus a constant finds exactly the key pairs that differ by an offset,
+    and keys whose neighbours would leave the packed range are refused as before."""
+    from lrgseg.core.voxel import _HALF, adjacency, cube_offsets
+
+    rng = np.random.default_rng(3)
+    keys = np.unique(rng.integers(-6, 6, (400, 3)), axis=0)
+    offsets = cube_offsets(2)
+    graph = adjacency(keys, offsets)
+    index = {tuple(k): i for i, k in enumerate(keys)}
+    expected = {(i, index[tuple(k + off)]) for i, k in enumerate(keys) for off in offsets if tuple(k + off) in index}
+    assert set(zip(*graph.nonzero())) == expected
+    edge = np.array([[0, 0, 0], [0, 0, _HALF - 1]])  # the last key in range: its neighbour is not
+    with pytest.raises(ValueError, match="out of range"):
+        adjacency(edge)
+
+
+def test_isolated_share_counts_voxels_without_a_neighbour():
+    from lrgseg.core.voxel import isolated_share, voxel_thin
+
+    rng = np.random.default_rng(4)
+    keys = voxel_thin(rng.integers(-40, 40, (600, 3)).astype(float), 1.0).keys  # sparse: many alone
+    occupied = {tuple(k) for k in keys}
+    steps = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1) if (a, b, c) != (0, 0, 0)]
+    alone = [all((k[0] + a, k[1] + b, k[2] + c) not in occupied for a, b, c in steps) for k in keys]
+    assert 0 < np.mean(alone) < 1
+    assert isolated_share(keys, sample=len(keys)) == pytest.approx(np.mean(alone))

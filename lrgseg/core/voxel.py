@@ -82,9 +82,19 @@ def voxel_thin(xyz: np.ndarray, voxel_size: float) -> VoxelGrid:
     )
 
 
-def _find(sorted_keys: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Which of ``keys`` (M, 3) are among the packed ``sorted_keys``, and where."""
-    probe = pack_keys(keys)
+def packed_offsets(offsets: np.ndarray) -> np.ndarray:
+    """What each key offset (K, 3) adds to a packed key: packing is linear while no axis leaves its range."""
+    return pack_keys(np.asarray(offsets, dtype=np.int64).reshape(-1, 3)) - pack_keys(np.zeros((1, 3), np.int64))
+
+
+def _check_shifted_range(keys: np.ndarray, offsets: np.ndarray) -> None:
+    """Raise as packing would if any key plus offset leaves the packed range (checked on the extremes)."""
+    if len(keys) and len(offsets):
+        pack_keys(np.stack([keys.min(axis=0) + offsets.min(axis=0), keys.max(axis=0) + offsets.max(axis=0)]))
+
+
+def _find(sorted_keys: np.ndarray, probe: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which of the packed keys ``probe`` are among the packed ``sorted_keys``, and where."""
     pos = np.searchsorted(sorted_keys, probe)
     pos[pos == len(sorted_keys)] = 0
     hit = sorted_keys[pos] == probe if len(sorted_keys) else np.zeros(len(probe), bool)
@@ -94,27 +104,31 @@ def _find(sorted_keys: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.nda
 def isolated_share(keys: np.ndarray, sample: int = 10_000, seed: int = 0) -> float:
     """Share of (a sample of) the voxels ``keys`` none of whose 26 neighbours is occupied: near 1 when the
     voxel is far smaller than the point spacing, so that no region can grow."""
-    sorted_keys = np.sort(pack_keys(keys))
-    probes = keys[np.random.default_rng(seed).choice(len(keys), min(sample, len(keys)), replace=False)]
-    found = np.zeros(len(probes), bool)
-    for off in NEIGHBOR_OFFSETS:
-        found |= _find(sorted_keys, probes + off)[0]
-    return float(1.0 - found.mean()) if len(probes) else 0.0
+    packed = pack_keys(keys)
+    sorted_keys = np.sort(packed)
+    # Probes in index order, which for voxel_thin's keys is packed order: the look-ups walk the keys once.
+    picked = np.sort(np.random.default_rng(seed).choice(len(keys), min(sample, len(keys)), replace=False))
+    _check_shifted_range(keys[picked], NEIGHBOR_OFFSETS)
+    found = np.zeros(len(picked), bool)
+    for shift in packed_offsets(NEIGHBOR_OFFSETS):
+        found |= _find(sorted_keys, packed[picked] + shift)[0]
+    return float(1.0 - found.mean()) if len(picked) else 0.0
 
 
 def adjacency(keys: np.ndarray, offsets: np.ndarray = NEIGHBOR_OFFSETS) -> sparse.csr_matrix:
     """Sparse adjacency between distinct voxel keys that differ by one of ``offsets``.
 
     Each offset is one vectorised ``searchsorted`` of all keys, so the cost is O(M log M) per offset
-    and no Python loop runs over points.
+    and no Python loop runs over points; its probes are the packed keys plus one constant.
     """
     m = len(keys)
     packed = pack_keys(keys)
     order = np.argsort(packed)
     sorted_keys = packed[order]
+    _check_shifted_range(keys, offsets)
     rows, cols = [], []
-    for off in offsets:
-        hit, pos = _find(sorted_keys, keys + off)
+    for shift in packed_offsets(offsets):
+        hit, pos = _find(sorted_keys, packed + shift)
         rows.append(np.nonzero(hit)[0])
         cols.append(order[pos[hit]])
     r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
