@@ -34,6 +34,8 @@ Segmenter.segment = lambda self, cloud, **kw: (cloud.xyz[:, 0] > cloud.xyz[:, 0]
 TARGETS = {"read": [(io, "read"), (report, "read")], "compute": [(Segmenter, "segment")],
            "score": [(report, "evaluate_scan")], "write": [(os, "fsync")]}
 points, argv = json.loads(sys.argv[1]), sys.argv[2:]
+# a suite started in the background (nohup ... &) passes SIGINT on as ignored: restore what a terminal gives
+signal.signal(signal.SIGINT, signal.default_int_handler)
 
 def stop(function, signum):
     def wrapped(*args, **kwargs):
