@@ -73,3 +73,14 @@ def test_segment_says_what_auto_picked_and_records_the_network(tmp_path, capsys)
     code, _, err = run(capsys, "segment", tmp_path / "scan.ply", "-o", tmp_path / "out.ply", "--voxel-size", "0.05")
     assert code == 0 and "model auto: a close-range scan (2 m across): rgbd" in err
     assert '"network":"rgbd"' in plyfile.PlyData.read(tmp_path / "out.ply").comments[-1]
+
+
+def test_the_automatic_switches_can_be_turned_off_on_the_command_line(tmp_path, capsys, monkeypatch) -> None:
+    seen = []
+    monkeypatch.setattr(
+        Segmenter, "segment", lambda self, cloud, **_: seen.append(self.options) or np.zeros(len(cloud), np.int32)
+    )
+    io.write(boxes_on_floor(), tmp_path / "scan.ply")
+    for flags, expected in [([], None), (["--merge-planes"], True), (["--no-merge-planes"], False)]:
+        code, _, _ = run(capsys, "segment", tmp_path / "scan.ply", "-o", tmp_path / "out.ply", "-f", "-q", *flags)
+        assert code == 0 and seen[-1].merge_planes is expected

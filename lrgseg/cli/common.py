@@ -198,7 +198,7 @@ def with_segment_options(*, skip: tuple[str, ...] = ()) -> Callable[[F], F]:
                 inspect.Parameter.KEYWORD_ONLY,
                 default=f.default,
                 annotation=Annotated[
-                    hints[f.name], typer.Option("--" + f.name.replace("_", "-"), help=f.metadata.get("help", ""))
+                    hints[f.name], typer.Option(_flag(f.name, hints[f.name]), help=f.metadata.get("help", ""))
                 ],
             )
             for f in dataclasses.fields(SegmentOptions)
@@ -215,6 +215,12 @@ def with_segment_options(*, skip: tuple[str, ...] = ()) -> Callable[[F], F]:
         return run  # type: ignore[return-value]
 
     return decorate
+
+
+def _flag(name: str, hint: object) -> str:
+    """``--merge-planes/--no-merge-planes`` for a setting that is on, off or automatic (None), else ``--name``."""
+    flag = "--" + name.replace("_", "-")
+    return f"{flag}/--no-{flag[2:]}" if hint == (bool | None) else flag
 
 
 def check_inputs(paths: Sequence[Path]) -> None:
