@@ -2,10 +2,10 @@
 
 Each bundled network is made for one kind of scan (lrgseg/models/MODEL_CARD.md), and the settings
 that help one kind hurt another (docs/experiments/real-rooms.md): kNN normals on the raw points help
-reconstructed rooms and Kinect scans but hurt laser scans, whose raw density swings with the range.
-The signature is what every file tells without labels: how far the scan reaches (in metres, from the
-file's unit) and how evenly its points are spread.  The rules were chosen
-on generated scenes and mOSD learn, never on mOSD test.
+reconstructed rooms but hurt laser scans, whose raw density swings with the range. The signature is
+what every file tells without labels: how far the scan reaches (in metres, from the file's unit) and
+how evenly its points are spread. The rules were chosen on generated scenes and mOSD learn, never on
+mOSD test.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ CLOSE_RANGE_M = 3.0
 #: scans reaching more than this are outdoor (or building-sized) scans
 ROOM_MAX_M = 25.0
 #: reconstructed rooms (fused RGB-D meshes) spread their points evenly: the coefficient of variation
-#: of the point count per occupied 5 cm block stays under this, a laser scan's is 1.2 or more
+#: of the point count per occupied block of DENSITY_BLOCK_M stays under this, a laser scan's is 1.2 or more
 EVEN_DENSITY_CV = 1.0
-DENSITY_BLOCK_M = 0.05
+DENSITY_BLOCK_M = 0.05  #: metres
 #: the voxel rooms grow at (metres), the scale the network and the paper's room protocol use
 ROOM_VOXEL_M = 0.1
 
