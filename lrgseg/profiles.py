@@ -53,7 +53,7 @@ def scan_profile(
     ``density_cv`` (:func:`density_variation`) is needed only for room-sized scans; None treats the
     room as laser-scanned (uneven)."""
     per_metre = METRES_PER_UNIT.get(unit, 1.0)
-    reach = float(np.max(np.asarray(hi, float) - np.asarray(lo, float))) * per_metre
+    reach = reach_m(lo, hi, unit)
     across = f"{reach:.3g} m across"
     if reach < CLOSE_RANGE_M:  # rgbd leads with or without colour (mOSD learn stripped of colour too)
         return ScanProfile("close-range", f"a close-range scan ({across}): rgbd", (("model", "rgbd"),))
@@ -77,10 +77,14 @@ def scan_profile(
 def cloud_profile(xyz: np.ndarray, *, unit: str | None) -> ScanProfile:
     """:func:`scan_profile` of finite points ``xyz`` (file units), measuring the density only for rooms."""
     lo, hi = xyz.min(axis=0), xyz.max(axis=0)
-    per_metre = METRES_PER_UNIT.get(unit, 1.0)
-    reach = float(np.max(hi - lo)) * per_metre
-    spread = density_variation(xyz, DENSITY_BLOCK_M / per_metre) if CLOSE_RANGE_M <= reach <= ROOM_MAX_M else None
-    return scan_profile(lo, hi, unit=unit, density_cv=spread)
+    room_sized = CLOSE_RANGE_M <= reach_m(lo, hi, unit) <= ROOM_MAX_M
+    block = DENSITY_BLOCK_M / METRES_PER_UNIT.get(unit, 1.0)
+    return scan_profile(lo, hi, unit=unit, density_cv=density_variation(xyz, block) if room_sized else None)
+
+
+def reach_m(lo: np.ndarray, hi: np.ndarray, unit: str | None) -> float:
+    """The longest side of the bounding box ``lo``-``hi`` (file units) in metres."""
+    return float(np.max(np.asarray(hi, float) - np.asarray(lo, float))) * METRES_PER_UNIT.get(unit, 1.0)
 
 
 def density_variation(xyz: np.ndarray, block: float) -> float:
@@ -90,4 +94,4 @@ def density_variation(xyz: np.ndarray, block: float) -> float:
     return float(np.std(counts) / np.mean(counts))
 
 
-__all__ = ["ScanProfile", "cloud_profile", "density_variation", "scan_profile"]
+__all__ = ["ScanProfile", "cloud_profile", "density_variation", "reach_m", "scan_profile"]

@@ -153,17 +153,17 @@ def segment(
         for k, (count, unlabelled) in zip(indices, summary):
             report(k, outputs[k], count, unlabelled, start)
 
-    def picked(chosen: Segmenter) -> Segmenter:
-        if chosen.profile is not None and not quiet:
-            stderr.print(f"lrgseg: model auto: {chosen.profile.reason}")
-        return chosen
+    def announce(picked: Segmenter) -> Segmenter:
+        if picked.profile is not None and not quiet:
+            stderr.print(f"lrgseg: model auto: {picked.profile.reason}")
+        return picked
 
     if catalog:
         headers = scale.las_headers(inputs, field, force)
         lo, hi = scale.header_extent(headers)
-        chosen = picked(segmenter.picked(scale.header_profile(headers[0], lo, hi)))
+        picked = announce(segmenter.picked(scale.header_profile(headers)))
         tiles = scale.choose_tiling(
-            chosen, sum(int(h.point_count) for h in headers), lo, hi, workers, auto=auto, tiled=True
+            picked, sum(int(h.point_count) for h in headers), lo, hi, workers, auto=auto, tiled=True
         )
         streamed(list(range(len(inputs))), tiles, headers)
         return
@@ -174,7 +174,7 @@ def segment(
         if lio.format_of(src) == "las" and previews is None:  # streamed when tiled: the header says how big
             header = scale.las_headers([src], field, force)[0]
             tiles = scale.choose_tiling(
-                segmenter.picked(scale.header_profile(header, header.mins, header.maxs)),
+                segmenter.picked(scale.header_profile([header])),
                 int(header.point_count),
                 header.mins,
                 header.maxs,
@@ -183,13 +183,13 @@ def segment(
                 tiled=scheduler is not None,
             )
             if tiles.options.tiled:
-                return streamed([k], picked(tiles), [header])
+                return streamed([k], announce(tiles), [header])
         cloud = lio.read(src, columns=columns)
         lio.check_writable(cloud, dst, field, replace_field=force)
         unit = lio.linear_unit(cloud)
-        chosen = segmenter.for_cloud(cloud)
+        picked = segmenter.for_cloud(cloud)
         tiles = scale.choose_tiling(
-            chosen, len(cloud), *finite_bounds(cloud.xyz), workers, auto=auto, tiled=scheduler is not None
+            picked, len(cloud), *finite_bounds(cloud.xyz), workers, auto=auto, tiled=scheduler is not None
         )
         if not quiet:
             how = (
@@ -198,7 +198,7 @@ def segment(
                 else ""
             )
             stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {src}: {len(cloud):,} points{how}")
-        picked(chosen)
+        announce(picked)
         with _VoxelReport(unit, quiet) as chosen:
             run = {"workers": workers, "scheduler": scheduler, "scratch": dst.parent} if tiles.options.tiled else {}
             labels = tiles.segment(cloud, progress=not quiet, **run)

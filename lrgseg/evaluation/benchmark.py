@@ -21,7 +21,6 @@ voxel size the segmenter grows on.
 
 from __future__ import annotations
 
-import functools
 import multiprocessing
 import sys
 import time
@@ -49,10 +48,6 @@ def maxrss_mib() -> float:
 
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return rss / 2**20 if sys.platform == "darwin" else rss / 2**10  # bytes on macOS, KiB on Linux
-
-
-def finite_rows(xyz: np.ndarray) -> np.ndarray:
-    return xyz[np.isfinite(xyz).all(axis=1)]
 
 
 def _segment_files(files: Sequence[Path], voxel_sizes: Sequence[float], segmenter: Segmenter) -> dict:
@@ -127,8 +122,8 @@ def benchmark(
     for name, segmenter in segmenters.items():
         options = segmenter.options
         sizes = [
-            segmenter.for_cloud(cloud).voxel_size_for(path.name, functools.partial(finite_rows, xyz))
-            for path, cloud, xyz in zip(files, clouds, points)
+            segmenter.for_cloud(cloud).voxel_size_for(path.name, lambda c=cloud: c.local_xyz()[c.finite_mask()])
+            for path, cloud in zip(files, clouds)
         ]
         if log:
             log(f"{name}: {len(files)} scans")

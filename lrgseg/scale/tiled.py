@@ -219,9 +219,9 @@ def _raw_chunks(path: Path) -> Iterator:
         yield from reader.chunk_iterator(CHUNK_POINTS)
 
 
-def header_profile(header: laspy.LasHeader, lo: np.ndarray, hi: np.ndarray) -> ScanProfile:
-    """The ``model="auto"`` profile from a header alone (its extent and unit)."""
-    return scan_profile(lo, hi, unit=las.linear_unit(header))
+def header_profile(headers: Sequence[laspy.LasHeader]) -> ScanProfile:
+    """The ``model="auto"`` profile of one file or a catalog from the headers alone (extent and unit)."""
+    return scan_profile(*header_extent(headers), unit=las.linear_unit(headers[0]))
 
 
 def header_extent(headers: Sequence[laspy.LasHeader]) -> tuple[np.ndarray, np.ndarray]:
