@@ -219,14 +219,16 @@ def test_split_head_equals_concatenated_layer(plane):
 
 
 @pytest.mark.parametrize("plane", [False, True])
-def test_step_logits_are_the_forward_pass_on_distinct_points(plane):
+@pytest.mark.parametrize("sizes", [[(5, 40), (32, 7), (50, 60)], [(5, 40)]], ids=["three", "one"])
+def test_step_logits_are_the_forward_pass_on_distinct_points(plane, sizes):
     """Samples padded with duplicates (pools smaller than I or J) give, through step_logits on their
-    distinct points only, the forward pass's logits: max-pooling is blind to the duplicates."""
+    distinct points only, the forward pass's logits: max-pooling is blind to the duplicates.  One
+    sample alone (greedy growing) takes the broadcast path instead of the per-row gathers."""
     from lrgseg.grow.engine import sample_positions
 
     model = LRGNet(dataclasses.replace(TINY, plane_distance=plane, region_radius=4.0)).eval()
     rng = np.random.default_rng(0)
-    sizes = [(5, 40), (32, 7), (50, 60)]  # (members, frontier) of three samples: below, at and above 32
+    # (members, frontier) of each sample: below, at and above the 32 points sampled
     members = [torch.randn(n, TINY.num_features) * 3 for n, _ in sizes]
     frontier = [torch.randn(m, TINY.num_features) * 3 for _, m in sizes]
     inl_pos = [torch.from_numpy(sample_positions(len(p), 32, rng)) for p in members]
@@ -252,10 +254,10 @@ def test_step_logits_are_the_forward_pass_on_distinct_points(plane):
             x.reshape(-1, TINY.num_features),  # remove candidates: the padded inlier samples
             owner(list(x)),
         )
-    for b in range(3):  # the frontier's logits, read at the sampled positions, are the add logits
+    for b in range(len(sizes)):  # the frontier's logits, read at the sampled positions, are the add logits
         got = step_add[starts[b] : starts[b + 1]][nb_pos[b]]
         assert torch.allclose(got, add[b] + model.prior_logit("add"), atol=1e-5)
-    assert torch.allclose(step_rem.reshape(3, 32), remove + model.prior_logit("remove"), atol=1e-5)
+    assert torch.allclose(step_rem.reshape(len(sizes), 32), remove + model.prior_logit("remove"), atol=1e-5)
 
 
 def test_network_policy_is_the_forward_pass_of_its_samples():

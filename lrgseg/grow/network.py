@@ -117,13 +117,29 @@ class ModelConfig:
             raise bad("coordinates", "a name")
 
 
-def _mlp(widths: list[int], final_activation: bool) -> nn.Sequential:
+class MLP(nn.Sequential):
+    """Linear layers and ReLUs in sequence (``nn.Sequential``'s parameters and names), run by calling
+    the kernels directly: a greedy step runs about twenty small layers on a few hundred rows, where
+    nn.Module's per-call bookkeeping cost as much as a tenth of the step (measured on airborne LiDAR)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self:
+            if type(layer) is nn.Linear:
+                x = nn.functional.linear(x, layer.weight, layer.bias)
+            elif type(layer) is nn.ReLU:
+                x = torch.relu(x)
+            else:
+                x = layer(x)
+        return x
+
+
+def _mlp(widths: list[int], final_activation: bool) -> MLP:
     layers: list[nn.Module] = []
     for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])):
         layers.append(nn.Linear(a, b))
         if final_activation or i < len(widths) - 2:
             layers.append(nn.ReLU())
-    return nn.Sequential(*layers)
+    return MLP(*layers)
 
 
 class Encoder(nn.Module):
@@ -146,7 +162,7 @@ class Head(nn.Module):
         super().__init__()
         self.global_proj = nn.Linear(global_width, widths[0])
         self.point_proj = nn.Linear(point_width, widths[0], bias=False)
-        self.rest = nn.Sequential(nn.ReLU(), _mlp([*widths, 1], final_activation=False))
+        self.rest = MLP(nn.ReLU(), _mlp([*widths, 1], final_activation=False))
 
     def forward(self, global_part: torch.Tensor, point_feature: torch.Tensor) -> torch.Tensor:
         """``global_part``: (..., H) already projected; ``point_feature``: (..., P, S) -> logits (..., P)."""
@@ -154,7 +170,7 @@ class Head(nn.Module):
 
     def rows(self, g: torch.Tensor, point_feature: torch.Tensor, owner: torch.Tensor) -> torch.Tensor:
         """Logits (N,) of point features (N, S), row n belonging to sample ``owner[n]`` of ``g`` (B, G)."""
-        return self.rest(self.point_proj(point_feature) + self.global_proj(g)[owner]).squeeze(-1)
+        return self.rest(self.point_proj(point_feature) + per_row(self.global_proj(g), owner)).squeeze(-1)
 
 
 #: Plane distances are clipped at this many voxels: beyond it a point is simply "off the plane".
@@ -228,7 +244,7 @@ class LRGNet(nn.Module):
         median, so this scales every colour difference the network sees, as if the scan's colour
         contrast were that much lower (a calibration for sensors whose colour varies more within an
         object than the training scenes' did, see MODEL_CARD.md)."""
-        pick = (lambda t: t[:, None]) if owner is None else (lambda t: t[owner])
+        pick = (lambda t: t[:, None]) if owner is None else (lambda t: per_row(t, owner))
         columns = [x[..., :3] / pick(frame.scale)[..., None], x[..., 3:] * self.feature_gain[3:]]
         if frame.normal is not None:
             offset = ((x[..., :3] - pick(frame.centroid)) * pick(frame.normal)).sum(-1).abs()
@@ -305,8 +321,16 @@ def _quantile_90(values: torch.Tensor) -> torch.Tensor:
     return torch.lerp(top[..., -1], upper, float(rank - lo))
 
 
+def per_row(values: torch.Tensor, owner: torch.Tensor) -> torch.Tensor:
+    """``values[owner]``: the per-sample ``values`` (B, ...) for each row of a stack of samples; with one
+    sample (greedy growing) ``values`` itself, which broadcasts exactly as the gather would."""
+    return values if len(values) == 1 else values[owner]
+
+
 def _segment_max(values: torch.Tensor, owner: torch.Tensor, batch: int) -> torch.Tensor:
     """Per-sample max (batch, W) of rows ``values`` (N, W), row n belonging to sample ``owner[n]``."""
+    if batch == 1 and len(values):
+        return values.amax(dim=0, keepdim=True)
     out = values.new_zeros(batch, values.shape[1])
     return out.scatter_reduce_(0, owner[:, None].expand(-1, values.shape[1]), values, "amax", include_self=False)
 

@@ -23,7 +23,7 @@ import torch
 
 from lrgseg.grow import STRATEGIES
 from lrgseg.grow.engine import GrowContext, Region, centre, sample_positions
-from lrgseg.grow.network import LRGNet
+from lrgseg.grow.network import LRGNet, per_row
 
 _EPS = 1e-6
 
@@ -66,7 +66,7 @@ class NetworkPolicy:
         rows = {}
         for name, parts in (("inlier", inliers), ("neighbor", frontier), ("candidate", cands)):
             owner = self._tensor(np.repeat(np.arange(len(parts)), [len(p) for p in parts]))
-            rows[name] = (self.features[self._tensor(np.concatenate(parts))] - med[owner], owner)
+            rows[name] = (self.features[self._tensor(np.concatenate(parts))] - per_row(med, owner), owner)
         remove, add = self.model.step_logits(
             frame, *rows["inlier"], *rows["neighbor"], self._tensor(np.concatenate(sampled)), *rows["candidate"]
         )
