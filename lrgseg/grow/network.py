@@ -13,6 +13,7 @@ That also lets the engine score *every* frontier point with a global feature fro
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from dataclasses import asdict, dataclass, field
@@ -127,7 +128,7 @@ class MLP(nn.Sequential):
             if type(layer) is nn.Linear:
                 x = nn.functional.linear(x, layer.weight, layer.bias)
             elif type(layer) is nn.ReLU:
-                x = torch.relu(x)
+                x = torch.relu_(x)  # in place on a fresh layer output: nothing else holds it
             else:
                 x = layer(x)
         return x
@@ -226,7 +227,7 @@ class LRGNet(nn.Module):
         """
         xyz = inliers[..., :3]
         if self.config.region_radius > 0:
-            radius = _quantile_90(xyz.norm(dim=-1))
+            radius = _quantile_90(torch.linalg.vector_norm(xyz, dim=-1))
             scale = torch.clamp(radius / self.config.region_radius, min=1.0)
         else:
             scale = inliers.new_ones(inliers.shape[:-2])
@@ -314,22 +315,30 @@ def _quantile_90(values: torch.Tensor) -> torch.Tensor:
     than the full sort that quantile does, for the same two order statistics and the same
     interpolation weight (computed in the values' precision, as quantile computes it)."""
     n = values.shape[-1]
-    rank = torch.tensor(0.9, dtype=values.dtype) * (n - 1)
-    lo = int(rank.floor())
+    lo, weight = _quantile_rank(n, values.dtype)
     top = values.topk(n - lo, dim=-1).values  # descending: [-1] is sorted[lo], [-2] is sorted[lo + 1]
     upper = top[..., -2] if n - lo > 1 else top[..., -1]
-    return torch.lerp(top[..., -1], upper, float(rank - lo))
+    return torch.lerp(top[..., -1], upper, weight)
+
+
+@functools.lru_cache(maxsize=64)
+def _quantile_rank(n: int, dtype: torch.dtype) -> tuple[int, float]:
+    """The 0.9 quantile's lower rank and interpolation weight among ``n`` values of ``dtype``, as
+    ``torch.quantile`` computes them (once per sample size: greedy asks at every step)."""
+    rank = torch.tensor(0.9, dtype=dtype) * (n - 1)
+    lo = int(rank.floor())
+    return lo, float(rank - lo)
 
 
 def per_row(values: torch.Tensor, owner: torch.Tensor) -> torch.Tensor:
     """``values[owner]``: the per-sample ``values`` (B, ...) for each row of a stack of samples; with one
     sample (greedy growing) ``values`` itself, which broadcasts exactly as the gather would."""
-    return values if len(values) == 1 else values[owner]
+    return values if values.shape[0] == 1 else values[owner]
 
 
 def _segment_max(values: torch.Tensor, owner: torch.Tensor, batch: int) -> torch.Tensor:
     """Per-sample max (batch, W) of rows ``values`` (N, W), row n belonging to sample ``owner[n]``."""
-    if batch == 1 and len(values):
+    if batch == 1 and values.shape[0]:
         return values.amax(dim=0, keepdim=True)
     out = values.new_zeros(batch, values.shape[1])
     return out.scatter_reduce_(0, owner[:, None].expand(-1, values.shape[1]), values, "amax", include_self=False)

@@ -63,17 +63,20 @@ class NetworkPolicy:
             cands.append(ctx.removal_candidates(r))
         med = self._tensor(np.stack(medians).astype(np.float32))  # (B, F)
         frame = self.model.region_frame(self.features[self._tensor(np.stack(padded))] - med[:, None])
-        rows = {}
-        for name, parts in (("inlier", inliers), ("neighbor", frontier), ("candidate", cands)):
-            owner = self._tensor(np.repeat(np.arange(len(parts)), [len(p) for p in parts]))
-            rows[name] = (self.features[self._tensor(np.concatenate(parts))] - per_row(med, owner), owner)
-        remove, add = self.model.step_logits(
-            frame, *rows["inlier"], *rows["neighbor"], self._tensor(np.concatenate(sampled)), *rows["candidate"]
-        )
+        # one gather and one centring for the three row sets (inliers, frontier, removal candidates)
+        parts = (inliers, frontier, cands)
+        sizes = [[len(p) for p in part] for part in parts]
+        owner = self._tensor(np.concatenate([np.repeat(np.arange(len(regions)), size) for size in sizes]))
+        x = self.features[self._tensor(np.concatenate([i for part in parts for i in part]))] - per_row(med, owner)
+        ends = np.cumsum([sum(size) for size in sizes])
+        rows = [(x[a:b], owner[a:b]) for a, b in zip([0, *ends[:-1]], ends)]
+        remove, add = self.model.step_logits(frame, *rows[0], *rows[1], self._tensor(np.concatenate(sampled)), *rows[2])
         p_add = torch.sigmoid(add).double().cpu().numpy()
         p_rem = torch.sigmoid(remove).double().cpu().numpy()
-        a_split = np.cumsum([len(f) for f in frontier])[:-1]
-        c_split = np.cumsum([len(c) for c in cands])[:-1]
+        if len(regions) == 1:
+            return [Decision(p_add, p_rem, cands[0])]
+        a_split = np.cumsum(sizes[1])[:-1]
+        c_split = np.cumsum(sizes[2])[:-1]
         return [Decision(pa, pr, c) for pa, pr, c in zip(np.split(p_add, a_split), np.split(p_rem, c_split), cands)]
 
     def _tensor(self, array: np.ndarray) -> torch.Tensor:
