@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from lrgseg.core.voxel import pack_keys
+
 #: metres per file unit for the units a LAS file may declare (None, as PLY and NPY: metres)
 METRES_PER_UNIT = {None: 1.0, "metre": 1.0, "foot": 0.3048, "US survey foot": 1200 / 3937}
 #: scans reaching less than this (metres, the bounding box's longest side) are close-range scans
@@ -90,7 +92,7 @@ def reach_m(lo: np.ndarray, hi: np.ndarray, unit: str | None) -> float:
 def density_variation(xyz: np.ndarray, block: float) -> float:
     """The coefficient of variation of the point count per occupied cube of edge ``block``."""
     keys = np.floor((xyz - xyz.min(axis=0)) / block).astype(np.int64)
-    _, counts = np.unique(keys, axis=0, return_counts=True)
+    _, counts = np.unique(pack_keys(keys), return_counts=True)  # 1-D: a tenth of unique(axis=0)
     return float(np.std(counts) / np.mean(counts))
 
 
