@@ -382,3 +382,16 @@ def test_cuda_requested_without_cuda_is_one_clear_error():
     with pytest.raises(LrgsegError, match="no CUDA device"):
         resolve_device("cuda")
     assert resolve_device("auto").type == "cpu"
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 255, 256, 257, 1000])
+def test_centre_is_numpy_median(n):
+    """The region median is np.median's to the bit, odd and even sizes, ties included."""
+    from lrgseg.grow.engine import centre
+
+    rng = np.random.default_rng(n)
+    features = rng.normal(size=(2000, 11)).astype(np.float32)
+    features[::7, 3] = 0.5  # ties
+    members = np.sort(rng.choice(len(features), n, replace=False))
+    got, want = centre(features, members), np.median(features[members], axis=0)
+    assert got.dtype == want.dtype and np.array_equal(got, want)

@@ -182,5 +182,14 @@ def sample_indices(pool: np.ndarray, size: int, rng: np.random.Generator) -> np.
 
 
 def centre(features: np.ndarray, members: np.ndarray) -> np.ndarray:
-    """The region's per-column median, subtracted from every set that the network sees."""
-    return np.median(features[members], axis=0)
+    """The region's per-column median, subtracted from every set that the network sees.
+
+    Exactly what ``np.median(features[members], axis=0)`` gives (the middle value, or the two middle
+    ones' sum halved in the features' precision) for finite features, without its generic set-up,
+    which cost three times the partition on the small regions most steps grow."""
+    values = features[members]
+    half = len(values) // 2
+    if len(values) % 2:
+        return np.partition(values, half, axis=0)[half]
+    middle = np.partition(values, [half - 1, half], axis=0)
+    return (middle[half - 1] + middle[half]) / values.dtype.type(2)
