@@ -92,7 +92,7 @@ def reach_m(lo: np.ndarray, hi: np.ndarray, unit: str | None) -> float:
 def density_variation(xyz: np.ndarray, block: float) -> float:
     """The coefficient of variation of the point count per occupied cube of edge ``block``."""
     keys = np.floor((xyz - xyz.min(axis=0)) / block).astype(np.int64)
-    _, counts = np.unique(pack_keys(keys), return_counts=True)  # 1-D: a tenth of unique(axis=0)
+    _, counts = np.unique(pack_keys(keys), return_counts=True)  # 1-D keys: far cheaper than rows
     return float(np.std(counts) / np.mean(counts))
 
 

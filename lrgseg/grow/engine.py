@@ -186,7 +186,7 @@ def centre(features: np.ndarray, members: np.ndarray) -> np.ndarray:
 
     Exactly what ``np.median(features[members], axis=0)`` gives (the middle value, or the two middle
     ones' sum halved in the features' precision) for finite features, without its generic set-up,
-    which cost three times the partition on the small regions most steps grow."""
+    which costs more than the partition itself on the small regions most steps grow."""
     values = features[members]
     half = len(values) // 2
     if len(values) % 2:

@@ -119,9 +119,10 @@ class ModelConfig:
 
 
 class MLP(nn.Sequential):
-    """Linear layers and ReLUs in sequence (``nn.Sequential``'s parameters and names), run by calling
-    the kernels directly: a greedy step runs about twenty small layers on a few hundred rows, where
-    nn.Module's per-call bookkeeping cost as much as a tenth of the step (measured on airborne LiDAR)."""
+    """Linear layers and ReLUs in sequence (``nn.Sequential``'s parameters and names, so checkpoints
+    load unchanged), run by calling the kernels directly: a greedy step runs about twenty small layers
+    on a few hundred rows, where nn.Module's per-call bookkeeping is a share of the step worth saving
+    (docs/experiments/engine-speed.md)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self:
