@@ -7,6 +7,8 @@ written with the same ``instance`` and ``semantic`` fields to a new folder::
     python benchmarks/room_stress.py texture DEV OUT      # printed patterns on 60 % of the objects
     python benchmarks/room_stress.py holes DEV OUT        # unseen upper walls, blobs of missing surface
     python benchmarks/room_stress.py warp DEV OUT         # smooth 1.5 cm waviness of every surface
+    python benchmarks/room_stress.py warp DEV OUT --amplitude 0.04
+    python benchmarks/room_stress.py ghost DEV OUT        # half the room's surfaces doubled, 2-5 cm off
 
 then ``lrgseg bench OUT --methods lrgnet,smoothness --voxel-size 0.1 --score-voxel-size 0.1``.
 """
@@ -77,13 +79,29 @@ def warp(cloud: PointCloud, rng: np.random.Generator, *, amplitude: float = 0.01
     return _with(cloud, cloud.xyz + shift, cloud.colors)
 
 
+def ghost(cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
+    """On one side of a random vertical plane through the room, half the points appear a second time
+    2-5 cm away (one random shift): a misregistered stretch of the camera path that loop closure missed,
+    fused as a second layer of every surface there."""
+    xyz = cloud.local_xyz()
+    side = rng.normal(size=3)
+    side[2] = 0
+    doubled = np.flatnonzero(((xyz - xyz.mean(axis=0)) @ side > 0) & (rng.random(len(xyz)) < 0.5))
+    shift = rng.normal(size=3)
+    shift *= rng.uniform(0.02, 0.05) / np.linalg.norm(shift)
+    rows = np.concatenate([np.arange(len(xyz)), doubled])
+    moved = cloud.xyz[rows].copy()
+    moved[len(xyz) :] += shift
+    return _with(cloud, moved, cloud.colors[rows], rows)
+
+
 def _with(cloud: PointCloud, xyz: np.ndarray, colors: np.ndarray, keep: np.ndarray | None = None) -> PointCloud:
-    """A cloud of ``xyz`` and ``colors`` with the source's label fields (of the ``keep`` points)."""
+    """A cloud of ``xyz`` and ``colors`` with the source's label fields (of the ``keep`` points, a mask or rows)."""
     fields = {name: cloud.fields[name] if keep is None else cloud.fields[name][keep] for name in KEPT_FIELDS}
     return PointCloud.from_arrays(xyz, colors=colors, **fields)
 
 
-FAULTS = {"texture": texture, "holes": holes, "warp": warp}
+FAULTS = {"texture": texture, "holes": holes, "warp": warp, "ghost": ghost}
 
 
 def main() -> None:
@@ -91,11 +109,15 @@ def main() -> None:
     parser.add_argument("fault", choices=sorted(FAULTS))
     parser.add_argument("source", type=Path, help="a folder of labelled .ply rooms (lrgseg synth scannet)")
     parser.add_argument("out", type=Path)
+    parser.add_argument("--amplitude", type=float, help="warp only: the waves' amplitude in metres (0.015)")
     args = parser.parse_args()
+    if args.amplitude is not None and args.fault != "warp":
+        parser.error("--amplitude is for warp only")
+    options = {} if args.amplitude is None else {"amplitude": args.amplitude}
     args.out.mkdir(parents=True, exist_ok=True)
     for path in sorted(args.source.glob("*.ply")):
         rng = np.random.default_rng([zlib.crc32(path.name.encode()), zlib.crc32(args.fault.encode())])
-        stressed = FAULTS[args.fault](read(path), rng)
+        stressed = FAULTS[args.fault](read(path), rng, **options)
         write(stressed, args.out / path.name)
         print(f"{path.name}: {len(stressed):,} points", flush=True)
 
