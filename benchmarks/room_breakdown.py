@@ -63,10 +63,11 @@ def _row(name: str, rows: list[dict]) -> str:
 
 
 def breakdown(folder: Path, options: dict) -> None:
+    segmenter = Segmenter(**{"voxel_size": 0.1, **options})
     rows = []
     for path in sorted(folder.glob("*.ply")):
         cloud = read(path)
-        pred = Segmenter(**{"voxel_size": 0.1, **options}).segment(cloud)
+        pred = segmenter.segment(cloud)
         rows += matches(cloud.fields["instance"], pred, cloud.fields["semantic"])
     print(f"{'class':12s} {'n':>4s} {'mIoU':>6s} {'RCL':>6s} {'pieces':>6s} {'cover':>6s} {'purity':>6s}")
     by_class = defaultdict(list)
