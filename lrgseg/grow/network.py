@@ -129,7 +129,7 @@ class MLP(nn.Sequential):
             if type(layer) is nn.Linear:
                 x = nn.functional.linear(x, layer.weight, layer.bias)
             elif type(layer) is nn.ReLU:
-                x = torch.relu_(x)  # in place on a fresh layer output: nothing else holds it
+                x = torch.relu_(x)  # in place: x is always fresh (a layer's output, or Head's sum)
             else:
                 x = layer(x)
         return x
