@@ -9,6 +9,7 @@ written with the same ``instance`` and ``semantic`` fields to a new folder::
     python benchmarks/room_stress.py warp DEV OUT         # smooth 1.5 cm waviness of every surface
     python benchmarks/room_stress.py warp DEV OUT --amplitude 0.04
     python benchmarks/room_stress.py ghost DEV OUT        # half the room's surfaces doubled, 2-5 cm off
+    python benchmarks/room_stress.py thin DEV OUT --share 0.4   # 40 % of the points: a 2.5x larger room
 
 then ``lrgseg bench OUT --methods lrgnet,smoothness --voxel-size 0.1 --score-voxel-size 0.1``.
 """
@@ -95,13 +96,21 @@ def ghost(cloud: PointCloud, rng: np.random.Generator) -> PointCloud:
     return _with(cloud, moved, cloud.colors[rows], rows)
 
 
+def thin(cloud: PointCloud, rng: np.random.Generator, *, share: float = 0.4) -> PointCloud:
+    """A random ``share`` of the points: the same 50,000-point budget spread over a room 1 / ``share``
+    times larger in surface, as the large rooms of a real set are."""
+    keep = rng.random(len(cloud)) < share
+    return _with(cloud, cloud.xyz[keep], cloud.colors[keep], keep)
+
+
 def _with(cloud: PointCloud, xyz: np.ndarray, colors: np.ndarray, keep: np.ndarray | None = None) -> PointCloud:
     """A cloud of ``xyz`` and ``colors`` with the source's label fields (of the ``keep`` points, a mask or rows)."""
     fields = {name: cloud.fields[name] if keep is None else cloud.fields[name][keep] for name in KEPT_FIELDS}
     return PointCloud.from_arrays(xyz, colors=colors, **fields)
 
 
-FAULTS = {"texture": texture, "holes": holes, "warp": warp, "ghost": ghost}
+FAULTS = {"texture": texture, "holes": holes, "warp": warp, "ghost": ghost, "thin": thin}
+OPTIONS = {"amplitude": "warp", "share": "thin"}  #: each fault's own option
 
 
 def main() -> None:
@@ -110,10 +119,12 @@ def main() -> None:
     parser.add_argument("source", type=Path, help="a folder of labelled .ply rooms (lrgseg synth scannet)")
     parser.add_argument("out", type=Path)
     parser.add_argument("--amplitude", type=float, help="warp only: the waves' amplitude in metres (0.015)")
+    parser.add_argument("--share", type=float, help="thin only: the share of the points kept (0.4)")
     args = parser.parse_args()
-    if args.amplitude is not None and args.fault != "warp":
-        parser.error("--amplitude is for warp only")
-    options = {} if args.amplitude is None else {"amplitude": args.amplitude}
+    options = {name: getattr(args, name) for name in OPTIONS if getattr(args, name) is not None}
+    for name in options:
+        if OPTIONS[name] != args.fault:
+            parser.error(f"--{name} is for {OPTIONS[name]} only")
     args.out.mkdir(parents=True, exist_ok=True)
     for path in sorted(args.source.glob("*.ply")):
         rng = np.random.default_rng([zlib.crc32(path.name.encode()), zlib.crc32(args.fault.encode())])
