@@ -502,24 +502,27 @@ class Segmenter:
         """(M,) labels of a prepared scan's kept points: growing (or a baseline), join, fill-in."""
         if self.options.method in METHODS:
             return run_baseline(self.options.method, scan, min_size=self.min_points)
+        from threadpoolctl import threadpool_limits
+
         from lrgseg.grow.engine import GrowContext
         from lrgseg.grow.search import segment_scan
 
         policy = self.policy(scan, truth)
         ctx = GrowContext(scan, reach=policy.reach)
-        labels, _ = segment_scan(
-            ctx,
-            policy,
-            strategy=self.options.search,
-            seed=self.options.seed,
-            restarts=self.options.restarts,
-            beam_width=self.options.beam_width,
-            progress=progress,
-        )
-        if self.join_min_points:
-            labels = join_split_regions(
-                ctx, policy, labels, self.join_min_points, rng=np.random.default_rng(self.options.seed)
+        with threadpool_limits(1, user_api="blas"):  # a step's products are small: one thread is fastest
+            labels, _ = segment_scan(
+                ctx,
+                policy,
+                strategy=self.options.search,
+                seed=self.options.seed,
+                restarts=self.options.restarts,
+                beam_width=self.options.beam_width,
+                progress=progress,
             )
+            if self.join_min_points:
+                labels = join_split_regions(
+                    ctx, policy, labels, self.join_min_points, rng=np.random.default_rng(self.options.seed)
+                )
         labels = fill_unlabelled(scan, labels, min_size=self.min_points)
         if self.options.merge_planes:
             from lrgseg.grow.merge import merge_coplanar

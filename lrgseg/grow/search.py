@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from lrgseg.grow import STRATEGIES
+from lrgseg.grow.cpu_step import CpuStep
 from lrgseg.grow.engine import GrowContext, Region, centre, sample_positions
 from lrgseg.grow.network import LRGNet, per_row
 
@@ -41,8 +42,11 @@ class NetworkPolicy:
     def __init__(self, model: LRGNet, device: torch.device, features: np.ndarray):
         self.model = model.eval()
         self.device = device
-        self.features = torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32)).to(device)
+        self.features32 = np.ascontiguousarray(features, dtype=np.float32)
+        self.features = torch.from_numpy(self.features32).to(device)
         self.features_np = features
+        #: one region on the CPU (every greedy step) runs the numpy form of the step (lrgseg.grow.cpu_step)
+        self.cpu_step = CpuStep(model) if device.type == "cpu" else None
         self.inlier_points = model.config.inlier_points
         self.neighbor_points = model.config.neighbor_points
         self.reach = model.config.reach  #: the growing neighbourhood the network was trained with
@@ -61,6 +65,11 @@ class NetworkPolicy:
             frontier.append(r.frontier)
             medians.append(centre(self.features_np, r.members))
             cands.append(ctx.removal_candidates(r))
+        if self.cpu_step is not None and len(regions) == 1:
+            p_rem, p_add = self.cpu_step.probabilities(
+                self.features32, medians[0].astype(np.float32), padded[0], inliers[0], frontier[0], sampled[0], cands[0]
+            )
+            return [Decision(p_add, p_rem, cands[0])]
         med = self._tensor(np.stack(medians).astype(np.float32))  # (B, F)
         frame = self.model.region_frame(self.features[self._tensor(np.stack(padded))] - med[:, None])
         # one gather and one centring for the three row sets (inliers, frontier, removal candidates)
