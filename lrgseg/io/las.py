@@ -37,6 +37,10 @@ HINTS = "lrgseg_las"  #: PLY comment / NPZ array carrying the header of the LAS 
 _COORDS = ("X", "Y", "Z", "x", "y", "z")
 #: names a label can never take: coordinates and every standard dimension of point formats 0-10
 STANDARD_NAMES = frozenset(_COORDS).union(*(laspy.PointFormat(k).standard_dimension_names for k in range(11)))
+#: LAZ is (de)compressed on every core where lazrs offers it: a merge is read and written whole in
+#: the one process (its tiles run in parallel between), so these passes are the run's serial part.
+LAZ_BACKEND = next((b for b in (laspy.LazBackend.LazrsParallel, laspy.LazBackend.Lazrs) if b.is_available()), None)
+
 # Byte offsets in the LAS public header block (same in LAZ, whose header is not compressed).
 _CREATION_DATE_OFFSET = 90  # day of year, year: uint16 each
 _LEGACY_BY_RETURN_OFFSET = 111  # 5 x uint32
@@ -46,7 +50,7 @@ _BY_RETURN_14_OFFSET = 255  # LAS 1.4: 15 x uint64
 
 def read(path: Path, columns: str | None = None) -> PointCloud:
     """Read a LAS/LAZ/COPC file in one ``laspy.read`` (``columns`` does not apply)."""
-    las = laspy.read(path)
+    las = laspy.read(path, laz_backend=LAZ_BACKEND)
     n = len(las.points)
     if n != las.header.point_count:  # laspy only logs this
         raise InputError(
@@ -457,7 +461,7 @@ def _write_records(
     header.vlrs[:] = [laspy.VLR(*r.key, "", r.data) for r in vlrs]
     if header.evlrs is not None:
         header.evlrs[:] = [laspy.VLR(*r.key, "", r.data) for r in evlrs]
-    with laspy.LasWriter(stream, header, do_compress=compress, closefd=False) as writer:
+    with laspy.LasWriter(stream, header, do_compress=compress, laz_backend=LAZ_BACKEND, closefd=False) as writer:
         for record in records:
             writer.write_points(record)
         if header.version.minor >= 4 and header.evlrs is not None:

@@ -192,7 +192,7 @@ def las_chunks(paths: Sequence[Path], segmenter: Segmenter) -> Iterator[Chunk]:
     coordinates, so that no tile takes them."""
     start = 0
     for path in paths:
-        with laspy.open(path) as reader:
+        with laspy.open(path, laz_backend=las.LAZ_BACKEND) as reader:
             colour = {"red", "green", "blue"} <= set(reader.header.point_format.dimension_names)
             expected, first = reader.header.point_count, start
             try:
@@ -215,7 +215,7 @@ def las_chunks(paths: Sequence[Path], segmenter: Segmenter) -> Iterator[Chunk]:
 
 
 def _raw_chunks(path: Path) -> Iterator:
-    with laspy.open(path) as reader:
+    with laspy.open(path, laz_backend=las.LAZ_BACKEND) as reader:
         yield from reader.chunk_iterator(CHUNK_POINTS)
 
 
