@@ -2,7 +2,7 @@
 single sample, which is every step of greedy growing on the CPU.
 
 Why a second form of the same arithmetic: a greedy step runs about twenty small layers on a few
-hundred rows, and torch's per-call dispatch (several µs each, some 150 calls a step) costs more than
+hundred rows, and torch's per-call dispatch (several µs each, about 100 calls a step) costs more than
 the arithmetic itself; numpy's calls cost a fraction of that and its matrix product is as fast here
 (docs/experiments/engine-speed.md, round 4).  Training, batches of regions and CUDA keep the torch
 form, and ``tests/test_cpu_step.py`` holds the two to the same logits.
@@ -28,7 +28,7 @@ def _layers(mlp: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray | None] | N
             out.append(None)
         elif isinstance(layer, nn.Sequential):
             out += _layers(layer)
-        else:  # pragma: no cover - the network is built of these two only
+        else:  # pragma: no cover - the network is built of linear layers and ReLUs only
             raise TypeError(f"no numpy form for {type(layer).__name__}")
     return out
 
@@ -40,6 +40,7 @@ def _linear(layer: nn.Linear) -> tuple[np.ndarray, np.ndarray | None]:
 
 
 def _run(layers, x: np.ndarray) -> np.ndarray:
+    """The rows ``x`` through :func:`_layers`' list."""
     for layer in layers:
         if layer is None:
             x = np.maximum(x, 0, out=x)  # in place: x is always a fresh product or sum
