@@ -497,9 +497,15 @@ class Segmenter:
         return NetworkPolicy(checkpoint.model, device, scan.features)
 
     def segment_scan(
-        self, scan: Scan, *, truth: np.ndarray | None = None, progress: Callable[[int], None] | None = None
+        self,
+        scan: Scan,
+        *,
+        truth: np.ndarray | None = None,
+        progress: Callable[[int], None] | None = None,
+        seedable: np.ndarray | None = None,
     ) -> np.ndarray:
-        """(M,) labels of a prepared scan's kept points: growing (or a baseline), join, fill-in."""
+        """(M,) labels of a prepared scan's kept points: growing (or a baseline), join, fill-in.
+        ``seedable``: the points regions may start from (a tile's, lrgseg.scale), default all."""
         if self.options.method in METHODS:
             return run_baseline(self.options.method, scan, min_size=self.min_points)
         from threadpoolctl import threadpool_limits
@@ -508,7 +514,7 @@ class Segmenter:
         from lrgseg.grow.search import segment_scan
 
         policy = self.policy(scan, truth)
-        ctx = GrowContext(scan, reach=policy.reach)
+        ctx = GrowContext(scan, reach=policy.reach, seedable=seedable)
         with threadpool_limits(1, user_api="blas"):  # a step's products are small: one thread is fastest
             labels, _ = segment_scan(
                 ctx,

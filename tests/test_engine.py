@@ -395,3 +395,27 @@ def test_centre_is_numpy_median(n):
     members = np.sort(rng.choice(len(features), n, replace=False))
     got, want = centre(features, members), np.median(features[members], axis=0)
     assert got.dtype == want.dtype and np.array_equal(got, want)
+
+
+def test_a_region_grows_the_same_whatever_was_grown_elsewhere():
+    """Each region draws from its own random stream (seeded by its seed voxel), so a flat plate far
+    away, whose regions interleave with the scene's in the seed order, changes none of the scene's
+    labels: what makes a tile grow the untiled scan's regions (lrgseg.scale.stitch)."""
+    from lrgseg.grow.models import load_model
+
+    scene = boxes_on_floor()
+    rng = np.random.default_rng(5)
+    # beside the scene in x, so its voxels interleave with the scene's in the seed order (flat: curvature
+    # 0, ties by voxel key); the minimum, and so the voxel grid, is kept
+    plate = np.c_[rng.uniform(0, 2, 6000), rng.uniform(40, 42, 6000), np.zeros(6000)]
+    checkpoint, device = load_model("default", "cpu")
+
+    def labels(xyz):
+        scan = prepare_scan(PointCloud.from_arrays(xyz), 0.05)
+        policy = NetworkPolicy(checkpoint.model, device, scan.features)
+        grown, _ = segment_scan(GrowContext(scan, reach=policy.reach), policy)
+        return scan.grid.expand(grown)[: len(scene.xyz)]
+
+    alone, beside = labels(scene.xyz), labels(np.r_[scene.xyz, plate])
+    assert len(np.unique(alone)) > 2
+    assert np.array_equal(renumber_by_first_point(alone), renumber_by_first_point(beside))

@@ -180,3 +180,57 @@ def test_cli_tiled_segment(tmp_path: Path, capsys, scene: PointCloud) -> None:
             Segmenter(tile_size=TILE, tile_buffer=BUFFER, voxel_size=VOXEL, method="dbscan"), scene
         )
     assert np.array_equal(written, expected)
+
+
+def _two_tiles(tile0: list[tuple], tile1: list[tuple]) -> np.ndarray:
+    """Stitch two hand-made tile results on a line of 20 points (x = 0.5 .. 19.5) in tiles [0, 10) and
+    [10, 20) with 2 of buffer; each tile's segments as (first point, last point, seed x, curvature).
+    Returns the final label of every point, stitched in both orders (which must agree)."""
+    from lrgseg.scale.binning import TileGrid
+    from lrgseg.scale.stitch import SEED, Stitcher, TileLabels
+
+    grid = TileGrid((0.0, 0.0), 10.0, 2.0, 2, 1)
+    x = np.arange(20) + 0.5
+
+    def result(tile: int, segments: list[tuple]) -> TileLabels:
+        extent = (x <= 12) if tile == 0 else (x >= 8)
+        labels = np.full(20, -1, np.int32)
+        seeds = np.zeros(len(segments), SEED)
+        for k, (lo, hi, seed_x, curvature) in enumerate(segments):
+            labels[lo : hi + 1] = k
+            seeds[k] = (curvature, int(seed_x * 10), (seed_x, 0.0))
+        core = (x < 10) if tile == 0 else (x >= 10)
+        band = extent & (np.abs(x - 10) <= 2)
+        edge = (x > 11.4) if tile == 0 else (x < 8.6)
+        return TileLabels(
+            np.flatnonzero(core), labels[core], np.flatnonzero(band), labels[band], core[band], edge[band], seeds
+        )
+
+    outs = []
+    for order in ((0, 1), (1, 0)):
+        nodes = np.full(20, -1, np.int32)
+        stitcher = Stitcher(nodes, grid, lambda t: [1 - t])
+        for tile in order:
+            stitcher.add(tile, result(tile, tile0 if tile == 0 else tile1))
+        outs.append(stitcher.table()[nodes])
+    assert np.array_equal(outs[0], outs[1])
+    return outs[0]
+
+
+def test_stitch_gives_shared_points_to_the_earlier_seed_the_core_tile_could_not_see() -> None:
+    # tile 1's segment (seed at 17.5, first in the order) runs into tile 0's core at point 9 and
+    # stops there: it takes point 9; tile 0's segment grew later and stays apart
+    labels = _two_tiles([(0, 11, 0.5, 0.5)], [(8, 8, 8.5, 0.9), (9, 19, 17.5, 0.0)])
+    assert labels.tolist() == [0] * 9 + [1] * 11
+
+
+def test_stitch_joins_an_earlier_segment_its_buffer_cut_off() -> None:
+    # the same segment reaches the outer edge of tile 1's buffer: it would have grown on, one instance
+    labels = _two_tiles([(0, 11, 0.5, 0.5)], [(8, 19, 17.5, 0.0)])
+    assert labels.tolist() == [0] * 20
+
+
+def test_stitch_never_joins_a_later_segment_that_ran_into_an_earlier_one() -> None:
+    # tile 0's segment is first and takes point 10 from tile 1's; tile 1's, grown later, stopped there
+    labels = _two_tiles([(0, 10, 0.5, 0.0), (11, 11, 11.5, 0.9)], [(8, 19, 17.5, 0.5)])
+    assert labels.tolist() == [0] * 11 + [1] * 9

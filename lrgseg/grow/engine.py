@@ -68,8 +68,19 @@ class Region:
 class GrowContext:
     """Per-scan state shared by all regions: adjacency and finished points."""
 
-    def __init__(self, scan: Scan, *, reach: int = 1, remove_window: int = 2, max_steps: int = 2000):
+    def __init__(
+        self,
+        scan: Scan,
+        *,
+        reach: int = 1,
+        remove_window: int = 2,
+        max_steps: int = 2000,
+        seedable: np.ndarray | None = None,
+    ):
         self.scan = scan
+        #: points a region may start from (None: all); a tile's outer rim, whose curvature its
+        #: truncated neighbourhood falsifies, is grown into but never seeded (lrgseg.scale)
+        self.seedable = seedable
         graph = scan.neighbors if reach == 1 else adjacency(scan.grid.keys, cube_offsets(reach))
         self.indptr = graph.indptr.astype(np.int64)
         self.indices = graph.indices.astype(np.int64)
@@ -150,7 +161,8 @@ class GrowContext:
 
     def seeds(self) -> np.ndarray:
         """Seed order: ascending curvature (flat areas first), ties by index."""
-        return np.lexsort((np.arange(len(self.scan)), self.scan.curvature))
+        order = np.lexsort((np.arange(len(self.scan)), self.scan.curvature))
+        return order if self.seedable is None else order[self.seedable[order]]
 
 
 def _merge(a: np.ndarray, b: np.ndarray) -> np.ndarray:

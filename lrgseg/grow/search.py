@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from lrgseg.core.voxel import pack_keys
 from lrgseg.grow import STRATEGIES
 from lrgseg.grow.cpu_step import CpuStep
 from lrgseg.grow.engine import GrowContext, Region, centre, sample_positions
@@ -203,13 +204,18 @@ def segment_scan(
 ) -> tuple[np.ndarray, list[Region]]:
     """Grow regions from every seed in ascending curvature and label them 0..K-1 in growing order
     (small ones are dropped and filled in afterwards, :func:`lrgseg.baselines.fill_unlabelled`).
-    Returns labels per kept point and every region grown, for diagnostics."""
-    rng = np.random.default_rng(seed)
+    Returns labels per kept point and every region grown, for diagnostics.
+
+    Each region draws its samples from its own random stream, seeded by ``seed`` and its seed
+    voxel's key: a region's growth then depends only on which points earlier regions took, never on
+    how many draws they made, so a tile grows the regions of the untiled scan (lrgseg.scale)."""
+    keys = pack_keys(ctx.scan.grid.keys)
     labels = np.full(len(ctx.scan), -1, dtype=np.int32)
     regions: list[Region] = []
     for s in ctx.seeds():
         if ctx.visited[s]:
             continue
+        rng = np.random.default_rng((seed, int(keys[s])))
         region = grow(strategy, ctx, int(s), policy, rng, restarts=restarts, beam_width=beam_width)
         ctx.finish(region)
         labels[region.members] = len(regions)

@@ -68,6 +68,11 @@ class TileGrid:
         lo = np.asarray(self.lo) + np.array([ix, iy]) * self.size
         return lo, lo + self.size
 
+    def sees(self, tile: int, xy: np.ndarray) -> np.ndarray:
+        """Which (n, 2) absolute positions lie in the tile's core or buffer."""
+        lo, hi = self.box(tile)
+        return _inside(np.asarray(xy), lo - self.buffer, hi + self.buffer, strict=False)
+
     def around(self, tile: int) -> list[int]:
         """The (up to 8) tiles around ``tile`` inside the grid."""
         ix, iy = divmod(tile, self.ny)
@@ -127,20 +132,28 @@ class TileStore:
             os.close(fd)
         return np.concatenate(parts)
 
-    def extended(self, tile: int, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """The tile's core and buffer records in file order, and which of them lie within ``buffer +
-        margin`` of the core's border (where a neighbour's extended tile may reach)."""
+    def extended(self, tile: int, margin: float = 0.0, rim: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """The tile's core and buffer records (and ``rim`` beyond the buffer) in file order, and which
+        of them lie within ``buffer + margin`` of the core's border (where a neighbour's extended tile
+        may reach)."""
         lo, hi = self.grid.box(tile)
         buffer = self.grid.buffer
         parts = [self.core(tile)]
         for nb in self.grid.around(tile):
             if nb in self.spans:
                 rec = self.core(nb)
-                parts.append(rec[_inside(rec["xyz"], lo - buffer, hi + buffer, strict=False)])
+                parts.append(rec[_inside(rec["xyz"], lo - buffer - rim, hi + buffer + rim, strict=False)])
         ext = np.concatenate(parts)
         ext = ext[np.argsort(ext["index"], kind="stable")]
         inner = buffer + margin
         return ext, ~_inside(ext["xyz"], lo + inner, hi - inner, strict=True)
+
+    def in_buffer(self, tile: int, records: np.ndarray, inset: float = 0.0) -> np.ndarray:
+        """Which records lie in the tile's core or buffer (not in a rim beyond it), at least ``inset``
+        inside the buffer's outer edge."""
+        lo, hi = self.grid.box(tile)
+        reach = self.grid.buffer - inset
+        return _inside(records["xyz"], lo - reach, hi + reach, strict=False)
 
     def local_xyz(self, records: np.ndarray) -> np.ndarray:
         return records["xyz"] - self.origin

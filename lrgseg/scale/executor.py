@@ -15,27 +15,62 @@ from multiprocessing import get_context
 import numpy as np
 
 from lrgseg.cloud import PointCloud
+from lrgseg.core.voxel import pack_keys
 from lrgseg.errors import LrgsegError
 from lrgseg.pipeline import Segmenter
 from lrgseg.scale.binning import TileStore
+from lrgseg.scale.stitch import SEED, TileLabels
+
+RIM_VOXELS = 3  #: read beyond the buffer for features: the widest normal block (reach 2) plus one
+EDGE_VOXELS = 2  #: band points this close to the buffer's outer edge mark a region the buffer cut off
 
 
-def label_tile(store: TileStore, tile: int, voxel_size: float, segmenter: Segmenter) -> tuple[np.ndarray, ...]:
-    """Segment one tile with its buffer.  Returns the core's file indices and labels, and the border
-    band's indices, labels and core flags (tile-local labels, -1 none)."""
-    # The margin makes the border band a safe superset whatever the floating-point rounding.
-    records, border = store.extended(tile, margin=1e-6 * store.grid.size)
+def label_tile(store: TileStore, tile: int, voxel_size: float, segmenter: Segmenter) -> TileLabels:
+    """Segment one tile with its buffer: the core's and the border band's labels (tile-local, -1 none)
+    and each label's seed, for :class:`~lrgseg.scale.stitch.Stitcher`."""
+    # The margin makes the border band a safe superset whatever the floating-point rounding.  The
+    # rim beyond the buffer gives the buffer's own points their whole neighbourhood for normals
+    # and curvature; the rim itself is grown into but seeds no region (its curvature is truncated).
+    records, border = store.extended(tile, margin=1e-6 * store.grid.size, rim=RIM_VOXELS * voxel_size)
     cloud = PointCloud(xyz=store.local_xyz(records), colors=store.colors(records), intensity=store.intensity(records))
     # the tile is voxelised on the whole cloud's origin, so every tile shares the untiled grid
     scan = segmenter.prepare(cloud, voxel_size=voxel_size, origin=np.zeros(3)).scan
+    inside = store.in_buffer(tile, records)
     if len(scan) < 2:
-        labels = np.full(len(records), -1, np.int32)
+        voxel_labels = np.full(len(scan), -1, np.int32)
     else:
         truth = records["truth"][scan.grid.kept] if "truth" in records.dtype.names else None
-        labels = scan.grid.expand(segmenter.segment_scan(scan, truth=truth)).astype(np.int32)
+        seedable = inside[scan.grid.kept]
+        voxel_labels = segmenter.segment_scan(scan, truth=truth, seedable=seedable).astype(np.int32)
+    labels = scan.grid.expand(voxel_labels)
     core = store.grid.tile_of(records["xyz"]) == tile
     index = records["index"]
-    return index[core], labels[core], index[border], labels[border], core[border]
+    band = border & inside
+    return TileLabels(
+        core_index=index[core],
+        core_labels=labels[core],
+        band_index=index[band],
+        band_labels=labels[band],
+        band_core=core[band],
+        band_edge=~store.in_buffer(tile, records[band], inset=EDGE_VOXELS * voxel_size),
+        seeds=label_seeds(scan, voxel_labels, records["xyz"][scan.grid.kept, :2]),
+    )
+
+
+def label_seeds(scan, voxel_labels: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Each label's seed: its first voxel in the growing order (ascending curvature, ties by voxel
+    key), as :data:`~lrgseg.scale.stitch.SEED` records."""
+    count = int(voxel_labels.max(initial=-1)) + 1
+    seeds = np.zeros(count, SEED)
+    if not count:
+        return seeds
+    order = np.lexsort((np.arange(len(scan)), scan.curvature))  # the engine's seed order
+    labelled = order[voxel_labels[order] >= 0]
+    first = labelled[np.unique(voxel_labels[labelled], return_index=True)[1]]
+    seeds["curvature"] = scan.curvature[first]
+    seeds["key"] = pack_keys(scan.grid.keys[first])
+    seeds["xy"] = xy[first]
+    return seeds
 
 
 def _local(store, tiles, voxel_size, segmenter, workers) -> Iterator[tuple[int, tuple]]:

@@ -21,6 +21,7 @@ from pathlib import Path
 import laspy
 import numpy as np
 
+from lrgseg.baselines import METHODS
 from lrgseg.classes import selection
 from lrgseg.cloud import PointCloud
 from lrgseg.core.voxel import pack_keys, voxel_keys
@@ -127,10 +128,15 @@ def label_store(
     min_share: float,
 ) -> np.ndarray:
     """Segment every tile into ``nodes`` (a per-point array, -1 filled); returns the node -> id table."""
-    stitcher = Stitcher(nodes, lambda t: [nb for nb in store.grid.around(t) if nb in store.spans], min_share)
+
+    def neighbors(tile: int) -> list[int]:
+        return [nb for nb in store.grid.around(tile) if nb in store.spans]
+
+    ordered = segmenter.options.method not in METHODS  # the network's growing, not a classical rule's
+    stitcher = Stitcher(nodes, store.grid, neighbors, min_share, ordered=ordered)
     with _progress(progress, store) as advance:
         for tile, result in run_tiles(store, store.tiles, voxel_size, segmenter, workers=workers, scheduler=scheduler):
-            stitcher.add(tile, *result)
+            stitcher.add(tile, result)
             advance(tile)
     return stitcher.table()
 
