@@ -419,3 +419,13 @@ def test_a_region_grows_the_same_whatever_was_grown_elsewhere():
     alone, beside = labels(scene.xyz), labels(np.r_[scene.xyz, plate])
     assert len(np.unique(alone)) > 2
     assert np.array_equal(renumber_by_first_point(alone), renumber_by_first_point(beside))
+
+
+def test_regions_never_start_where_seeding_is_off():
+    """A tile's rim (lrgseg.scale.executor) is grown into but seeds nothing."""
+    scan = prepare_scan(boxes_on_floor(), 0.1)
+    seedable = scan.points[:, 0] < 1.0
+    ctx = GrowContext(scan, seedable=seedable)
+    assert seedable[ctx.seeds()].all() and len(ctx.seeds()) == seedable.sum()
+    _, regions = segment_scan(ctx, _policy(scan))
+    assert regions and all(seedable[r.seed] for r in regions)
