@@ -160,9 +160,15 @@ class GrowContext:
         self.visited[region.members] = True
 
     def seeds(self) -> np.ndarray:
-        """Seed order: ascending curvature (flat areas first), ties by index."""
-        order = np.lexsort((np.arange(len(self.scan)), self.scan.curvature))
+        """The points regions may start from, in :func:`seed_order`."""
+        order = seed_order(self.scan)
         return order if self.seedable is None else order[self.seedable[order]]
+
+
+def seed_order(scan: Scan) -> np.ndarray:
+    """Every point in the order regions start from it: ascending curvature (flat areas first), ties
+    by index (voxel-key order, so the same in a tile as in the whole scan)."""
+    return np.lexsort((np.arange(len(scan)), scan.curvature))
 
 
 def _merge(a: np.ndarray, b: np.ndarray) -> np.ndarray:

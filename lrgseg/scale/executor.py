@@ -17,6 +17,7 @@ import numpy as np
 from lrgseg.cloud import PointCloud
 from lrgseg.core.voxel import pack_keys
 from lrgseg.errors import LrgsegError
+from lrgseg.grow.engine import seed_order
 from lrgseg.pipeline import Segmenter
 from lrgseg.scale.binning import TileStore
 from lrgseg.scale.stitch import SEED, TileLabels
@@ -58,13 +59,13 @@ def label_tile(store: TileStore, tile: int, voxel_size: float, segmenter: Segmen
 
 
 def label_seeds(scan, voxel_labels: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Each label's seed: its first voxel in the growing order (ascending curvature, ties by voxel
-    key), as :data:`~lrgseg.scale.stitch.SEED` records."""
+    """Each label's seed: its first voxel in the growing engine's :func:`~lrgseg.grow.engine.seed_order`,
+    as :data:`~lrgseg.scale.stitch.SEED` records."""
     count = int(voxel_labels.max(initial=-1)) + 1
     seeds = np.zeros(count, SEED)
     if not count:
         return seeds
-    order = np.lexsort((np.arange(len(scan)), scan.curvature))  # the engine's seed order
+    order = seed_order(scan)
     labelled = order[voxel_labels[order] >= 0]
     first = labelled[np.unique(voxel_labels[labelled], return_index=True)[1]]
     seeds["curvature"] = scan.curvature[first]
@@ -73,7 +74,7 @@ def label_seeds(scan, voxel_labels: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return seeds
 
 
-def _local(store, tiles, voxel_size, segmenter, workers) -> Iterator[tuple[int, tuple]]:
+def _local(store, tiles, voxel_size, segmenter, workers) -> Iterator[tuple[int, TileLabels]]:
     if workers <= 1:
         for tile in tiles:
             yield tile, label_tile(store, tile, voxel_size, segmenter)
@@ -97,7 +98,7 @@ def _local(store, tiles, voxel_size, segmenter, workers) -> Iterator[tuple[int, 
                 submit()
 
 
-def _dask(store, tiles, voxel_size, segmenter, scheduler: str, workers: int) -> Iterator[tuple[int, tuple]]:
+def _dask(store, tiles, voxel_size, segmenter, scheduler: str, workers: int) -> Iterator[tuple[int, TileLabels]]:
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError:
@@ -132,7 +133,7 @@ def run_tiles(
     *,
     workers: int = 1,
     scheduler: str | None = None,
-) -> Iterator[tuple[int, tuple]]:
+) -> Iterator[tuple[int, TileLabels]]:
     """Yield (tile, :func:`label_tile` result) for every tile, in the order they finish."""
     if scheduler is None:
         return _local(store, tiles, voxel_size, segmenter, workers)
