@@ -108,6 +108,18 @@ def test_scannet_room_is_a_fused_mesh_sample_with_unannotated_points():
     assert len(np.unique(inst[sem == 2])) >= 2
 
 
+def test_scannet_misregistration_fuses_the_same_room_apart():
+    """A failed loop closure shifts the fusion of the later frames; the room and the camera stay."""
+    pytest.importorskip("open3d")
+    clean, apart = small("scannet", 0, n_frames=40), small("scannet", 0, n_frames=40, misregistration=0.12)
+    assert np.array_equal(clean.xyz, small("scannet", 0, n_frames=40, misregistration=0.0).xyz)
+    assert len(clean) == len(apart) and not np.array_equal(clean.xyz, apart.xyz)
+    objects = set(np.unique(clean.fields["instance"])) & set(np.unique(apart.fields["instance"]))
+    assert len(objects) >= 0.8 * len(np.unique(clean.fields["instance"]))  # the same objects filmed
+    floor = apart.fields["semantic"] == 0
+    assert np.median(apart.xyz[floor, 2]) == pytest.approx(0.0, abs=0.05)  # shifted across, not up
+
+
 def test_scannet_without_open3d_is_one_clear_error(monkeypatch):
     import sys
 

@@ -25,6 +25,8 @@ left unannotated (-1), as in real annotations. Needs Open3D.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
@@ -441,8 +443,14 @@ def generate(
     noise: float = 1.0,
     n_points: int = 50_000,
     n_frames: int | None = None,
+    misregistration: float = 0.0,
 ) -> PointCloud:
-    """Build a room, film it and fuse the frames; see :func:`lrgseg.synth.generate_scene` for the options."""
+    """Build a room, film it and fuse the frames; see :func:`lrgseg.synth.generate_scene` for the options.
+
+    ``misregistration`` (metres): a failed loop closure.  From a frame between 40 % and 70 % of the
+    walk on, the poses given to the fusion are shifted by this much in a random horizontal direction
+    and turned by as much at 3 m, so that surfaces filmed before and after are fused apart.  The room,
+    the camera and every frame stay those of the same seed without it."""
     o3d = optional_import("open3d", "open3d", "scene kind 'scannet'")
     o3c = o3d.core
     scene, room = build_room(rng)
@@ -462,17 +470,20 @@ def generate(
     )
     drift_t, drift_r = np.zeros(3), np.zeros(3)
     true_xyz, true_obj = [], []
-    for pos, rot in _camera_path(room, rng, n_frames):
+    path = _camera_path(room, rng, n_frames)
+    jump_frame, jump_t, jump_r = _loop_failure(copy.deepcopy(rng), len(path), misregistration)
+    for k, (pos, rot) in enumerate(path):
         depth, rgb, xyz, obj = _frame(scene, pos, rot, rng, noise, lamps, ambient, max_range)
         true_xyz.append(xyz[::3])
         true_obj.append(obj[::3])
         rgb = np.roll(rgb, tuple(shift), axis=(0, 1))
         drift_t += rng.normal(0, 0.002 * noise, 3)
         drift_r += rng.normal(0, 0.0007 * noise, 3)
-        est_rot = _small_rotation(drift_r) @ rot
+        off_t, off_r = (jump_t, jump_r) if k >= jump_frame else (0.0, 0.0)
+        est_rot = _small_rotation(drift_r + off_r) @ rot
         extrinsic = np.eye(4)
         extrinsic[:3, :3] = est_rot.T
-        extrinsic[:3, 3] = -est_rot.T @ (pos + drift_t)
+        extrinsic[:3, 3] = -est_rot.T @ (pos + drift_t + off_t)
         extrinsic = o3c.Tensor(extrinsic, o3c.float64)
         depth_image = o3d.t.geometry.Image(o3c.Tensor(depth))
         colour_image = o3d.t.geometry.Image(o3c.Tensor(np.clip(rgb, 0, 1).astype(np.float32)))
@@ -497,6 +508,17 @@ def generate(
     if intensity:  # a camera has no intensity: grey from colour, as some converters write it
         inten = rgb.mean(axis=1).astype(np.float32)
     return _labelled_cloud(scene, xyz, obj, rgb if color else None, inten)
+
+
+def _loop_failure(rng: np.random.Generator, frames: int, size: float) -> tuple[int, np.ndarray, np.ndarray]:
+    """(first frame, shift, rotation vector) of a failed loop closure of ``size`` metres (none at 0);
+    ``rng`` is a copy, so that the room's own draws stay as they are."""
+    if size <= 0:
+        return frames, np.zeros(3), np.zeros(3)
+    heading = rng.uniform(0, 2 * np.pi)
+    yaw = size / 3.0 * rng.choice([-1.0, 1.0])
+    shift = size * np.array([np.cos(heading), np.sin(heading), 0.0])
+    return int(frames * rng.uniform(0.4, 0.7)), shift, np.array([0.0, 0.0, yaw])
 
 
 def _small_rotation(v: np.ndarray) -> np.ndarray:
