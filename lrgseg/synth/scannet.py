@@ -449,8 +449,9 @@ def generate(
 
     ``misregistration`` (metres): a failed loop closure.  From a frame between 40 % and 70 % of the
     walk on, the poses given to the fusion are shifted by this much in a random horizontal direction
-    and turned by as much at 3 m, so that surfaces filmed before and after are fused apart.  The room,
-    the camera and every frame stay those of the same seed without it."""
+    and turned by as much at 3 m, so that surfaces filmed before and after are fused apart, and the
+    misplaced copies are annotated as the objects they show.  The room, the camera and every frame
+    stay those of the same seed without it."""
     o3d = optional_import("open3d", "open3d", "scene kind 'scannet'")
     o3c = o3d.core
     scene, room = build_room(rng)
@@ -474,13 +475,15 @@ def generate(
     jump_frame, jump_t, jump_r = _loop_failure(copy.deepcopy(rng), len(path), misregistration)
     for k, (pos, rot) in enumerate(path):
         depth, rgb, xyz, obj = _frame(scene, pos, rot, rng, noise, lamps, ambient, max_range)
-        true_xyz.append(xyz[::3])
-        true_obj.append(obj[::3])
         rgb = np.roll(rgb, tuple(shift), axis=(0, 1))
         drift_t += rng.normal(0, 0.002 * noise, 3)
         drift_r += rng.normal(0, 0.0007 * noise, 3)
         off_t, off_r = (jump_t, jump_r) if k >= jump_frame else (0.0, 0.0)
         est_rot = _small_rotation(drift_r + off_r) @ rot
+        if k >= jump_frame:  # annotators label the misplaced copy as the object it shows
+            xyz = (xyz - pos) @ rot @ est_rot.T + pos + drift_t + off_t
+        true_xyz.append(xyz[::3])
+        true_obj.append(obj[::3])
         extrinsic = np.eye(4)
         extrinsic[:3, :3] = est_rot.T
         extrinsic[:3, 3] = -est_rot.T @ (pos + drift_t + off_t)
