@@ -192,6 +192,38 @@ def grow(strategy: str, ctx: GrowContext, seed: int, policy, rng, *, restarts: i
     raise ValueError(f"unknown search strategy {strategy!r}; choose from {', '.join(STRATEGIES)}")
 
 
+_MASK64 = (1 << 64) - 1
+
+
+def _mix64(z: int) -> int:
+    """splitmix64's finaliser: a bijective scramble of a 64-bit integer."""
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+    return z ^ (z >> 31)
+
+
+class RegionStreams:
+    """A random stream per region, keyed by ``seed`` and the region's seed voxel.
+
+    One PCG64 generator whose state is set for each region: creating a Generator per region costs
+    about 20 µs, which scans of thousands of small regions (vegetation in outdoor LiDAR) feel; setting
+    a state costs a few.  The returned generator is reused for the next region."""
+
+    def __init__(self, seed: int):
+        self.seed = int(seed)
+        self.bits = np.random.PCG64(self.seed)
+        self.rng = np.random.Generator(self.bits)
+        self.state = self.bits.state
+
+    def __call__(self, key: int) -> np.random.Generator:
+        a = _mix64((key ^ _mix64(self.seed)) & _MASK64)
+        b, c, d = _mix64(a ^ 0x9E3779B97F4A7C15), _mix64(a ^ 0xD1B54A32D192ED03), _mix64(a ^ 0x8CB92BA72F3D8DD7)
+        self.state["state"] = {"state": (a << 64) | b, "inc": ((c << 64) | d) | 1}
+        self.state["has_uint32"], self.state["uinteger"] = 0, 0
+        self.bits.state = self.state
+        return self.rng
+
+
 def segment_scan(
     ctx: GrowContext,
     policy,
@@ -210,12 +242,13 @@ def segment_scan(
     voxel's key: a region's growth then depends only on which points earlier regions took, never on
     how many draws they made, so a tile grows the regions of the untiled scan (lrgseg.scale)."""
     keys = pack_keys(ctx.scan.grid.keys)
+    streams = RegionStreams(seed)
     labels = np.full(len(ctx.scan), -1, dtype=np.int32)
     regions: list[Region] = []
     for s in ctx.seeds():
         if ctx.visited[s]:
             continue
-        rng = np.random.default_rng((seed, int(keys[s])))
+        rng = streams(int(keys[s]))
         region = grow(strategy, ctx, int(s), policy, rng, restarts=restarts, beam_width=beam_width)
         ctx.finish(region)
         labels[region.members] = len(regions)
