@@ -210,13 +210,13 @@ class RegionStreams:
     a state costs a few.  The returned generator is reused for the next region."""
 
     def __init__(self, seed: int):
-        self.seed = int(seed)
-        self.bits = np.random.PCG64(self.seed)
+        self.salt = _mix64(int(seed) & _MASK64)
+        self.bits = np.random.PCG64(seed)
         self.rng = np.random.Generator(self.bits)
         self.state = self.bits.state
 
     def __call__(self, key: int) -> np.random.Generator:
-        a = _mix64((key ^ _mix64(self.seed)) & _MASK64)
+        a = _mix64((key ^ self.salt) & _MASK64)
         b, c, d = _mix64(a ^ 0x9E3779B97F4A7C15), _mix64(a ^ 0xD1B54A32D192ED03), _mix64(a ^ 0x8CB92BA72F3D8DD7)
         self.state["state"] = {"state": (a << 64) | b, "inc": ((c << 64) | d) | 1}
         self.state["has_uint32"], self.state["uinteger"] = 0, 0

@@ -68,10 +68,12 @@ class TileGrid:
         lo = np.asarray(self.lo) + np.array([ix, iy]) * self.size
         return lo, lo + self.size
 
-    def sees(self, tile: int, xy: np.ndarray) -> np.ndarray:
-        """Which (n, 2) absolute positions lie in the tile's core or buffer."""
+    def sees(self, tile: int, xy: np.ndarray, inset: float = 0.0) -> np.ndarray:
+        """Which absolute positions ((n, 2) or (n, 3)) lie in the tile's core or buffer, at least
+        ``inset`` inside the buffer's outer edge."""
         lo, hi = self.box(tile)
-        return _inside(np.asarray(xy), lo - self.buffer, hi + self.buffer, strict=False)
+        reach = self.buffer - inset
+        return _inside(np.asarray(xy), lo - reach, hi + reach, strict=False)
 
     def around(self, tile: int) -> list[int]:
         """The (up to 8) tiles around ``tile`` inside the grid."""
@@ -147,13 +149,6 @@ class TileStore:
         ext = ext[np.argsort(ext["index"], kind="stable")]
         inner = buffer + margin
         return ext, ~_inside(ext["xyz"], lo + inner, hi - inner, strict=True)
-
-    def in_buffer(self, tile: int, records: np.ndarray, inset: float = 0.0) -> np.ndarray:
-        """Which records lie in the tile's core or buffer (not in a rim beyond it), at least ``inset``
-        inside the buffer's outer edge."""
-        lo, hi = self.grid.box(tile)
-        reach = self.grid.buffer - inset
-        return _inside(records["xyz"], lo - reach, hi + reach, strict=False)
 
     def local_xyz(self, records: np.ndarray) -> np.ndarray:
         return records["xyz"] - self.origin

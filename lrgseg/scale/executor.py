@@ -36,7 +36,7 @@ def label_tile(store: TileStore, tile: int, voxel_size: float, segmenter: Segmen
     cloud = PointCloud(xyz=store.local_xyz(records), colors=store.colors(records), intensity=store.intensity(records))
     # the tile is voxelised on the whole cloud's origin, so every tile shares the untiled grid
     scan = segmenter.prepare(cloud, voxel_size=voxel_size, origin=np.zeros(3)).scan
-    inside = store.in_buffer(tile, records)
+    inside = store.grid.sees(tile, records["xyz"])  # not in the rim
     if len(scan) < 2:
         voxel_labels = np.full(len(scan), -1, np.int32)
     else:
@@ -53,7 +53,7 @@ def label_tile(store: TileStore, tile: int, voxel_size: float, segmenter: Segmen
         band_index=index[band],
         band_labels=labels[band],
         band_core=core[band],
-        band_edge=~store.in_buffer(tile, records[band], inset=EDGE_VOXELS * voxel_size),
+        band_edge=~store.grid.sees(tile, records["xyz"][band], inset=EDGE_VOXELS * voxel_size),
         seeds=label_seeds(scan, voxel_labels, records["xyz"][scan.grid.kept, :2]),
     )
 

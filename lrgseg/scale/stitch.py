@@ -115,11 +115,8 @@ class Stitcher:
         self.done: set[int] = set()
 
     def add(self, tile: int, result: TileLabels) -> None:
-        offset = self.seeds.size
-        size = max(len(result.seeds), int(result.core_labels.max(initial=-1)) + 1)
-        seeds = np.zeros(size, SEED)
-        seeds[: len(result.seeds)] = result.seeds
-        self.seeds.extend(seeds)
+        offset, size = self.seeds.size, len(result.seeds)  # one seed for every label the tile gives
+        self.seeds.extend(result.seeds)
         labels = result.core_labels
         self.nodes[result.core_index] = np.where(labels >= 0, labels + offset, -1)
         first = np.full(size, _NONE)
