@@ -106,11 +106,23 @@ class CpuStep:
         (in_early_layers, in_late), (nb_early_layers, nb_late) = self.encoders
         in_early = _run(in_early_layers, x[: n_in + n_cand])
         nb_early = _run(nb_early_layers, x[n_in + n_cand :])
-        g = np.concatenate([_run(in_late, in_early[:n_in]).max(axis=0), _run(nb_late, nb_early[sampled]).max(axis=0)])
+        g = np.concatenate([_pooled(in_late, in_early[:n_in]), _pooled(nb_late, nb_early[sampled])])
         (remove_head, add_head) = self.heads
         remove = _head(remove_head, g, in_early[n_in:])
         add = _head(add_head, g, nb_early)
         return expit(remove).astype(np.float64), expit(add).astype(np.float64)
+
+
+def _pooled(layers, x: np.ndarray) -> np.ndarray:
+    """``_run(layers, x).max(axis=0)`` for layers that end in a linear layer and a ReLU, with that
+    layer's bias and the ReLU applied after the max: both are monotone, so the result is the same
+    to the bit for one row's work instead of every row's."""
+    *body, (weight, bias), last = layers
+    assert last is None, "the late encoder ends in a ReLU"
+    pooled = (_run(body, x) @ weight).max(axis=0)
+    if bias is not None:
+        pooled += bias
+    return np.maximum(pooled, 0, out=pooled)
 
 
 def _head(head, g: np.ndarray, point_feature: np.ndarray) -> np.ndarray:
@@ -125,7 +137,7 @@ def _quantile_90(values: np.ndarray) -> np.float32:
     """``torch.quantile(values, 0.9)`` of a float32 vector, with torch's rank, weight and lerp."""
     n = len(values)
     lo, weight = _quantile_rank(n, torch.float32)
-    hi = min(lo + 1, n - 1)
-    part = np.partition(values, [lo, hi])
-    a, b, w = part[lo], part[hi], np.float32(weight)
+    part = np.partition(values, lo)  # one rank: numpy's partition at several ranks is far slower
+    a, w = part[lo], np.float32(weight)
+    b = part[lo + 1 :].min() if lo + 1 < n else a  # the next order statistic
     return a + w * (b - a) if w < 0.5 else b - (b - a) * (np.float32(1) - w)

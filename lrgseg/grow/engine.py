@@ -203,11 +203,13 @@ def centre(features: np.ndarray, members: np.ndarray) -> np.ndarray:
     """The region's per-column median, subtracted from every set that the network sees.
 
     Exactly what ``np.median(features[members], axis=0)`` gives (the middle value, or the two middle
-    ones' sum halved in the features' precision) for finite features, without its generic set-up,
-    which costs more than the partition itself on the small regions most steps grow."""
-    values = features[members]
-    half = len(values) // 2
-    if len(values) % 2:
-        return np.partition(values, half, axis=0)[half]
-    middle = np.partition(values, [half - 1, half], axis=0)
-    return (middle[half - 1] + middle[half]) / values.dtype.type(2)
+    ones' sum halved in the features' precision) for finite features, for a fraction of its cost on
+    large regions (the ground of a LiDAR tile): one contiguous row per column, partitioned at one
+    rank (numpy partitions at two ranks several times slower), the lower middle value being the
+    largest of the lower half."""
+    values = np.ascontiguousarray(features[members].T)
+    half = values.shape[1] // 2
+    values.partition(half, axis=1)
+    if values.shape[1] % 2:
+        return values[:, half]
+    return (values[:, :half].max(axis=1) + values[:, half]) / values.dtype.type(2)
