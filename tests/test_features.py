@@ -150,14 +150,17 @@ def test_knn_normals_option_takes_the_normals_from_the_raw_points():
     assert np.allclose(knn.features[:, 6:9], np.abs(direct))
 
 
-def test_adjacency_is_every_pair_of_keys_one_offset_apart():
-    """Probing with packed keys plus a constant finds exactly the key pairs that differ by an offset,
-    and keys whose neighbours would leave the packed range are refused as before."""
+@pytest.mark.parametrize("reach", [1, 2, None])
+def test_adjacency_is_every_pair_of_keys_one_offset_apart(reach):
+    """Reading runs of sorted packed keys finds exactly the key pairs that differ by an offset (the
+    cubes, and an irregular set whose z offsets have gaps), in any key order, and keys whose
+    neighbours would leave the packed range are refused as before."""
     from lrgseg.core.voxel import _HALF, adjacency, cube_offsets
 
     rng = np.random.default_rng(3)
     keys = np.unique(rng.integers(-6, 6, (400, 3)), axis=0)
-    offsets = cube_offsets(2)
+    keys = keys[rng.permutation(len(keys))]
+    offsets = cube_offsets(reach) if reach else np.array([[0, 0, 2], [0, 0, -1], [1, -1, 0], [1, -1, -3], [-2, 0, 1]])
     graph = adjacency(keys, offsets)
     index = {tuple(k): i for i, k in enumerate(keys)}
     expected = {(i, index[tuple(k + off)]) for i, k in enumerate(keys) for off in offsets if tuple(k + off) in index}

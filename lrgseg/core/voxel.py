@@ -118,19 +118,34 @@ def isolated_share(keys: np.ndarray, sample: int = 10_000, seed: int = 0) -> flo
 def adjacency(keys: np.ndarray, offsets: np.ndarray = NEIGHBOR_OFFSETS) -> sparse.csr_matrix:
     """Sparse adjacency between distinct voxel keys that differ by one of ``offsets``.
 
-    Each offset is one vectorised ``searchsorted`` of all keys, so the cost is O(M log M) per offset
-    and no Python loop runs over points; its probes are the packed keys plus one constant.
+    Offsets that share (dx, dy) differ only in the packed key's lowest bits (z), so the keys they
+    can hit form one run of the sorted keys: one vectorised ``searchsorted`` finds each run's start
+    and the run is read forward, a cheap gather per z step.  A reach-2 cube (124 offsets) costs 25
+    searches instead of 124; no Python loop runs over points.
     """
     m = len(keys)
     packed = pack_keys(keys)
     order = np.argsort(packed)
     sorted_keys = packed[order]
     _check_shifted_range(keys, offsets)
+    offsets = np.asarray(offsets, dtype=np.int64).reshape(-1, 3)
     rows, cols = [], []
-    for shift in packed_offsets(offsets):
-        hit, pos = _find(sorted_keys, packed + shift)
-        rows.append(np.nonzero(hit)[0])
-        cols.append(order[pos[hit]])
+    for column in np.unique(offsets[:, :2], axis=0):
+        dz = offsets[(offsets[:, :2] == column).all(axis=1), 2]
+        low, high = int(dz.min()), int(dz.max())
+        wanted = np.zeros(high - low + 1, bool)
+        wanted[dz - low] = True
+        base = packed + packed_offsets(np.array([[*column, 0]]))[0]
+        start = np.searchsorted(sorted_keys, base + low)
+        for step in range(high - low + 1):
+            pos = start + step
+            found = pos < m
+            pos[~found] = 0
+            rise = sorted_keys[pos] - base - low  # the hit's dz - low, when it is in the run
+            found &= (rise >= 0) & (rise <= high - low)
+            found[found] = wanted[rise[found]]
+            rows.append(np.flatnonzero(found))
+            cols.append(order[pos[found]])
     r = np.concatenate(rows) if rows else np.zeros(0, np.int64)
     c = np.concatenate(cols) if cols else np.zeros(0, np.int64)
     mat = sparse.csr_matrix((np.ones(len(r), dtype=bool), (r, c)), shape=(m, m))

@@ -85,11 +85,17 @@ class GrowContext:
         self.indptr = graph.indptr.astype(np.int64)
         self.indices = graph.indices.astype(np.int64)
         self.visited = np.zeros(len(scan), dtype=bool)
+        self._slot = np.zeros(len(scan), dtype=np.int64)  # scratch for dropping repeated candidates
         self.remove_window = remove_window
         self.max_steps = max_steps
 
     def _available(self, candidates: np.ndarray, region: Region) -> np.ndarray:
-        cand = np.unique(candidates[~self.visited[candidates]])
+        cand = candidates[~self.visited[candidates]]
+        # each candidate once, sorted: a point's last position wins its slot, and only those positions
+        # are sorted (a ring's neighbour list repeats each point many times over, np.unique sorts all)
+        positions = np.arange(len(cand))
+        self._slot[cand] = positions
+        cand = np.sort(cand[self._slot[cand] == positions])
         if len(region.members):
             cand = cand[~_contains(region.members, cand)]
         if len(region.rejected):
