@@ -65,3 +65,17 @@ def test_quantile_90_is_torch_quantile():
         for values in (rng.random(n).astype(np.float32) * 10, np.round(rng.random(n) * 3).astype(np.float32)):
             expected = torch.quantile(torch.from_numpy(values), 0.9).item()
             assert _quantile_90(values) == np.float32(expected)
+
+
+@pytest.mark.parametrize("config", [TINY, ModelConfig()], ids=["one late layer", "default widths"])
+def test_pooling_before_the_last_bias_and_relu_is_exact(config):
+    """The late encoder's last bias and ReLU applied after the max-pool give the pooled rows to the
+    bit (both are monotone), whatever the signs of the products and biases."""
+    from lrgseg.grow.cpu_step import _layers, _pooled, _run
+
+    torch.manual_seed(3)
+    layers = _layers(LRGNet(config).inlier_encoder.late)
+    rng = np.random.default_rng(3)
+    for rows in (1, 2, 31, 256):
+        x = rng.normal(size=(rows, config.encoder_widths[config.skip_layer])).astype(np.float32)
+        assert np.array_equal(_pooled(layers, x), _run(layers, x.copy()).max(axis=0))
