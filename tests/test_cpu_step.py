@@ -9,7 +9,7 @@ from conftest import two_boxes
 
 from lrgseg.cloud import PointCloud
 from lrgseg.core.features import prepare_scan
-from lrgseg.grow.cpu_step import _quantile_90
+from lrgseg.grow.cpu_step import _layers, _pooled, _quantile_90, _run
 from lrgseg.grow.engine import GrowContext, Region
 from lrgseg.grow.models import load_model
 from lrgseg.grow.network import LRGNet, ModelConfig
@@ -71,8 +71,6 @@ def test_quantile_90_is_torch_quantile():
 def test_pooling_before_the_last_bias_and_relu_is_exact(config):
     """The late encoder's last bias and ReLU applied after the max-pool give the pooled rows to the
     bit (both are monotone), whatever the signs of the products and biases."""
-    from lrgseg.grow.cpu_step import _layers, _pooled, _run
-
     torch.manual_seed(3)
     layers = _layers(LRGNet(config).inlier_encoder.late)
     rng = np.random.default_rng(3)
