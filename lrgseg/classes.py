@@ -2,10 +2,12 @@
 labels of the others are put back.
 
 Why: ground, water or noise are not objects, and left in they are grown into a few huge segments
-that swallow what stands on them. Points of an ignored class stay out of growing and get -1; with
-``ground_instance`` the ground (class 2) is left out too and comes back as one instance of its own.
-Withheld points (the LAS flag that says "do not use") and noise (classes 7 and 18) are left out by
-default, as PDAL and lidR readers do.
+that swallow what stands on them. Points of an ignored class stay out of growing and get -1; the
+ground (class 2) is left out too and comes back as one instance of its own (``ground_instance``, on
+by default wherever a cloud has classified ground): classified LiDAR is clustered above the ground,
+as PDAL's and lidR's pipelines do, and a ground grown into segments is cut wherever the growing
+happens to stop, so tiles of a merge could never reproduce it. Withheld points (the LAS flag that
+says "do not use") and noise (classes 7 and 18) are left out by default, as PDAL and lidR readers do.
 """
 
 from __future__ import annotations
@@ -49,10 +51,16 @@ def _field(cloud: PointCloud, names: tuple[str, ...]) -> np.ndarray | None:
 
 
 def selection(
-    cloud: PointCloud, ignore_classes: tuple[int, ...] = NOISE, ground_instance: bool = False, *, required: bool = False
+    cloud: PointCloud,
+    ignore_classes: tuple[int, ...] = NOISE,
+    ground_instance: bool | None = None,
+    *,
+    required: bool = False,
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """(points that take part in growing, ground points given one instance); ``None`` for "all" and
-    "none". ``required``: refuse a cloud without a classification (the user asked for classes)."""
+    "none". ``ground_instance`` None: the ground is one instance unless its class is ignored, False:
+    it is grown like any class. ``required``: refuse a cloud without a classification (the user asked
+    for classes)."""
     classes = _field(cloud, CLASS_FIELDS)
     withheld = _field(cloud, WITHHELD_FIELDS)
     if classes is None and required:
@@ -63,6 +71,8 @@ def selection(
     if classes is not None and ignore_classes:
         out |= np.isin(classes, ignore_classes)
     ground = None
+    if ground_instance is None:
+        ground_instance = GROUND not in ignore_classes
     if classes is not None and ground_instance:
         ground = (classes == GROUND) & ~withheld
         out |= ground

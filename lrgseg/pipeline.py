@@ -41,7 +41,7 @@ from lrgseg.profiles import ScanProfile, cloud_profile, scan_profile
 AUTO = "auto"  #: the ``model`` that picks a network per scan (:mod:`lrgseg.profiles`)
 #: every value ``method`` takes: the network, the ground-truth oracle, and the classical baselines
 ALL_METHODS = ("lrgnet", "oracle", *METHODS)
-DEFAULT_BUFFER_FRACTION = 0.1  #: default ``tile_buffer`` as a fraction of ``tile_size``
+DEFAULT_BUFFER_FRACTION = 0.2  #: default ``tile_buffer`` as a fraction of ``tile_size`` (docs/scale.md, session 9)
 #: every voxel size a Segmenter resolves is logged here (see :meth:`Segmenter.voxel_size_for`)
 VOXEL_LOG = logging.getLogger("lrgseg.voxel")
 
@@ -77,11 +77,13 @@ class SegmentOptions:
         ``model="auto"``, else off).
     restarts, beam_width : the sizes of the ``restart-*`` and ``beam-*`` searches.
     tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer``
-        overlap (file units; default 10 % of the tile) to bound memory (None: no tiling).
+        overlap (file units; default 20 % of the tile) to bound memory (None: no tiling).
     ignore_classes : ASPRS classes that take no part in growing and are labelled -1: "2,7,18" or a
         sequence of ints, kept as the canonical "2,7,18" ("none": every class takes part; None: noise,
         7 and 18); see :mod:`lrgseg.classes` and :attr:`ignored_classes`.
-    ground_instance : leave the ground (class 2) out of growing and label it as one instance of its own.
+    ground_instance : leave the ground (class 2) out of growing and label it as one instance of its own
+        (None: wherever the cloud has classified ground and ``ignore_classes`` keeps it; False: the
+        ground is grown like any other class).
     """
 
     method: str = field(
@@ -158,7 +160,7 @@ class SegmentOptions:
         default=None,
         metadata={
             "help": (
-                "Overlap around each tile (file units, below half the tile; default 10 % of the tile size); "
+                "Overlap around each tile (file units, below half the tile; default 20 % of the tile size); "
                 "make it larger than the objects to be kept whole."
             )
         },
@@ -173,10 +175,13 @@ class SegmentOptions:
             )
         },
     )
-    ground_instance: bool = field(
-        default=False,
+    ground_instance: bool | None = field(
+        default=None,
         metadata={
-            "help": ("Leave the ground (class 2) out of growing and label it as one instance of its own (the last id).")
+            "help": (
+                "Leave the ground (class 2) out of growing and label it as one instance of its own (the last id). "
+                "Default: on wherever the file has classified ground; --no-ground-instance grows it like any class."
+            )
         },
     )
 
@@ -198,7 +203,7 @@ class SegmentOptions:
         for name in ("restarts", "beam_width"):
             _check_int(getattr(self, name), name, least=1)
         for name, value in (("merge_planes", self.merge_planes), ("ground_instance", self.ground_instance)):
-            if not isinstance(value, (bool, np.bool_)) and not (value is None and name == "merge_planes"):
+            if not isinstance(value, (bool, np.bool_, type(None))):
                 raise LrgsegError(f"{name} {getattr(self, name)!r}: expected true or false", param=name)
         check_length(self.tile_size, "tile_size", zero_is_none=True)
         if self.tile_size:
@@ -559,20 +564,19 @@ class Segmenter:
             cloud,
             self.options.ignored_classes,
             self.options.ground_instance,
-            required=self.options.ignore_classes is not None or self.options.ground_instance,
+            required=self.options.ignore_classes is not None or bool(self.options.ground_instance),
         )
         if keep is None:
             return self._segment_points(cloud, truth_field, progress, **tiling)
-        if not keep.any():
+        if not keep.any() and ground is None:
             raise InputError(
                 f"{_name(cloud)}: every point is of an ignored class (or withheld); nothing to segment",
                 param="ignore_classes",
             )
         from lrgseg.io import subset
 
-        return put_back(
-            self._segment_points(subset(cloud, keep), truth_field, progress, **tiling), keep, ground, len(cloud)
-        )
+        grown = self._segment_points(subset(cloud, keep), truth_field, progress, **tiling) if keep.any() else []
+        return put_back(np.asarray(grown, np.int32), keep, ground, len(cloud))
 
     def _segment_points(self, cloud: PointCloud, truth_field: str | None, progress: bool, **tiling: Any) -> np.ndarray:
         """:meth:`segment` on every point of ``cloud`` (the class selection made)."""

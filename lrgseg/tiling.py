@@ -8,7 +8,7 @@ not fit in memory.
 
 * **Tiles.** Square XY tiles of edge ``tile_size`` (file units) on a grid anchored at the finite
   points' minimum x and y; a point's *core* tile is the one containing it.  Each tile is segmented
-  on its core plus a ``tile_buffer`` band around it (default 10 % of ``tile_size``; below half
+  on its core plus a ``tile_buffer`` band around it (default 20 % of ``tile_size``; below half
   the tile so that only the 8 neighbouring tiles overlap).
 * **Same machinery, same grid.** Each tile's points are thinned, featurised and labelled exactly
   as :meth:`lrgseg.pipeline.Segmenter.segment` does the whole cloud, on the whole cloud's voxel grid (its origin

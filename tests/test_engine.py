@@ -429,3 +429,10 @@ def test_regions_never_start_where_seeding_is_off():
     assert seedable[ctx.seeds()].all() and len(ctx.seeds()) == seedable.sum()
     _, regions = segment_scan(ctx, _policy(scan))
     assert regions and all(seedable[r.seed] for r in regions)
+
+
+def test_progress_counts_the_points_taken_after_each_region():
+    scan = prepare_scan(boxes_on_floor(), 0.1)
+    ctx, counts = GrowContext(scan), []
+    _, regions = segment_scan(ctx, _policy(scan), progress=counts.append)
+    assert counts == np.cumsum([len(r.members) for r in regions]).tolist() and counts[-1] == ctx.visited.sum()

@@ -184,8 +184,12 @@ def test_class_selection_and_putting_labels_back() -> None:
         classification=np.array([1, 2, 7, 2, 18, 5], np.uint8),
         withheld=np.array([0, 0, 0, 0, 0, 1], np.uint8),
     )
-    keep, ground = selection(cloud)  # default: noise and withheld out
+    keep, ground = selection(cloud)  # default: noise and withheld out, the ground one instance
+    assert keep.tolist() == [True, False, False, False, False, False] and ground.tolist() == [0, 1, 0, 1, 0, 0]
+    keep, ground = selection(cloud, ground_instance=False)  # the ground grown like any class
     assert keep.tolist() == [True, True, False, True, False, False] and ground is None
+    keep, ground = selection(cloud, parse_classes("2,7"))  # an ignored ground is not given an instance
+    assert keep.tolist() == [True, False, False, False, True, False] and ground is None
     keep, ground = selection(cloud, parse_classes("2"), ground_instance=True)
     assert keep.tolist() == [True, False, True, False, True, False] and ground.tolist() == [0, 1, 0, 1, 0, 0]
     assert put_back(np.array([0, 1, 1]), keep, ground, 6).tolist() == [0, 2, 1, 2, 1, -1]
@@ -214,6 +218,11 @@ def test_segment_ignore_classes_and_ground_instance(tmp_path: Path, capsys, fake
     assert code == 0, err
     labels = np.asarray(laspy.read(tmp_path / "a.las")["instance"])
     assert (labels[classes == 7] == -1).all() and (labels[classes != 7] >= 0).all()  # noise out by default
+    assert set(labels[classes == 2]) == {2} and set(labels[classes == 5]) == {0, 1}  # the ground: one instance
+    assert len(fake_segment[-1]) == int((classes == 5).sum())  # and no part in growing
+    code, _, err = run(capsys, "segment", src, "-o", tmp_path / "g.las", "--no-ground-instance", "-q")
+    assert code == 0, err
+    assert len(fake_segment[-1]) == int(np.isin(classes, (2, 5)).sum())  # the ground grown with the rest
     code, _, err = run(capsys, "segment", src, "-o", tmp_path / "b.las", "--ignore-classes", "2,7,18", "-q")
     assert code == 0, err
     labels = np.asarray(laspy.read(tmp_path / "b.las")["instance"])
@@ -228,6 +237,24 @@ def test_segment_ignore_classes_and_ground_instance(tmp_path: Path, capsys, fake
     assert code == 2 and "has no classification field" in one_error_line(err)
     code, _, err = run(capsys, "segment", src, "--ignore-classes", "ground", "-q")
     assert code == 2 and "give class numbers" in one_error_line(err)
+
+
+@pytest.mark.parametrize("tiles", [[], ["--tile-size", "10"]])
+def test_a_file_of_ground_alone_is_one_instance(tmp_path: Path, capsys, tiles: list[str]) -> None:
+    """A ground-only tile of a survey is not "nothing to segment": its ground is one instance, in
+    one pass and in tiles."""
+    src = tree_las(tmp_path / "trees.las")
+    las = laspy.read(src)
+    las.classification[:] = 2
+    las.write(str(tmp_path / "ground.las"))
+    code, _, err = run(
+        capsys, "segment", tmp_path / "ground.las", "-o", tmp_path / "out.las", "--method", "normal", "-q", *tiles
+    )
+    assert code == 0, err
+    out = laspy.read(tmp_path / "out.las")
+    assert set(np.asarray(out["instance"])) == {0}
+    code, _, err = run(capsys, "segment", tmp_path / "ground.las", "--ignore-classes", "2", "-f", "-q", *tiles)
+    assert code == 2 and "every point is of an ignored class" in one_error_line(err)
 
 
 # --- 5: units ---------------------------------------------------------------------------------------

@@ -48,7 +48,7 @@ def test_strings_from_pipeline_files_are_read_as_the_fields_types() -> None:
     options = SegmentOptions.from_mapping(
         {"voxel_size": "0.25", "seed": "7", "min_points": "none", "tile_size": "40"}, parse_strings=True
     )
-    assert (options.voxel_size, options.seed, options.min_points, options.tile_buffer) == (0.25, 7, None, 4.0)
+    assert (options.voxel_size, options.seed, options.min_points, options.tile_buffer) == (0.25, 7, None, 8.0)
     with pytest.raises(LrgsegError, match="seed 'x': expected a int"):
         SegmentOptions.from_mapping({"seed": "x"}, parse_strings=True)
     flags = [

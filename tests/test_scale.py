@@ -38,7 +38,7 @@ def scene_las(tmp_path_factory, scene) -> Path:  # noqa: F811 (the imported fixt
     las.intensity = rng.integers(0, 65535, n)
     las.red, las.green, las.blue = rng.integers(0, 65535, (3, n))
     las.gps_time = rng.uniform(0, 1e6, n)
-    las.classification = rng.integers(0, 7, n)  # no noise class: every point takes part
+    las.classification = rng.choice([0, 1, 3, 4, 5, 6], n)  # neither ground nor noise: every point is grown
     las.evlrs = VLRList([laspy.VLR("lrgseg_test", 9, "a custom evlr", b"hello evlr" * 10)])
     path = tmp_path_factory.mktemp("scale") / "scene.laz"
     las.write(str(path))
@@ -128,11 +128,11 @@ def test_auto_tile_size_from_memory_and_density() -> None:
 
 def test_autzen_merge_tiled_agrees_with_one_pass(tmp_path: Path, shared_data: Path) -> None:
     """Real airborne LiDAR, two copies side by side, in 500 ft tiles: the continuity stitch keeps the
-    untiled run's big ground segments whole."""
+    untiled run's big ground segments whole (the ground grown, as segment_tiled grows every point)."""
     src = tmp_path / "autzen2.laz"
     tile_copies(shared_data / "las" / "autzen_trim.laz", src, 2, 1)
     cloud = io.read(src)
-    whole = segment(cloud, method="smoothness")
+    whole = segment(cloud, method="smoothness", ground_instance=False)
     tiles = segment_tiled(Segmenter(tile_size=500.0, method="smoothness"), cloud)
     assert scores(whole, tiles)["ari"] > 0.99
 

@@ -126,7 +126,7 @@ def test_continuity_pairs_join_each_segment_to_its_majority() -> None:
 
 def test_tiling_options_are_checked() -> None:
     assert not SegmentOptions().tiled and not SegmentOptions(tile_size=0).tiled
-    assert SegmentOptions(tile_size=50).tile_buffer == 5.0
+    assert SegmentOptions(tile_size=50).tile_buffer == 10.0
     assert SegmentOptions(tile_size=50, tile_buffer=0).tile_buffer == 0.0
     for size, buffer in [(-1, None), (float("nan"), None), (float("inf"), None), (50, 25), (50, -1), (0, 3)]:
         with pytest.raises(LrgsegError):

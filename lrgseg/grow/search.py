@@ -245,6 +245,7 @@ def segment_scan(
     streams = RegionStreams(seed)
     labels = np.full(len(ctx.scan), -1, dtype=np.int32)
     regions: list[Region] = []
+    taken = int(ctx.visited.sum())  # counted on, not re-summed: a region takes only points not yet taken
     for s in ctx.seeds():
         if ctx.visited[s]:
             continue
@@ -253,6 +254,7 @@ def segment_scan(
         ctx.finish(region)
         labels[region.members] = len(regions)
         regions.append(region)
+        taken += len(region.members)
         if progress is not None:
-            progress(int(ctx.visited.sum()))
+            progress(taken)
     return labels, regions

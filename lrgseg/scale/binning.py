@@ -183,6 +183,10 @@ def _range(values: np.ndarray, prior: tuple[float, float]) -> tuple[float, float
     return min(prior[0], float(finite.min())), max(prior[1], float(finite.max()))
 
 
+class NoPoints(ValueError):
+    """No chunk held a point to bin (every one non-finite, or of a class left out)."""
+
+
 def bin_chunks(chunks: Iterable[Chunk], grid: TileGrid, folder: str | Path, *, raw: bool = False) -> TileStore:
     """Append every chunk's finite points, sorted by tile, to ``folder``'s records file.
 
@@ -226,7 +230,7 @@ def bin_chunks(chunks: Iterable[Chunk], grid: TileGrid, folder: str | Path, *, r
                 spans.setdefault(int(sorted_tiles[s]), []).append((written + int(s), written + int(e)))
             written += len(order)
     if dtype is None or not written:
-        raise ValueError("no point has finite coordinates")
+        raise NoPoints("no point has finite coordinates")
     has_colour = "colors" in dtype.names and (colour_any or not raw)
     has_intensity = "intensity" in dtype.names and (intensity_any or not raw)
     return TileStore(

@@ -31,7 +31,7 @@ from lrgseg.io.atomic import atomic_output
 from lrgseg.io.las import write_exact
 from lrgseg.pipeline import Segmenter, finite_points
 from lrgseg.profiles import ScanProfile, scan_profile
-from lrgseg.scale.binning import Chunk, TileGrid, TileStore, bin_chunks, cloud_chunks, finite_bounds
+from lrgseg.scale.binning import Chunk, NoPoints, TileGrid, TileStore, bin_chunks, cloud_chunks, finite_bounds
 from lrgseg.scale.executor import run_tiles
 from lrgseg.scale.stitch import MIN_SHARE, Stitcher
 
@@ -39,7 +39,7 @@ MIN_TILE_VOXELS = 10  #: a tile must be at least this many voxels wide
 CHUNK_POINTS = 1 << 20  #: points read, binned and written at a time
 #: untiled peak memory a point (the bundled network at 10^6 points: 1.2 GB; smoothness 1.6 GB at 1.3 10^6)
 ONE_PASS_BYTES_PER_POINT = 1600
-TILE_POINTS = 250_000  #: core points per automatic tile (with its 10 % buffer about 1.44 times more)
+TILE_POINTS = 250_000  #: core points per automatic tile (with its 20 % buffer about 1.96 times more)
 
 
 def default_workers() -> int:
@@ -192,10 +192,10 @@ def _taking_part(points, segmenter: Segmenter) -> tuple[np.ndarray | None, np.nd
     )
 
 
-def las_chunks(paths: Sequence[Path], segmenter: Segmenter) -> Iterator[Chunk]:
+def las_chunks(paths: Sequence[Path], segmenter: Segmenter, ground: list[int] | None = None) -> Iterator[Chunk]:
     """The points of ``paths`` one after another as chunks, raw colour and intensity as stored; points
-    of ignored classes (and withheld ones, and the ground with ``ground_instance``) get NaN
-    coordinates, so that no tile takes them."""
+    of ignored classes (and withheld ones, and the ground given one instance) get NaN coordinates, so
+    that no tile takes them.  ``ground``: a list that gains each chunk's count of such ground points."""
     start = 0
     for path in paths:
         with laspy.open(path, laz_backend=las.LAZ_BACKEND) as reader:
@@ -204,9 +204,11 @@ def las_chunks(paths: Sequence[Path], segmenter: Segmenter) -> Iterator[Chunk]:
             try:
                 for points in reader.chunk_iterator(CHUNK_POINTS):
                     xyz = np.stack([np.asarray(points.x), np.asarray(points.y), np.asarray(points.z)], axis=1)
-                    keep, ground = _taking_part(points, segmenter)
+                    keep, on_ground = _taking_part(points, segmenter)
                     if keep is not None:
                         xyz[~keep] = np.nan
+                    if ground is not None and on_ground is not None:
+                        ground.append(int(on_ground.sum()))
                     rgb = np.stack([points.red, points.green, points.blue], axis=1) if colour else None
                     yield Chunk(start, xyz, rgb, np.asarray(points.intensity))
                     start += len(xyz)
@@ -252,7 +254,7 @@ def segment_las(
     """Segment LAS/LAZ ``inputs`` as one merge in the segmenter's tiles and write each to its output
     with the label field (and ``provenance(voxel size)``).
 
-    Instance ids are unique over all inputs (with ``ground_instance`` the ground is the last id).  The
+    Instance ids are unique over all inputs (the ground given one instance is the last id).  The
     tile store and the stitching state live in a hidden folder beside the first output (the place a
     Dask cluster's workers must reach: shared storage), removed at the end.  Returns (instances,
     unlabelled points) of each output.  ``replace=False`` refuses an output that appeared meanwhile
@@ -263,15 +265,34 @@ def segment_las(
         tempfile.mkdtemp(prefix=f".{outputs[0].name}.", suffix=".lrgseg-tiles", dir=outputs[0].parent.resolve())
     )
     try:
-        store = bin_chunks(las_chunks(inputs, segmenter), _grid(segmenter, lo, hi), scratch, raw=True)
-        voxel = _voxel_size(inputs[0].name, store, segmenter)
+        ground_counts: list[int] = []
         nodes = np.lib.format.open_memmap(scratch / "nodes.npy", "w+", np.int32, (sum(counts),))
         nodes[:] = -1
-        table = label_store(
-            store, nodes, voxel, segmenter, workers=workers, scheduler=scheduler, progress=progress, min_share=min_share
-        )
+        try:
+            store = bin_chunks(
+                las_chunks(inputs, segmenter, ground_counts), _grid(segmenter, lo, hi), scratch, raw=True
+            )
+        except NoPoints:
+            if not ground_counts:
+                raise InputError(
+                    f"{inputs[0].name}: every point is of an ignored class (or withheld); nothing to segment",
+                    param="ignore_classes",
+                ) from None
+            voxel, table = segmenter.options.voxel_size, np.full(1, -1, np.int32)  # ground alone: nothing to grow
+        else:
+            voxel = _voxel_size(inputs[0].name, store, segmenter)
+            table = label_store(
+                store,
+                nodes,
+                voxel,
+                segmenter,
+                workers=workers,
+                scheduler=scheduler,
+                progress=progress,
+                min_share=min_share,
+            )
         ground_id = int(table.max(initial=-1)) + 1
-        label_range = np.array([0, ground_id if segmenter.options.ground_instance else ground_id - 1])
+        label_range = np.array([0, ground_id if ground_counts else ground_id - 1])
         summary = []
         start = 0
         for src, dst, header, count in zip(inputs, outputs, headers, counts):
