@@ -2,8 +2,9 @@
 
 Builds a merge from copies of a real LAS/LAZ sample (default: autzen_trim.laz tiled 4 x 3, 1.32 M
 points), segments it once in one pass and once per tiling with the command line's defaults
-otherwise, and prints each tiled run's agreement with the one pass (ARI, NMI, mIoU on every point)
-beside its wall and CPU time, in one run.
+otherwise, and prints each tiled run's agreement with the one pass (ARI, NMI, mIoU on every point,
+and ARI off the ground: the classified ground is one instance by default, the same in both) beside
+its wall and CPU time, in one run.
 
     python benchmarks/tile_agreement.py --tiles 600,1200,1200:240,2400 --work /tmp/agreement
 """
@@ -18,13 +19,15 @@ import laspy
 import numpy as np
 from merge_scaling import SAMPLE, run_measured
 
+from lrgseg.classes import GROUND
 from lrgseg.evaluation.scores import scores
+from lrgseg.pipeline import DEFAULT_BUFFER_FRACTION
 from lrgseg.scale.merge import tile_copies
 
 
-def labels(path: Path) -> np.ndarray:
+def read(path: Path, field: str) -> np.ndarray:
     with laspy.open(path) as reader:
-        return np.concatenate([np.asarray(p["instance"]) for p in reader.chunk_iterator(1 << 20)])
+        return np.concatenate([np.asarray(p[field]) for p in reader.chunk_iterator(1 << 20)])
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -34,6 +37,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--method", default="lrgnet")
     parser.add_argument("--sample", type=Path, default=SAMPLE)
     parser.add_argument("--work", type=Path, required=True, help="Folder for the merge and outputs.")
+    parser.add_argument("--extra", default="", help="Extra lrgseg segment options, e.g. '--no-ground-instance'.")
     args = parser.parse_args(argv)
     args.work.mkdir(parents=True, exist_ok=True)
     nx, ny = (int(v) for v in args.copies.split("x"))
@@ -48,19 +52,24 @@ def main(argv: list[str] | None = None) -> None:
         wall, cpu, _, code = run_measured(command)
         if code:
             raise SystemExit(f"{name}: lrgseg failed with exit status {code}")
-        return labels(out), wall, cpu
+        return read(out, "instance"), wall, cpu
 
-    whole, wall, cpu = run("whole", ["--tile-size", "0"])
+    whole, wall, cpu = run("whole", ["--tile-size", "0", *args.extra.split()])
+    off_ground = read(merge, "classification") != GROUND
     print(f"{len(whole):,} points, {args.method}; one pass: {wall:.1f} s wall, {cpu:.1f} CPU s")
-    print(f"{'tile':>6} {'buffer':>7} {'ARI':>7} {'NMI':>7} {'mIoU':>7} {'wall s':>7} {'CPU s':>7}")
+    print(
+        f"{'tile':>6} {'buffer':>7} {'ARI':>7} {'NMI':>7} {'mIoU':>7} {'ARI off ground':>14} {'wall s':>7} {'CPU s':>7}"
+    )
     for spec in args.tiles.split(","):
         size, _, buffer = spec.partition(":")
-        options = ["--tile-size", size] + (["--tile-buffer", buffer] if buffer else [])
+        options = ["--tile-size", size] + (["--tile-buffer", buffer] if buffer else []) + args.extra.split()
         tiled, wall, cpu = run(f"t{size}b{buffer or 'auto'}", options)
         s = scores(tiled, whole)
-        shown = buffer or f"{0.1 * float(size):g}"
+        ari_off = scores(tiled[off_ground], whole[off_ground])["ari"]
+        shown = buffer or f"{DEFAULT_BUFFER_FRACTION * float(size):g}"
         print(
-            f"{size:>6} {shown:>7} {s['ari']:>7.4f} {s['nmi']:>7.4f} {s['miou']:>7.4f} {wall:>7.1f} {cpu:>7.1f}",
+            f"{size:>6} {shown:>7} {s['ari']:>7.4f} {s['nmi']:>7.4f} {s['miou']:>7.4f} {ari_off:>14.4f} "
+            f"{wall:>7.1f} {cpu:>7.1f}",
             flush=True,
         )
 

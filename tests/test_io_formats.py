@@ -169,11 +169,15 @@ def test_convert_keeps_fields(tmp_path: Path, target: str) -> None:
         assert vertex.ply_property("x").val_dtype == "f8" and vertex.ply_property("red").val_dtype == "u1"
 
 
-def test_ply_to_las_and_back(tmp_path: Path) -> None:
+@pytest.mark.parametrize("labelled", [True, False])
+def test_ply_to_las_and_back(tmp_path: Path, labelled: bool) -> None:
+    """The PLY's own fields become named extra dimensions, with or without a label written beside them
+    (``lrgseg synth --format las`` writes none)."""
     src = io.read(make_ply(tmp_path / "in.ply", double=False))
     with pytest.warns(UserWarning, match="quantised to LAS scales"):
-        io.write(src, tmp_path / "o.las", labels=np.zeros(len(src), np.int32))
+        io.write(src, tmp_path / "o.las", labels=np.zeros(len(src), np.int32) if labelled else None)
     las = laspy.read(tmp_path / "o.las")
+    assert ("instance" in las.point_format.dimension_names) == labelled
     assert las.header.point_format.id == 7 and np.array_equal(las.red, src.fields["red"].astype(np.uint16) * 257)
     assert np.array_equal(np.asarray(las["quality"]), src.fields["quality"])
     assert np.allclose(las.xyz, src.xyz, rtol=0, atol=1e-6)

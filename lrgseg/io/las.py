@@ -490,16 +490,19 @@ def _records(
         [v for v in header.vlrs if not isinstance(v, laspy.vlrs.known.ExtraBytesVlr)], stored[0], drop, extra_bytes=True
     )
     evlrs = _as_stored(list(header.evlrs or []), stored[1], drop, extra_bytes=False)
-    if labels is None:
-        return vlrs, evlrs
     index = next((k for k, r in enumerate(vlrs) if r.key == lr.EXTRA_BYTES), None)
-    if index is None:  # extra bytes laspy found without a description (if any), then the label
+    if index is None:  # none stored: laspy's descriptors of the extra dimensions it was given (if any)
         made = header.vlrs.get("ExtraBytesVlr")
         kept = b"".join(
-            bytes(s) for s in (made[0].extra_bytes_structs if made else []) if s.name.rstrip(b"\0").decode() != field
+            bytes(s)
+            for s in (made[0].extra_bytes_structs if made else [])
+            if labels is None or s.name.rstrip(b"\0").decode() != field
         )
-        vlrs.append(lr.make_record(lr.EXTRA_BYTES, "Extra Bytes Record", kept))
-        index = len(vlrs) - 1
+        if kept or labels is not None:
+            vlrs.append(lr.make_record(lr.EXTRA_BYTES, "Extra Bytes Record", kept))
+            index = len(vlrs) - 1
+    if labels is None:
+        return vlrs, evlrs
     kept = b"".join(d for d in lr.descriptors(vlrs[index].data) if lr.descriptor_name(d) != field)
     vlrs[index] = vlrs[index].with_data(kept + lr.label_descriptor(field, labels, _label_description()))
     return vlrs, evlrs
