@@ -12,6 +12,7 @@ says "do not use") and noise (classes 7 and 18) are left out by default, as PDAL
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable
 
 import numpy as np
@@ -78,6 +79,11 @@ def selection(
         out |= ground
         ground = ground if ground.any() else None
     return (~out if out.any() else None), ground
+
+
+def warn_no_ground(name: str) -> None:
+    """``ground_instance=True`` asked for on a classified cloud without ground: say it did nothing."""
+    warnings.warn(f"{name}: no point is of class 2 (ground), so --ground-instance does nothing", stacklevel=3)
 
 
 def put_back(labels: np.ndarray, keep: np.ndarray | None, ground: np.ndarray | None, n: int) -> np.ndarray:

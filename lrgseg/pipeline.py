@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from lrgseg.baselines import METHODS, run_baseline
-from lrgseg.classes import parse_classes, put_back, selection
+from lrgseg.classes import GROUND, parse_classes, put_back, selection, warn_no_ground
 from lrgseg.cloud import PointCloud
 from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size
 from lrgseg.core.voxel import isolated_share
@@ -152,7 +152,8 @@ class SegmentOptions:
         metadata={
             "help": (
                 "Segment in square XY tiles of this edge (file units, about 150 voxels or more) so that memory stays "
-                "bounded on huge clouds; instances crossing tile borders are stitched. Default (or 0): no tiling."
+                "bounded on huge clouds; instances crossing tile borders are stitched. Default: one pass, and tiles "
+                "chosen from memory and density for a LAS/LAZ file too big for one; 0 forces one pass."
             )
         },
     )
@@ -216,6 +217,11 @@ class SegmentOptions:
             object.__setattr__(self, "tile_buffer", float(buffer))
         elif self.tile_buffer is not None:
             raise LrgsegError("tile_buffer needs tile_size", param="tile_buffer")
+        if self.ground_instance and GROUND in parse_classes(self.ignore_classes):
+            raise LrgsegError(
+                "ground_instance and ignore_classes with 2 (the ground) contradict each other: give one of them",
+                param="ground_instance",
+            )
         if self.ignore_classes is not None:
             canonical = ",".join(map(str, parse_classes(self.ignore_classes)))
             object.__setattr__(self, "ignore_classes", canonical or "none")
@@ -566,6 +572,8 @@ class Segmenter:
             self.options.ground_instance,
             required=self.options.ignore_classes is not None or bool(self.options.ground_instance),
         )
+        if ground is None and self.options.ground_instance:
+            warn_no_ground(_name(cloud))
         if keep is None:
             return self._segment_points(cloud, truth_field, progress, **tiling)
         if not keep.any() and ground is None:

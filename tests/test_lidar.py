@@ -209,6 +209,9 @@ def test_class_settings_are_segment_options() -> None:
     assert parsed.ground_instance is True and parsed.ignored_classes == ()  # "none" is no class, not the default
     with pytest.raises(LrgsegError, match="ground_instance"):
         SegmentOptions(ground_instance="yes")
+    with pytest.raises(LrgsegError, match="contradict") as exc:  # checked before any file is read
+        SegmentOptions(ignore_classes="2,7", ground_instance=True)
+    assert exc.value.param == "ground_instance"
 
 
 def test_segment_ignore_classes_and_ground_instance(tmp_path: Path, capsys, fake_segment) -> None:
@@ -255,6 +258,11 @@ def test_a_file_of_ground_alone_is_one_instance(tmp_path: Path, capsys, tiles: l
     assert set(np.asarray(out["instance"])) == {0}
     code, _, err = run(capsys, "segment", tmp_path / "ground.las", "--ignore-classes", "2", "-f", "-q", *tiles)
     assert code == 2 and "every point is of an ignored class" in one_error_line(err)
+    las.classification[:] = 1
+    las.write(str(tmp_path / "none.las"))
+    args = ["--method", "normal", "--voxel-size", "0.5", "--ground-instance"]
+    code, _, err = run(capsys, "segment", tmp_path / "none.las", *args, *tiles)
+    assert code == 0 and "no point is of class 2 (ground), so --ground-instance does nothing" in err
 
 
 # --- 5: units ---------------------------------------------------------------------------------------
@@ -365,6 +373,7 @@ def test_provenance_in_las_ply_and_a_sidecar(tmp_path: Path, capsys) -> None:
     for name in ("a.las", "b.ply", "c.txt"):
         code, out, _ = run(capsys, "info", tmp_path / "out" / name)
         assert code == 0 and "made by    software lrgseg" in out and "seed 3" in out, name
+        assert "ground_instance auto" in out, name  # the default is shown, not left out as "None"
     code, _, err = run(capsys, "split", tmp_path / "out" / "a.las", "-o", tmp_path / "parts")
     assert code == 0, err
     assert io.las.provenance(laspy.read(next((tmp_path / "parts").iterdir())).header)["seed"] == 3  # kept

@@ -59,7 +59,7 @@ def _human_info(info: dict) -> str:
             + ", ".join(
                 f"{k} {_provenance_value(k, v, info.get('unit'))}"
                 for k, v in made.items()
-                if v is not None and v is not False and v != []
+                if k == "ground_instance" or (v is not None and v is not False and v != [])
             )
         )
     return "\n".join(lines)
@@ -70,6 +70,8 @@ def _provenance_value(key: str, value: object, unit: str | None) -> str:
 
     if key == "voxel_size" and isinstance(value, (int, float)):
         return length(value, unit)
+    if key == "ground_instance":  # None is the default: wherever the file has classified ground
+        return {None: "auto", True: "on", False: "off"}.get(value, str(value))
     return ",".join(map(str, value)) if isinstance(value, list) else str(value)
 
 

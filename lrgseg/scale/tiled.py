@@ -22,7 +22,7 @@ import laspy
 import numpy as np
 
 from lrgseg.baselines import METHODS
-from lrgseg.classes import selection
+from lrgseg.classes import selection, warn_no_ground
 from lrgseg.cloud import PointCloud
 from lrgseg.core.voxel import pack_keys, voxel_keys
 from lrgseg.errors import InputError, LrgsegError
@@ -291,6 +291,8 @@ def segment_las(
                 progress=progress,
                 min_share=min_share,
             )
+        if not ground_counts and segmenter.options.ground_instance:
+            warn_no_ground(inputs[0].name)
         ground_id = int(table.max(initial=-1)) + 1
         label_range = np.array([0, ground_id if ground_counts else ground_id - 1])
         summary = []
