@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from lrgseg.core.voxel import pack_keys
+from lrgseg.units import symbol
 
 #: metres per file unit for the units a LAS file may declare (None, as PLY and NPY: metres)
 METRES_PER_UNIT = {None: 1.0, "metre": 1.0, "foot": 0.3048, "US survey foot": 1200 / 3937}
@@ -57,6 +58,8 @@ def scan_profile(
     per_metre = METRES_PER_UNIT.get(unit, 1.0)
     reach = reach_m(lo, hi, unit)
     across = f"{reach:.3g} m across"
+    if per_metre != 1.0:  # a feet file: its own unit first, the rule's metres beside it
+        across = f"{reach / per_metre:,.0f} {symbol(unit)} = {across}"
     if reach < CLOSE_RANGE_M:  # rgbd leads with or without colour (mOSD learn stripped of colour too)
         return ScanProfile("close-range", f"a close-range scan ({across}): rgbd", (("model", "rgbd"),))
     if reach <= ROOM_MAX_M:

@@ -21,6 +21,10 @@ def _box(metres: float) -> tuple[np.ndarray, np.ndarray]:
 def test_the_extent_in_metres_and_the_density_decide() -> None:
     close = scan_profile(*_box(1.2), unit=None)
     assert close.kind == "close-range" and dict(close.settings) == {"model": "rgbd"} and "1.2 m across" in close.reason
+    feet = scan_profile(
+        np.zeros(3), np.array([1200.0, 600.0, 1.0]), unit="foot"
+    )  # the rule reads metres; the message gives both
+    assert feet.kind == "outdoor" and "1,200 ft = 366 m across" in feet.reason
     reconstructed = scan_profile(*_box(7.0), unit=None, density_cv=0.5)
     assert dict(reconstructed.settings) == {"model": "rooms", "merge_planes": True}
     assert reconstructed.min_voxel == pytest.approx(0.1)

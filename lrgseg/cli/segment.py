@@ -134,7 +134,7 @@ def segment(
             points = sum(int(h.point_count) for h in headers)
             stderr.print(
                 f"lrgseg: {', '.join(str(inputs[k]) for k in indices)}: {points:,} points in tiles of "
-                f"{tiles.options.tile_size:g} (buffer {tiles.options.tile_buffer:g}), {workers} worker(s)"
+                f"{_tiles(tiles.options, unit)}, {workers} worker(s)"
                 f"{f', Dask {scheduler}' if scheduler else ''}"
             )
         with _VoxelReport(unit, quiet):
@@ -192,11 +192,7 @@ def segment(
             picked, len(cloud), *finite_bounds(cloud.xyz), workers, auto=auto, tiled=scheduler is not None
         )
         if not quiet:
-            how = (
-                (f", tiles of {tiles.options.tile_size:g} (buffer {tiles.options.tile_buffer:g}), {workers} worker(s)")
-                if tiles.options.tiled
-                else ""
-            )
+            how = (f", tiles of {_tiles(tiles.options, unit)}, {workers} worker(s)") if tiles.options.tiled else ""
             stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {src}: {len(cloud):,} points{how}")
         announce(picked)
         with _VoxelReport(unit, quiet) as chosen:
@@ -211,6 +207,13 @@ def segment(
         report(k, dst, int(labels.max(initial=-1)) + 1, int((labels < 0).sum()), start)
 
     for_each(inputs, one)
+
+
+def _tiles(options: SegmentOptions, unit: str | None) -> str:
+    """``1200 ft (buffer 240 ft)``: the tiling in the file's unit."""
+    from lrgseg.units import length
+
+    return f"{length(options.tile_size, unit)} (buffer {length(options.tile_buffer, unit)})"
 
 
 class _VoxelReport(logging.Handler):
