@@ -31,6 +31,7 @@ def parse_classes(spec: str | Iterable[int] | None) -> tuple[int, ...]:
     ``""`` -> no class."""
     if spec is None:
         return NOISE
+    given = spec
     if isinstance(spec, str):
         if spec.strip().lower() in ("", "none"):
             return ()
@@ -39,7 +40,7 @@ def parse_classes(spec: str | Iterable[int] | None) -> tuple[int, ...]:
         values = tuple(sorted({int(str(part).strip()) for part in spec}))
     except (TypeError, ValueError):
         raise LrgsegError(
-            f"ignore_classes {spec!r}: give class numbers separated by commas, e.g. 2,7,18", param="ignore_classes"
+            f"ignore_classes {given!r}: give class numbers separated by commas, e.g. 2,7,18", param="ignore_classes"
         ) from None
     bad = [v for v in values if not 0 <= v <= 255]
     if bad:

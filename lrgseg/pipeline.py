@@ -570,7 +570,9 @@ class Segmenter:
             cloud,
             self.options.ignored_classes,
             self.options.ground_instance,
-            required=self.options.ignore_classes is not None or bool(self.options.ground_instance),
+            # a file without classes can honour "none" and --no-ground-instance, not a class named
+            required=(self.options.ignore_classes is not None and bool(self.options.ignored_classes))
+            or bool(self.options.ground_instance),
         )
         if ground is None and self.options.ground_instance:
             warn_no_ground(_name(cloud))

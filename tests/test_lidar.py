@@ -238,8 +238,10 @@ def test_segment_ignore_classes_and_ground_instance(tmp_path: Path, capsys, fake
     ply = make_ply(tmp_path / "scan.ply")
     code, _, err = run(capsys, "segment", ply, "--ignore-classes", "2", "-q")
     assert code == 2 and "has no classification field" in one_error_line(err)
-    code, _, err = run(capsys, "segment", src, "--ignore-classes", "ground", "-q")
-    assert code == 2 and "give class numbers" in one_error_line(err)
+    code, _, err = run(capsys, "segment", ply, "--ignore-classes", "none", "--no-ground-instance", "-q")
+    assert code == 0, err  # what a file without classes does anyway: a mixed batch may ask for it
+    code, _, err = run(capsys, "segment", src, "--ignore-classes", "2,foo", "-q")
+    assert code == 2 and "--ignore-classes '2,foo': give class numbers" in one_error_line(err)
 
 
 @pytest.mark.parametrize("tiles", [[], ["--tile-size", "10"]])
