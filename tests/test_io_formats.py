@@ -178,6 +178,7 @@ def test_ply_to_las_and_back(tmp_path: Path, labelled: bool) -> None:
         io.write(src, tmp_path / "o.las", labels=np.zeros(len(src), np.int32) if labelled else None)
     las = laspy.read(tmp_path / "o.las")
     assert ("instance" in las.point_format.dimension_names) == labelled
+    assert (las.return_number == 1).all() and (las.number_of_returns == 1).all()  # LAS has no return 0
     assert las.header.point_format.id == 7 and np.array_equal(las.red, src.fields["red"].astype(np.uint16) * 257)
     assert np.array_equal(np.asarray(las["quality"]), src.fields["quality"])
     assert np.allclose(las.xyz, src.xyz, rtol=0, atol=1e-6)

@@ -663,6 +663,8 @@ def _generic(cloud: PointCloud, labels: np.ndarray | None, field: str) -> laspy.
                     stacklevel=3,
                 )
             out.red, out.green, out.blue = colors_as(cloud.colors, fields, np.uint16)
+    if "return_number" not in others and "number_of_returns" not in others:
+        out.return_number = out.number_of_returns = np.ones(n, np.uint8)  # one return each: LAS has no return 0
     for name, values in {**others, **extras}.items():
         out[name] = values
     if labels is not None:
