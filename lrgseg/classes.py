@@ -18,7 +18,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from lrgseg.cloud import PointCloud
-from lrgseg.errors import LrgsegError
+from lrgseg.errors import InputError, LrgsegError
 
 GROUND = 2
 NOISE = (7, 18)  #: ASPRS low noise and high noise
@@ -80,6 +80,13 @@ def selection(
         out |= ground
         ground = ground if ground.any() else None
     return (~out if out.any() else None), ground
+
+
+def nothing_to_grow(name: str) -> InputError:
+    """The error for a cloud whose every point is of an ignored class (or withheld) and none is ground."""
+    return InputError(
+        f"{name}: every point is of an ignored class (or withheld); nothing to segment", param="ignore_classes"
+    )
 
 
 def warn_no_ground(name: str) -> None:

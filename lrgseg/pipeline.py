@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from lrgseg.baselines import METHODS, run_baseline
-from lrgseg.classes import GROUND, parse_classes, put_back, selection, warn_no_ground
+from lrgseg.classes import GROUND, nothing_to_grow, parse_classes, put_back, selection, warn_no_ground
 from lrgseg.cloud import PointCloud
 from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size
 from lrgseg.core.voxel import isolated_share
@@ -579,10 +579,7 @@ class Segmenter:
         if keep is None:
             return self._segment_points(cloud, truth_field, progress, **tiling)
         if not keep.any() and ground is None:
-            raise InputError(
-                f"{_name(cloud)}: every point is of an ignored class (or withheld); nothing to segment",
-                param="ignore_classes",
-            )
+            raise nothing_to_grow(_name(cloud))
         from lrgseg.io import subset
 
         grown = self._segment_points(subset(cloud, keep), truth_field, progress, **tiling) if keep.any() else []

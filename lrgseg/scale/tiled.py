@@ -22,7 +22,7 @@ import laspy
 import numpy as np
 
 from lrgseg.baselines import METHODS
-from lrgseg.classes import selection, warn_no_ground
+from lrgseg.classes import nothing_to_grow, selection, warn_no_ground
 from lrgseg.cloud import PointCloud
 from lrgseg.core.voxel import pack_keys, voxel_keys
 from lrgseg.errors import InputError, LrgsegError
@@ -274,10 +274,7 @@ def segment_las(
             )
         except NoPoints:
             if not ground_counts:
-                raise InputError(
-                    f"{inputs[0].name}: every point is of an ignored class (or withheld); nothing to segment",
-                    param="ignore_classes",
-                ) from None
+                raise nothing_to_grow(inputs[0].name) from None
             voxel, table = segmenter.options.voxel_size, np.full(1, -1, np.int32)  # ground alone: nothing to grow
         else:
             voxel = _voxel_size(inputs[0].name, store, segmenter)
