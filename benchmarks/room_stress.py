@@ -10,6 +10,7 @@ written with the same ``instance`` and ``semantic`` fields to a new folder::
     python benchmarks/room_stress.py warp DEV OUT --amplitude 0.04
     python benchmarks/room_stress.py ghost DEV OUT        # half the room's surfaces doubled, 2-5 cm off
     python benchmarks/room_stress.py thin DEV OUT --share 0.4   # 40 % of the points: a 2.5x larger room
+    python benchmarks/room_stress.py decimate DEV OUT --share 0.15  # flat areas thinned to 15 %, detail kept
 
 then ``lrgseg bench OUT --methods lrgnet,smoothness --voxel-size 0.1 --score-voxel-size 0.1``.
 """
@@ -103,14 +104,29 @@ def thin(cloud: PointCloud, rng: np.random.Generator, *, share: float = 0.4) -> 
     return _with(cloud, cloud.xyz[keep], cloud.colors[keep], keep)
 
 
+def decimate(cloud: PointCloud, rng: np.random.Generator, *, share: float = 0.15) -> PointCloud:
+    """Flat areas thinned to ``share`` of their points, creases, edges and small objects kept: the
+    vertex density of a quadric-decimated mesh (ScanNet's annotated meshes), which spends its vertices
+    where the surface bends. A point's chance to stay rises with its surface variation over its 32
+    nearest neighbours, from ``share`` on a plane to 1 at 0.04 (a sharp crease)."""
+    xyz = cloud.local_xyz()
+    _, near = cKDTree(xyz).query(xyz, k=32)
+    local = xyz[near] - xyz[near].mean(axis=1, keepdims=True)
+    eigenvalues = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", local, local))
+    variation = eigenvalues[:, 0] / np.maximum(eigenvalues.sum(axis=1), 1e-12)
+    chance = share + (1 - share) * np.minimum(variation / 0.04, 1)
+    keep = rng.random(len(xyz)) < chance
+    return _with(cloud, cloud.xyz[keep], cloud.colors[keep], keep)
+
+
 def _with(cloud: PointCloud, xyz: np.ndarray, colors: np.ndarray, keep: np.ndarray | None = None) -> PointCloud:
     """A cloud of ``xyz`` and ``colors`` with the source's label fields (of the ``keep`` points, a mask or rows)."""
     fields = {name: cloud.fields[name] if keep is None else cloud.fields[name][keep] for name in KEPT_FIELDS}
     return PointCloud.from_arrays(xyz, colors=colors, **fields)
 
 
-FAULTS = {"texture": texture, "holes": holes, "warp": warp, "ghost": ghost, "thin": thin}
-OPTIONS = {"amplitude": "warp", "share": "thin"}  #: each fault's own option
+FAULTS = {"texture": texture, "holes": holes, "warp": warp, "ghost": ghost, "thin": thin, "decimate": decimate}
+OPTIONS = {"amplitude": "warp", "share": ("thin", "decimate")}  #: each fault's own option
 
 
 def main() -> None:
@@ -119,12 +135,12 @@ def main() -> None:
     parser.add_argument("source", type=Path, help="a folder of labelled .ply rooms (lrgseg synth scannet)")
     parser.add_argument("out", type=Path)
     parser.add_argument("--amplitude", type=float, help="warp only: the waves' amplitude in metres (0.015)")
-    parser.add_argument("--share", type=float, help="thin only: the share of the points kept (0.4)")
+    parser.add_argument("--share", type=float, help="thin: the share of the points kept (0.4); decimate: the share kept on flat areas (0.15)")
     args = parser.parse_args()
     options = {name: getattr(args, name) for name in OPTIONS if getattr(args, name) is not None}
     for name in options:
-        if OPTIONS[name] != args.fault:
-            parser.error(f"--{name} is for {OPTIONS[name]} only")
+        if args.fault not in OPTIONS[name]:
+            parser.error(f"--{name} is not an option of {args.fault}")
     args.out.mkdir(parents=True, exist_ok=True)
     for path in sorted(args.source.glob("*.ply")):
         rng = np.random.default_rng([zlib.crc32(path.name.encode()), zlib.crc32(args.fault.encode())])

@@ -104,7 +104,7 @@ def test_several_inputs_into_a_folder(tmp_path: Path, capsys, fake_segment: list
     inputs = [make_las(tmp_path / "a.las", point_format=6), make_ply(tmp_path / "b.ply", encoding="ascii")]
     (tmp_path / "c.txt").write_text("0 0 0\n1 0 0\n5 0 0\n6 0 0\n")
     inputs.append(tmp_path / "c.txt")
-    code, _, err = run(capsys, "segment", *inputs, "-o", tmp_path / "results", "-q")
+    code, _, err = run(capsys, "segment", *inputs, "-o", tmp_path / "results", "-q", "--workers", "1")
     assert code == 0 and err == ""
     # provenance: in the LAS and PLY files, in a sidecar beside the text file
     assert sorted(p.name for p in (tmp_path / "results").iterdir()) == ["a.las", "b.ply", "c.txt", "c.txt.json"]
@@ -191,13 +191,36 @@ def test_bad_input_in_a_batch(tmp_path: Path, capsys, fake_segment: list[dict]) 
     bad.write_bytes(b"LASF" + bytes(50))
     nan = tmp_path / "nan.txt"
     nan.write_text("0 0 0\nnan 1 1\n3 3 3\n")
-    code, _, err = run(capsys, "segment", bad, good, nan, "-o", tmp_path / "out", "-q")
+    code, _, err = run(capsys, "segment", bad, good, nan, "-o", tmp_path / "out", "-q", "--workers", "1")
     lines = err.splitlines()
     assert code == 2
     assert [line.split(":")[1].strip() for line in lines] == ["error", "warning"]
     assert "bad.las: cannot read as LAS" in lines[0] and "nan.txt: non-finite points" in lines[1]
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["good.ply", "nan.txt", "nan.txt.json"]
     assert (tmp_path / "out" / "nan.txt").read_text().splitlines()[2] == "nan 1 1 -1"
+
+
+def test_a_batch_side_by_side_gives_each_file_its_own_labels(tmp_path: Path, capsys) -> None:
+    """Small files run in this process and a helper at once: the same bytes as one after another,
+    each file's lines, warnings and errors told, the bad file failing alone (exit 2)."""
+    inputs = [make_ply(tmp_path / f"scan{i}.ply", n=400 + 100 * i) for i in range(4)]
+    nan = tmp_path / "nan.txt"
+    nan.write_text("".join(f"{i % 7} {i // 7} 0\n" for i in range(60)) + "nan 1 1\n")
+    bad = tmp_path / "bad.las"
+    bad.write_bytes(b"LASF" + bytes(50))
+    batch = [*inputs, nan, bad]
+    flags = ["--method", "smoothness", "--voxel-size", "0.05"]
+    code, _, err = run(capsys, "segment", *batch, "-o", tmp_path / "one", *flags, "--workers", "1")
+    assert code == 2 and "bad.las: cannot read as LAS" in err
+    code, _, err = run(capsys, "segment", *batch, "-o", tmp_path / "two", *flags, "--workers", "2")
+    lines = err.splitlines()
+    assert code == 2 and sum("lrgseg: error: " in line and "bad.las: cannot read as LAS" in line for line in lines) == 1
+    assert sum("lrgseg: warning: nan.txt: 1 point(s) with NaN/Inf" in line for line in lines) == 1
+    assert {line.split("]")[0] for line in lines if " instances, " in line} == {f"lrgseg: [{k}/6" for k in range(1, 6)}
+    written = sorted(p.name for p in (tmp_path / "one").iterdir())
+    assert written == sorted(p.name for p in (tmp_path / "two").iterdir()) and len(written) == 6  # + nan's sidecar
+    for name in written:
+        assert sha256(tmp_path / "one" / name) == sha256(tmp_path / "two" / name), name
 
 
 def test_missing_input_stops_before_any_work(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:

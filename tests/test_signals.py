@@ -123,3 +123,40 @@ def test_a_closed_stdout_ends_quietly(tmp_path: Path, json_option: list[str]) ->
     finally:
         os.close(write_end)
     assert done.returncode == 141 and done.stderr == "", done.stderr
+
+
+BATCH_DRIVER = r"""
+import os, signal, sys
+from lrgseg import cli
+from lrgseg.cli import segment
+signame, argv = sys.argv[1], sys.argv[2:]
+signal.signal(signal.SIGINT, signal.default_int_handler)
+original, calls = segment._segment_file, []
+def stopping(*args, **kwargs):  # this process's second file: the helper is busy with its own by then
+    calls.append(1)
+    if len(calls) == 2:
+        os.kill(os.getpid(), getattr(signal, signame))
+    return original(*args, **kwargs)
+segment._segment_file = stopping
+cli.main(argv)
+"""
+
+
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_a_signal_stops_a_batch_and_its_helper(tmp_path: Path, signame: str) -> None:
+    """A batch segmented side by side: the signal stops this process and the helper, leaves no
+    temporary file and only complete outputs, and ends with one line and the signal's status."""
+    inputs = [make_ply(tmp_path / f"s{k}.ply", n=3000, faces=False) for k in range(8)]
+    argv = ["segment", *map(str, inputs), "-o", str(tmp_path / "out"), "--method", "smoothness", "-q"]
+    done = subprocess.run(
+        [sys.executable, "-c", BATCH_DRIVER, signame, *argv, "--workers", "2"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 128 + getattr(signal, signame), done.stderr
+    assert done.stderr.splitlines() == [
+        "lrgseg: error: " + ("interrupted" if signame == "SIGINT" else f"stopped by {signame}")
+    ]
+    for written in (tmp_path / "out").iterdir():
+        assert written.suffix == ".ply" and len(plyfile.PlyData.read(str(written))["vertex"]) == 3000, written.name

@@ -61,8 +61,13 @@ def error_line(message: str) -> None:
     print(f"lrgseg: error: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
 
 
-def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+def warning_line(message: str) -> None:
+    """Print ``lrgseg: warning: <message>`` as one plain line on stderr."""
     print(f"lrgseg: warning: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    warning_line(message)
 
 
 def guarded(command: F) -> F:
@@ -295,10 +300,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     SIGTERM and SIGHUP stop the run the way Ctrl-C does (exit 143, 129; 130 for SIGINT), removing the
     half-written output; a closed stdout (``lrgseg info ... | head``) ends the run quietly (exit 141).
     """
-    previous = {}
-    for name in ("SIGTERM", "SIGHUP"):
-        if hasattr(signal, name):
-            previous[name] = signal.signal(getattr(signal, name), _terminate)
+    previous = stop_on_signals()
     try:
         code = _run(argv)
     except KeyboardInterrupt as exc:  # a signal outside a command (while parsing the arguments)
@@ -310,6 +312,16 @@ def main(argv: Sequence[str] | None = None) -> None:
         for name, handler in previous.items():
             signal.signal(getattr(signal, name), handler)
     sys.exit(code if isinstance(code, int) else 0)
+
+
+def stop_on_signals() -> dict:
+    """Make SIGTERM and SIGHUP raise :class:`Terminated`, so that they stop the run the way Ctrl-C
+    does; returns the handlers they had."""
+    previous = {}
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            previous[name] = signal.signal(getattr(signal, name), _terminate)
+    return previous
 
 
 def _run(argv: Sequence[str] | None) -> int | None:

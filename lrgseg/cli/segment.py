@@ -3,7 +3,15 @@
 from __future__ import annotations
 
 import logging
+import os
+import signal
 import time
+import warnings
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from multiprocessing import active_children, get_context
 from pathlib import Path
 from typing import Annotated
 
@@ -13,15 +21,19 @@ from lrgseg import io as lio
 from lrgseg.cli.common import (
     ColumnsOption,
     QuietOption,
+    Terminated,
     app,
     check_inputs,
     check_point_outputs,
+    error_line,
+    flag_message,
     for_each,
     guarded,
     plain_stem,
     plan_outputs,
     plan_previews,
     stderr,
+    warning_line,
     with_segment_options,
 )
 from lrgseg.errors import LrgsegError
@@ -64,7 +76,12 @@ def segment(
         ),
     ] = None,
     workers: Annotated[
-        int | None, typer.Option("--workers", min=1, help="Processes segmenting tiles at once (default: every core).")
+        int | None,
+        typer.Option(
+            "--workers",
+            min=1,
+            help="Processes segmenting files or tiles at once (default: every core).",
+        ),
     ] = None,
     scheduler: Annotated[
         str | None,
@@ -120,12 +137,9 @@ def segment(
             made.mkdir()
     segmenter = Segmenter(options)
 
-    def report(k: int, dst: Path, count: int, unlabelled: int, start: float) -> None:
-        if not quiet:
-            stderr.print(
-                f"lrgseg: [{k + 1}/{len(inputs)}] {dst}: {count} instances, "
-                f"{unlabelled:,} unlabelled points, {time.perf_counter() - start:.1f} s"
-            )
+    def job(k: int) -> _File:
+        preview_k = None if previews is None else previews[k]
+        return _File(k, len(inputs), inputs[k], outputs[k], preview_k, field, force, columns, quiet)
 
     def streamed(indices: list[int], tiles: Segmenter, headers: list) -> None:
         start = time.perf_counter()
@@ -137,7 +151,7 @@ def segment(
                 f"{_tiles(tiles.options, unit)}, {workers} worker(s)"
                 f"{f', Dask {scheduler}' if scheduler else ''}"
             )
-        with _VoxelReport(unit, quiet):
+        with _VoxelReport(unit, None if quiet else stderr.print):
             summary = scale.segment_las(
                 [inputs[k] for k in indices],
                 [outputs[k] for k in indices],
@@ -151,7 +165,8 @@ def segment(
                 replace=force,
             )
         for k, (count, unlabelled) in zip(indices, summary):
-            report(k, outputs[k], count, unlabelled, start)
+            if not quiet:
+                stderr.print(_done_line(job(k), count, unlabelled, start))
 
     def announce(picked: Segmenter) -> Segmenter:
         if picked.profile is not None and not quiet:
@@ -169,8 +184,6 @@ def segment(
         return
 
     def one(k: int, src: Path) -> None:
-        dst = outputs[k]
-        start = time.perf_counter()
         if lio.format_of(src) == "las" and previews is None:  # streamed when tiled: the header says how big
             header = scale.las_headers([src], field, force)[0]
             tiles = scale.choose_tiling(
@@ -184,29 +197,189 @@ def segment(
             )
             if tiles.options.tiled:
                 return streamed([k], announce(tiles), [header])
-        cloud = lio.read(src, columns=columns)
-        lio.check_writable(cloud, dst, field, replace_field=force)
-        unit = lio.linear_unit(cloud)
-        picked = segmenter.for_cloud(cloud)
-        tiles = scale.choose_tiling(
-            picked, len(cloud), *finite_bounds(cloud.xyz), workers, auto=auto, tiled=scheduler is not None
-        )
-        if not quiet:
-            how = (f", tiles of {_tiles(tiles.options, unit)}, {workers} worker(s)") if tiles.options.tiled else ""
-            stderr.print(f"lrgseg: [{k + 1}/{len(inputs)}] {src}: {len(cloud):,} points{how}")
-        announce(picked)
-        with _VoxelReport(unit, quiet) as chosen:
-            run = {"workers": workers, "scheduler": scheduler, "scratch": dst.parent} if tiles.options.tiled else {}
-            labels = tiles.segment(cloud, progress=not quiet, **run)
-        made = record(tiles.options, voxel_size=chosen.voxel_size, unit=unit, field=field)
-        lio.write(cloud, dst, labels=labels, field=field, replace_field=force, replace=force, provenance=made)
-        if previews is not None:
-            from lrgseg.evaluation.preview import render_preview
+        _segment_file(job(k), segmenter, stderr.print, workers=workers, scheduler=scheduler, auto=auto)
 
-            render_preview(cloud.xyz, labels, previews[k], title=dst.name, unit=unit, replace=force)
-        report(k, dst, int(labels.max(initial=-1)) + 1, int((labels < 0).sum()), start)
-
+    side_by_side = workers > 1 and len(inputs) > 1 and scheduler is None and not options.tiled
+    beside = _small_files(inputs, workers) if side_by_side else []
+    if len(beside) > 1:
+        failed = _segment_beside(segmenter, [job(k) for k in beside], workers)
+        rest = [k for k in range(len(inputs)) if k not in set(beside)]
+        try:
+            for_each([inputs[k] for k in rest], lambda i, src: one(rest[i], src))
+        except typer.Exit:
+            failed = True
+        if failed:
+            raise typer.Exit(2)
+        return
     for_each(inputs, one)
+
+
+@dataclass(frozen=True)
+class _File:
+    """One input, its output and how to write it: what a helper process needs to segment it."""
+
+    k: int
+    total: int
+    src: Path
+    dst: Path
+    preview: Path | None
+    field: str
+    force: bool
+    columns: str | None
+    quiet: bool
+
+
+def _segment_file(
+    job: _File,
+    segmenter: Segmenter,
+    say: Callable[[str], object],
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    auto: bool = True,
+    progress: bool = True,
+) -> None:
+    """Read, segment (tiled where the cloud is too big for one pass) and write one input, telling
+    ``say`` what it does."""
+    start = time.perf_counter()
+    cloud = lio.read(job.src, columns=job.columns)
+    lio.check_writable(cloud, job.dst, job.field, replace_field=job.force)
+    unit = lio.linear_unit(cloud)
+    picked = segmenter.for_cloud(cloud)
+    tiles = scale.choose_tiling(
+        picked, len(cloud), *finite_bounds(cloud.xyz), workers, auto=auto, tiled=scheduler is not None
+    )
+    if not job.quiet:
+        how = (f", tiles of {_tiles(tiles.options, unit)}, {workers} worker(s)") if tiles.options.tiled else ""
+        say(f"lrgseg: [{job.k + 1}/{job.total}] {job.src}: {len(cloud):,} points{how}")
+        if picked.profile is not None:
+            say(f"lrgseg: model auto: {picked.profile.reason}")
+    with _VoxelReport(unit, None if job.quiet else say) as chosen:
+        run = {"workers": workers, "scheduler": scheduler, "scratch": job.dst.parent} if tiles.options.tiled else {}
+        labels = tiles.segment(cloud, progress=progress and not job.quiet, **run)
+    made = record(tiles.options, voxel_size=chosen.voxel_size, unit=unit, field=job.field)
+    written = {"field": job.field, "replace_field": job.force, "replace": job.force, "provenance": made}
+    lio.write(cloud, job.dst, labels=labels, **written)
+    if job.preview is not None:
+        from lrgseg.evaluation.preview import render_preview
+
+        render_preview(cloud.xyz, labels, job.preview, title=job.dst.name, unit=unit, replace=job.force)
+    if not job.quiet:
+        say(_done_line(job, int(labels.max(initial=-1)) + 1, int((labels < 0).sum()), start))
+
+
+def _done_line(job: _File, count: int, unlabelled: int, start: float) -> str:
+    return (
+        f"lrgseg: [{job.k + 1}/{job.total}] {job.dst}: {count} instances, "
+        f"{unlabelled:,} unlabelled points, {time.perf_counter() - start:.1f} s"
+    )
+
+
+#: the fewest bytes a point takes in a file of each format (LAS/LAZ headers count their points)
+MIN_BYTES_PER_POINT = {"ply": 12, "npy": 12, "npz": 2, "txt": 6}
+
+
+def _small_files(inputs: list[Path], workers: int) -> list[int]:
+    """The inputs that ``workers`` processes can segment in one pass each at the same time within
+    the memory budget (LAS/LAZ by the point count of their header, others by their size on disk)."""
+    small = []
+    for k, src in enumerate(inputs):
+        fmt = lio.format_of(src)
+        try:
+            if fmt == "las":
+                points = int(lio.las_header(src)[0].point_count)
+            else:
+                points = src.stat().st_size // MIN_BYTES_PER_POINT[fmt]
+        except (LrgsegError, OSError):
+            continue  # segmented on its own, where its error is told
+        if scale.fits_beside(points, workers):
+            small.append(k)
+    return small
+
+
+def _segment_beside(segmenter: Segmenter, jobs: list[_File], workers: int) -> bool:
+    """Segment ``jobs`` in this process and in ``workers - 1`` helper processes at once (files are
+    independent: each gets the labels it gets alone), printing each file's lines when it is done;
+    True if any failed. A signal or an unexpected error stops the helpers, and their unfinished
+    outputs are removed as this process's are."""
+    queue = deque(jobs)
+    failed = False
+    with ProcessPoolExecutor(workers - 1, mp_context=get_context("spawn"), initializer=_helper_started) as pool:
+        pending: set = set()
+
+        def top_up() -> None:  # two queued per helper, so that none waits for this process's file
+            while queue and len(pending) < 2 * (workers - 1):
+                # helpers take from the end of the batch, this process from the start
+                pending.add(pool.submit(_in_helper, queue.pop(), segmenter.options))
+
+        def show(done) -> None:
+            nonlocal failed
+            for future in done:
+                pending.discard(future)
+                failed |= _tell(future.result())
+
+        try:
+            top_up()
+            while queue:
+                failed |= _tell(_in_helper(queue.popleft(), segmenter=segmenter))
+                show([f for f in pending if f.done()])
+                top_up()
+            while pending:
+                show(wait(pending, return_when=FIRST_COMPLETED)[0])
+        except BaseException:
+            for helper in active_children():
+                helper.terminate()
+            raise
+    return failed
+
+
+def _helper_started() -> None:
+    """A helper leaves Ctrl-C to the batch's process, which stops it with SIGTERM; idle, it just
+    ends, busy, it unwinds its file first (removing the unfinished output) and ends quietly."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), _helper_stop)
+
+
+_BUSY = {"on": False}
+
+
+def _helper_stop(signum: int, _frame) -> None:
+    if not _BUSY["on"]:
+        os._exit(128 + signum)
+    raise Terminated(signum)
+
+
+def _in_helper(job: _File, options: SegmentOptions | None = None, *, segmenter: Segmenter | None = None) -> list:
+    """:func:`_segment_file` with its lines, warnings and error kept as ("say" | "warning" | "error",
+    text) records to print where the batch is reported (in a helper: ``options``; here: ``segmenter``)."""
+    told: list[tuple[str, str]] = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("default")
+        warnings.showwarning = lambda message, *_, **__: told.append(("warning", str(message)))
+        _BUSY["on"] = segmenter is None
+        try:
+            _segment_file(job, segmenter or Segmenter(options), lambda line: told.append(("say", line)), progress=False)
+        except LrgsegError as exc:
+            told.append(("error", flag_message(exc)))
+        except Terminated as exc:  # a helper stopped by the batch: its outputs are unwound, nothing to tell
+            if segmenter is not None:
+                raise
+            os._exit(128 + exc.signum)
+        finally:
+            _BUSY["on"] = False
+    return told
+
+
+def _tell(told: list) -> bool:
+    """Print what :func:`_in_helper` kept; True if the file failed."""
+    for kind, text in told:
+        if kind == "say":
+            stderr.print(text)
+        else:
+            (error_line if kind == "error" else warning_line)(text)
+    return any(kind == "error" for kind, _ in told)
 
 
 def _tiles(options: SegmentOptions, unit: str | None) -> str:
@@ -217,21 +390,21 @@ def _tiles(options: SegmentOptions, unit: str | None) -> str:
 
 
 class _VoxelReport(logging.Handler):
-    """Catches the voxel size the segmentation resolves (:data:`lrgseg.pipeline.VOXEL_LOG`) and prints
-    it in the file's unit as soon as it is known."""
+    """Catches the voxel size the segmentation resolves (:data:`lrgseg.pipeline.VOXEL_LOG`) and tells
+    ``say`` (None: nobody) in the file's unit as soon as it is known."""
 
-    def __init__(self, unit: str | None, quiet: bool) -> None:
+    def __init__(self, unit: str | None, say: Callable[[str], object] | None) -> None:
         super().__init__(logging.INFO)
-        self.unit, self.quiet, self.voxel_size = unit, quiet, None
+        self.unit, self.say, self.voxel_size = unit, say, None
 
     def emit(self, record: logging.LogRecord) -> None:
         from lrgseg.units import length
 
         self.voxel_size = getattr(record, "voxel_size", None)
-        if not self.quiet and self.voxel_size is not None:
+        if self.say is not None and self.voxel_size is not None:
             how = getattr(record, "how", "as given")
             unit = f" ({self.unit})" if self.unit and self.unit not in ("metre", "foot") else ""
-            stderr.print(f"lrgseg: voxel size {length(self.voxel_size, self.unit)}{unit}, {how}")
+            self.say(f"lrgseg: voxel size {length(self.voxel_size, self.unit)}{unit}, {how}")
 
     def __enter__(self) -> _VoxelReport:
         VOXEL_LOG.addHandler(self)

@@ -70,6 +70,12 @@ def auto_tile_size(points: int, area: float, workers: int, budget: int | None = 
     return float(f"{edge:.2g}")
 
 
+def fits_beside(points: int, workers: int, budget: int | None = None) -> bool:
+    """Whether ``workers`` clouds of ``points`` points each fit the memory budget in one pass at once
+    (the batch of small files that ``lrgseg segment`` segments side by side)."""
+    return points * ONE_PASS_BYTES_PER_POINT * workers <= (memory_budget() if budget is None else budget)
+
+
 def check_grid(name: str, store: TileStore, voxel_size: float) -> None:
     """Refuse tiles too small for the voxel size and voxel keys out of range, before any tile runs."""
     if store.grid.size < MIN_TILE_VOXELS * voxel_size:
