@@ -406,8 +406,8 @@ def test_preview_command_and_segment_preview(tmp_path: Path, capsys, fake_segmen
     src = make_las(tmp_path / "tile.las")
     code, _, err = run(capsys, "segment", src, "--preview", tmp_path / "seg.png", "-q")
     assert code == 0, err
-    code, _, err = run(capsys, "preview", tmp_path / "tile.lrgseg.las")
-    assert code == 0, err
+    code, _, err = run(capsys, "preview", tmp_path / "tile.lrgseg.las", "-q")
+    assert code == 0 and err == ""
     for png in (tmp_path / "seg.png", tmp_path / "tile.lrgseg.png"):
         image = matplotlib.image.imread(png)
         assert image.ndim == 3 and image.shape[0] > 400
@@ -451,8 +451,8 @@ def test_split_writes_one_las_per_instance(tmp_path: Path, capsys) -> None:
         assert np.array_equal(part.points.array, laspy.read(tmp_path / "lab.las").points.array[labels == i])
         assert part.header.point_format.id == 7 and part.header.vlrs.get("WktCoordinateSystemVlr")
         assert np.allclose(part.header.mins, part.xyz.min(axis=0)) and part.header.point_count == (labels == i).sum()
-    code, _, err = run(capsys, "split", tmp_path / "lab.las", "-o", tmp_path / "two", "--largest", "2")
-    assert code == 0, err
+    code, _, err = run(capsys, "split", tmp_path / "lab.las", "-o", tmp_path / "two", "--largest", "2", "-q")
+    assert code == 0 and err == ""
     sizes = np.bincount(labels[labels >= 0])
     biggest = sorted(np.argsort(-sizes, kind="stable")[:2].tolist())
     assert sorted(p.name for p in (tmp_path / "two").iterdir()) == [f"lab_instance_{i}.las" for i in biggest]
@@ -471,7 +471,9 @@ def test_stats_table_csv_and_json(tmp_path: Path, capsys) -> None:
     assert float(rows[0]["normal_z"]) == pytest.approx(1.0) and rows[0]["class_majority"] == "2"
     assert float(rows[1]["height"]) == 2 and float(rows[1]["centroid_z"]) == 2 and rows[1]["normal_x"] == ""
     code, _, err = run(capsys, "stats", tmp_path / "c.npz", "-o", tmp_path / "t.json")
-    assert code == 0, err
+    assert code == 0 and "t.json: 2 instances" in err
+    code, _, err = run(capsys, "stats", tmp_path / "c.npz", "-o", tmp_path / "t.json", "--force", "-q")
+    assert code == 0 and err == ""
     table = json.loads((tmp_path / "t.json").read_text())
     assert table["instances"][0]["max_x"] == 1 and table["instances"][1]["normal_x"] is None
     code, _, err = run(capsys, "stats", tmp_path / "c.npz", "-o", tmp_path / "t.txt")

@@ -13,7 +13,7 @@ import numpy as np
 import typer
 
 from lrgseg import io as lio
-from lrgseg.cli.common import app, check_inputs, check_point_outputs, guarded, plain_stem, stderr
+from lrgseg.cli.common import QuietOption, app, check_inputs, check_point_outputs, guarded, plain_stem, stderr
 from lrgseg.errors import InputError, LrgsegError, OutputError
 from lrgseg.io.outputs import check_outputs
 
@@ -52,6 +52,7 @@ def preview(
         Path | None, typer.Option("--output", "-o", help="The PNG to write (default: NAME.png beside FILE).")
     ] = None,
     force: Annotated[bool, typer.Option("--force", "-f", help="Replace the PNG if it exists.")] = False,
+    quiet: QuietOption = False,
 ) -> None:
     """Draw a labelled file: a top and an oblique view, one colour per instance (-1 grey), axes in the
     file's units and a scale bar."""
@@ -61,7 +62,8 @@ def preview(
     _check_new_file(out, force, (".png",), file)
     cloud, labels = _read_labelled(file, field)
     render_preview(cloud.xyz, labels, out, title=f"{file.name}: {field}", unit=lio.linear_unit(cloud), replace=force)
-    stderr.print(f"lrgseg: {out}")
+    if not quiet:
+        stderr.print(f"lrgseg: {out}")
 
 
 @app.command()
@@ -74,6 +76,7 @@ def split(
         int | None, typer.Option("--largest", min=1, help="Only the N instances with the most points.")
     ] = None,
     force: Annotated[bool, typer.Option("--force", "-f", help="Replace files that exist.")] = False,
+    quiet: QuietOption = False,
 ) -> None:
     """Write one file per instance (NAME_FIELD_ID.EXT, same format, every field and header kept), like
     CloudCompare's "split cloud by integer values" and PDAL's filters.groupby. Points labelled -1 are
@@ -97,7 +100,8 @@ def split(
         keep = np.zeros(len(cloud), bool)
         keep[index] = True
         lio.write(lio.subset(cloud, keep, with_source=True), dst, replace=force)
-    stderr.print(f"lrgseg: {len(targets)} files in {output}")
+    if not quiet:
+        stderr.print(f"lrgseg: {len(targets)} files in {output}")
 
 
 @app.command()
@@ -110,6 +114,7 @@ def stats(
         typer.Option("--output", "-o", help="Write the table here: .csv or .json (default: CSV on standard output)."),
     ] = None,
     force: Annotated[bool, typer.Option("--force", "-f", help="Replace the table if it exists.")] = False,
+    quiet: QuietOption = False,
 ) -> None:
     """A table with one row per instance: points, bounding box, centroid, height (z extent), main normal
     (of its best-fit plane) and majority class, in the file's units (like lidR's crown_metrics)."""
@@ -137,4 +142,5 @@ def stats(
 
     with atomic_output(output, replace=force) as stream:
         stream.write(text.encode())
-    stderr.print(f"lrgseg: {output}: {len(rows)} instances")
+    if not quiet:
+        stderr.print(f"lrgseg: {output}: {len(rows)} instances")
