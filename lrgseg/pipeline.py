@@ -211,7 +211,8 @@ class SegmentOptions:
             buffer = DEFAULT_BUFFER_FRACTION * self.tile_size if self.tile_buffer is None else self.tile_buffer
             if not (isinstance(buffer, (int, float)) and math.isfinite(buffer) and 0 <= buffer < self.tile_size / 2):
                 raise LrgsegError(
-                    f"tile_buffer {buffer}: must be at least 0 and below half of tile_size ({self.tile_size / 2:g})",
+                    f"tile_buffer {_as_typed(buffer)}: must be at least 0 and below half of tile_size "
+                    f"({self.tile_size / 2:g})",
                     param="tile_buffer",
                 )
             object.__setattr__(self, "tile_buffer", float(buffer))
@@ -299,7 +300,14 @@ def check_length(value: object, name: str, *, zero_is_none: bool = False) -> Non
         or not math.isfinite(value)
         or value <= 0
     ):
-        raise LrgsegError(f"{name} {value!r}: must be a positive number of file units", param=name)
+        raise LrgsegError(f"{name} {_as_typed(value)}: must be a positive number of file units", param=name)
+
+
+def _as_typed(value: object) -> str:
+    """A number as a user would have typed it: ``-5`` for the -5.0 a flag parsed ``-5`` into."""
+    if isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer():
+        return str(int(value))
+    return repr(value)
 
 
 class Prepared(NamedTuple):

@@ -358,7 +358,7 @@ def test_benchmark_harness_and_cli(tmp_path, capsys):
     code, _, err = run(capsys, "bench", tmp_path / "scans", "--methods", "watershed")
     assert code == 2 and "--method 'watershed': unknown" in one_error_line(err)
     code, _, err = run(capsys, "bench", tmp_path / "scans", "--methods", "dbscan", "--score-voxel-size", "0")
-    assert code == 2 and "--score-voxel-size 0.0: must be a positive number" in one_error_line(err)
+    assert code == 2 and "--score-voxel-size 0: must be a positive number" in one_error_line(err)
 
 
 class OneInstance(Segmenter):

@@ -141,10 +141,10 @@ def test_tile_smaller_than_ten_voxels_is_refused(scene: PointCloud) -> None:
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--tile-size", "-5"], "--tile-size -5.0: must be a positive number"),
+        (["--tile-size", "-5"], "--tile-size -5: must be a positive number"),
         (["--tile-size", "nan"], "--tile-size nan"),
         (["--tile-buffer", "2"], "--tile-buffer needs --tile-size"),
-        (["--tile-size", "10", "--tile-buffer", "6"], "--tile-buffer 6.0: must be at least 0 and below half"),
+        (["--tile-size", "10", "--tile-buffer", "6"], "--tile-buffer 6: must be at least 0 and below half"),
     ],
 )
 def test_cli_checks_tiling_before_reading(tmp_path: Path, capsys, args: list[str], message: str) -> None:
