@@ -154,3 +154,24 @@ def test_bad_arguments_are_rejected():
         generate_scene("forest", 0)
     with pytest.raises(ValueError):
         generate_scene("outdoor", 0, sensor="satellite")
+
+
+def test_outdoor_scenes_written_as_las_are_classified(tmp_path, capsys):
+    """``lrgseg synth outdoor --format laz``: the ASPRS classes a LiDAR provider would give (so the
+    ground becomes one instance by default); the PLY keeps its fields only."""
+    import laspy
+    from conftest import run
+
+    from lrgseg.synth.semantics import BUILDING, CAR, GROUND, LOW_VEGETATION, TREE, asprs_classification
+
+    codes = np.array([GROUND, BUILDING, TREE, CAR, LOW_VEGETATION])
+    assert asprs_classification(codes).tolist() == [2, 6, 5, 1, 3]
+    for fmt in ("laz", "ply"):
+        code, _, err = run(capsys, "synth", "outdoor", tmp_path, "--seeds", "3", "--format", fmt)
+        assert code == 0, err
+    las = laspy.read(tmp_path / "outdoor_0003.laz")
+    assert np.array_equal(np.asarray(las.classification), asprs_classification(np.asarray(las["semantic"])))
+    assert (np.asarray(las.classification) == 2).any()
+    from lrgseg import io
+
+    assert "classification" not in io.read(tmp_path / "outdoor_0003.ply").fields

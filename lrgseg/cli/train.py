@@ -83,8 +83,11 @@ def synth(
     fmt: str = typer.Option("ply", "--format", help="ply | las | laz | npz | txt"),
     force: bool = typer.Option(False, help="Replace existing files."),
 ) -> None:
-    """Write labelled synthetic scenes (fields instance and semantic) from the project's generator."""
+    """Write labelled synthetic scenes (fields instance and semantic) from the project's generator.
+    Outdoor scenes written as LAS/LAZ are classified as a LiDAR provider would (ASPRS classes: ground
+    2, low vegetation 3, trees 5, buildings 6, the rest 1)."""
     from lrgseg.synth import SCENE_KINDS, generate_scene, seed_range
+    from lrgseg.synth.semantics import asprs_classification
 
     if kind not in SCENE_KINDS:
         raise LrgsegError(f"unknown scene kind {kind!r}; choose from {', '.join(SCENE_KINDS)}")
@@ -96,5 +99,8 @@ def synth(
     out_dir.mkdir(parents=True, exist_ok=True)
     check_point_outputs([], targets, force)
     for s, target in zip(span, targets):
-        lio.write(generate_scene(kind, s), target, replace=force)
+        scene = generate_scene(kind, s)
+        if kind == "outdoor" and lio.format_of(target) == "las":
+            scene.fields["classification"] = asprs_classification(scene.fields["semantic"])
+        lio.write(scene, target, replace=force)
         print(target)

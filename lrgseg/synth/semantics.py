@@ -32,6 +32,8 @@ code    name            used in
 Codes 0-12 follow the S3DIS class order so room labels can be compared with S3DIS directly.
 """
 
+import numpy as np
+
 FLOOR, CEILING, WALL, BEAM, COLUMN, WINDOW, DOOR, TABLE, CHAIR, SOFA, BOOKCASE, BOARD, CLUTTER = range(13)
 BOX, CYLINDER, SPHERE, BOWL = 13, 14, 15, 16
 GROUND, BUILDING, TREE, CAR, POLE, FENCE, LOW_VEGETATION = range(20, 27)
@@ -62,3 +64,16 @@ SEMANTIC_CLASSES: dict[int, str] = {
     FENCE: "fence",
     LOW_VEGETATION: "low_vegetation",
 }
+
+#: the ASPRS LAS class of each outdoor class (LAS 1.4 table 17); the others are 1, "unclassified"
+ASPRS_CLASSES: dict[int, int] = {GROUND: 2, LOW_VEGETATION: 3, TREE: 5, BUILDING: 6}
+
+
+def asprs_classification(semantic: np.ndarray) -> np.ndarray:
+    """The ASPRS classification (uint8) of outdoor points with these semantic codes: what a LiDAR
+    provider's classification of the same scene would say, so that a generated tile written as LAS
+    is classified like a delivered one (its ground class 2 becomes one instance by default)."""
+    lookup = np.ones(max(SEMANTIC_CLASSES) + 1, np.uint8)
+    for code, asprs in ASPRS_CLASSES.items():
+        lookup[code] = asprs
+    return lookup[np.asarray(semantic)]
