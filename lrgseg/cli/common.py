@@ -139,15 +139,15 @@ def flag_message(exc: LrgsegError) -> str:
     return message
 
 
-def for_each(paths: Sequence[Path], work: Callable[[int, Path], None]) -> None:
-    """Run ``work`` on every path; a bad file prints its line and the rest go on; exit 2 if any failed."""
-    failed = 0
+def for_each(paths: Sequence[Path], work: Callable[[int, Path], None], *, failed: bool = False) -> None:
+    """Run ``work`` on every path; a bad file prints its line and the rest go on; exit 2 if any
+    failed (or ``failed``: a file of the same run that was done elsewhere)."""
     for k, path in enumerate(paths):
         try:
             work(k, path)
         except LrgsegError as exc:
             error_line(flag_message(exc))
-            failed += 1
+            failed = True
     if failed:
         raise typer.Exit(2)
 

@@ -49,7 +49,7 @@ from lrgseg.scale.binning import finite_bounds
 @with_segment_options()
 def segment(
     inputs: Annotated[
-        list[Path], typer.Argument(help="Point files to segment (processed in one run, network loaded once).")
+        list[Path], typer.Argument(help="Point files to segment (in one run; those that fit in memory side by side).")
     ],
     output: Annotated[
         Path | None,
@@ -111,7 +111,8 @@ def segment(
     The output records how it was made (version, network, search, seed, voxel size; see lrgseg info).
     Every input field is kept bit for bit. Inputs are never overwritten; existing outputs, and inputs that
     already have the label field, are refused without --force. A bad input prints one line and the others
-    still run. Files too big for one pass are tiled (LAS/LAZ streamed in chunks) without --tile-size.
+    still run. Files that fit in memory run side by side on every core, each with the labels it gets
+    alone; files too big for one pass are tiled (LAS/LAZ streamed in chunks) without --tile-size.
     Exit status: 0 done, 2 bad usage or input, 1 unexpected error.
     """
     lio.check_field_name(field)
@@ -201,17 +202,11 @@ def segment(
 
     side_by_side = workers > 1 and len(inputs) > 1 and scheduler is None and not options.tiled
     beside = _small_files(inputs, workers) if side_by_side else []
-    if len(beside) > 1:
-        failed = _segment_beside(segmenter, [job(k) for k in beside], workers)
-        rest = [k for k in range(len(inputs)) if k not in set(beside)]
-        try:
-            for_each([inputs[k] for k in rest], lambda i, src: one(rest[i], src))
-        except typer.Exit:
-            failed = True
-        if failed:
-            raise typer.Exit(2)
-        return
-    for_each(inputs, one)
+    if len(beside) < 2:
+        beside = []
+    failed = bool(beside) and _segment_beside(segmenter, [job(k) for k in beside], workers)
+    rest = [k for k in range(len(inputs)) if k not in set(beside)]
+    for_each([inputs[k] for k in rest], lambda i, src: one(rest[i], src), failed=failed)
 
 
 @dataclass(frozen=True)
