@@ -135,7 +135,11 @@ def main() -> None:
     parser.add_argument("source", type=Path, help="a folder of labelled .ply rooms (lrgseg synth scannet)")
     parser.add_argument("out", type=Path)
     parser.add_argument("--amplitude", type=float, help="warp only: the waves' amplitude in metres (0.015)")
-    parser.add_argument("--share", type=float, help="thin: the share of the points kept (0.4); decimate: the share kept on flat areas (0.15)")
+    parser.add_argument(
+        "--share",
+        type=float,
+        help="thin: the share of the points kept (0.4); decimate: the share kept on flat areas (0.15)",
+    )
     args = parser.parse_args()
     options = {name: getattr(args, name) for name in OPTIONS if getattr(args, name) is not None}
     for name in options:

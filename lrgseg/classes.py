@@ -4,7 +4,8 @@ labels of the others are put back.
 Why: ground, water or noise are not objects, and left in they are grown into a few huge segments
 that swallow what stands on them. Points of an ignored class stay out of growing and get -1; the
 ground (class 2) is left out too and comes back as one instance of its own (``ground_instance``, on
-by default wherever a cloud has classified ground): classified LiDAR is clustered above the ground,
+by default wherever a cloud has classified ground, and estimated on outdoor scans without a
+classification, :mod:`lrgseg.ground`): classified LiDAR is clustered above the ground,
 as PDAL's and lidR's pipelines do, and a ground grown into segments is cut wherever the growing
 happens to stop, so tiles of a merge could never reproduce it. Withheld points (the LAS flag that
 says "do not use") and noise (classes 7 and 18) are left out by default, as PDAL and lidR readers do.
@@ -80,6 +81,13 @@ def selection(
         out |= ground
         ground = ground if ground.any() else None
     return (~out if out.any() else None), ground
+
+
+def unclassified(cloud: PointCloud) -> bool:
+    """Whether the cloud's classification says nothing: there is none, or every point is of LAS class
+    0 ("never classified") or 1 ("unclassified"), as a scanner's raw export has it."""
+    classes = _field(cloud, CLASS_FIELDS)
+    return classes is None or bool(np.isin(classes, (0, 1)).all())
 
 
 def nothing_to_grow(name: str) -> InputError:

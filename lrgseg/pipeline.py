@@ -28,7 +28,15 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from lrgseg.baselines import METHODS, run_baseline
-from lrgseg.classes import GROUND, nothing_to_grow, parse_classes, put_back, selection, warn_no_ground
+from lrgseg.classes import (
+    GROUND,
+    nothing_to_grow,
+    parse_classes,
+    put_back,
+    selection,
+    unclassified,
+    warn_no_ground,
+)
 from lrgseg.cloud import PointCloud
 from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size
 from lrgseg.core.voxel import isolated_share
@@ -36,7 +44,7 @@ from lrgseg.errors import InputError, LrgsegError
 from lrgseg.grow import STRATEGIES
 from lrgseg.grow.models import check_device, load_model, model_file
 from lrgseg.grow.postprocess import MIN_SEGMENT, fill_unlabelled, join_split_regions, renumber_by_first_point
-from lrgseg.profiles import ScanProfile, cloud_profile, scan_profile
+from lrgseg.profiles import ROOM_MAX_M, ScanProfile, cloud_profile, reach_m, scan_profile
 
 AUTO = "auto"  #: the ``model`` that picks a network per scan (:mod:`lrgseg.profiles`)
 #: every value ``method`` takes: the network, the ground-truth oracle, and the classical baselines
@@ -44,6 +52,8 @@ ALL_METHODS = ("lrgnet", "oracle", *METHODS)
 DEFAULT_BUFFER_FRACTION = 0.2  #: default ``tile_buffer`` as a fraction of ``tile_size`` (docs/scale.md, session 9)
 #: every voxel size a Segmenter resolves is logged here (see :meth:`Segmenter.voxel_size_for`)
 VOXEL_LOG = logging.getLogger("lrgseg.voxel")
+#: how the ground became one instance: records with ``points`` and ``how`` (a phrase)
+GROUND_LOG = logging.getLogger("lrgseg.ground")
 
 
 @dataclass(frozen=True)
@@ -82,8 +92,10 @@ class SegmentOptions:
         sequence of ints, kept as the canonical "2,7,18" ("none": every class takes part; None: noise,
         7 and 18); see :mod:`lrgseg.classes` and :attr:`ignored_classes`.
     ground_instance : leave the ground (class 2) out of growing and label it as one instance of its own
-        (None: wherever the cloud has classified ground and ``ignore_classes`` keeps it; False: the
-        ground is grown like any other class).
+        (None: wherever the cloud has classified ground and ``ignore_classes`` keeps it, and on clouds
+        over 25 m across without a classification the ground :func:`lrgseg.ground.estimate_ground`
+        finds; True: that estimate on any cloud without a classification too; False: the ground is
+        grown like any other class).
     """
 
     method: str = field(
@@ -181,7 +193,8 @@ class SegmentOptions:
         metadata={
             "help": (
                 "Leave the ground (class 2) out of growing and label it as one instance of its own (the last id). "
-                "Default: on wherever the file has classified ground; --no-ground-instance grows it like any class."
+                "Default: on wherever the file has classified ground, and estimated (a morphological ground filter) "
+                "on scans over 25 metres across without a classification; --no-ground-instance grows it like any class."
             )
         },
     )
@@ -316,6 +329,23 @@ class Prepared(NamedTuple):
     scan: Scan
     finite: np.ndarray
     voxel_size: float
+
+
+def log_ground(name: str, points: int, how: str) -> None:
+    """Tell :data:`GROUND_LOG` that ``points`` ground points (``how`` they were found) are one instance."""
+    GROUND_LOG.info("%s: %d ground points %s are one instance", name, points, how, extra={"points": points, "how": how})
+
+
+def _estimated_ground(cloud: PointCloud, keep: np.ndarray | None) -> np.ndarray | None:
+    """:func:`lrgseg.ground.estimate_ground` of the finite points that take part (None: none is ground)."""
+    from lrgseg.ground import estimate_ground
+    from lrgseg.io import linear_unit
+
+    candidate = cloud.finite_mask() if keep is None else cloud.finite_mask() & keep
+    ground = np.zeros(len(cloud), bool)
+    if candidate.sum() >= 2:
+        ground[candidate] = estimate_ground(cloud.local_xyz()[candidate], linear_unit(cloud))
+    return ground if ground.any() else None
 
 
 def as_cloud(data: PointCloud | np.ndarray, colors: np.ndarray | None = None) -> PointCloud:
@@ -578,12 +608,19 @@ class Segmenter:
             cloud,
             self.options.ignored_classes,
             self.options.ground_instance,
-            # a file without classes can honour "none" and --no-ground-instance, not a class named
-            required=(self.options.ignore_classes is not None and bool(self.options.ignored_classes))
-            or bool(self.options.ground_instance),
+            # a file without classes can honour "none", and has its ground estimated, not a class named
+            required=self.options.ignore_classes is not None and bool(self.options.ignored_classes),
         )
+        estimated = None
+        if ground is None and self._estimates_ground(cloud):
+            ground = estimated = _estimated_ground(cloud, keep)
+            if ground is not None:
+                keep = ~ground if keep is None else keep & ~ground
         if ground is None and self.options.ground_instance:
             warn_no_ground(_name(cloud))
+        elif ground is not None:
+            how = "of class 2" if estimated is None else "estimated (the scan has no classification)"
+            log_ground(_name(cloud), int(ground.sum()), how)
         if keep is None:
             return self._segment_points(cloud, truth_field, progress, **tiling)
         if not keep.any() and ground is None:
@@ -592,6 +629,22 @@ class Segmenter:
 
         grown = self._segment_points(subset(cloud, keep), truth_field, progress, **tiling) if keep.any() else []
         return put_back(np.asarray(grown, np.int32), keep, ground, len(cloud))
+
+    def _estimates_ground(self, cloud: PointCloud) -> bool:
+        """Whether the ground of this cloud, which no class marks, is estimated to be one instance:
+        asked for (``ground_instance=True``), or by default on scans wider than a room (outdoor)."""
+        wanted = self.options.ground_instance
+        if wanted is False or GROUND in self.options.ignored_classes or not unclassified(cloud):
+            return False
+        if wanted:
+            return True
+        from lrgseg.io import linear_unit
+
+        finite = cloud.finite_mask()
+        if not finite.any():
+            return False
+        xyz = cloud.local_xyz()[finite]
+        return reach_m(xyz.min(axis=0), xyz.max(axis=0), linear_unit(cloud)) > ROOM_MAX_M
 
     def _segment_points(self, cloud: PointCloud, truth_field: str | None, progress: bool, **tiling: Any) -> np.ndarray:
         """:meth:`segment` on every point of ``cloud`` (the class selection made)."""
@@ -658,7 +711,8 @@ def finite_points(cloud: PointCloud) -> tuple[str, np.ndarray]:
 
 
 class progress_bar:
-    """A rich progress bar on stderr as a context manager yielding ``report(done)`` (None when disabled)."""
+    """A rich progress bar on stderr as a context manager yielding ``report(done)`` (None when disabled,
+    or when stderr is not a terminal: a log file would get an empty line of it)."""
 
     def __init__(self, total: int, label: str, *, enabled: bool = True):
         self.total, self.label, self.enabled, self._bar = total, label, enabled, None
@@ -669,7 +723,10 @@ class progress_bar:
         from rich.console import Console
         from rich.progress import Progress
 
-        self._bar = Progress(transient=True, console=Console(stderr=True))
+        console = Console(stderr=True)
+        if not console.is_terminal:
+            return None
+        self._bar = Progress(transient=True, console=console)
         task = self._bar.add_task(self.label, total=self.total)
         self._bar.start()
         return lambda done: self._bar.update(task, completed=done)
@@ -682,6 +739,7 @@ class progress_bar:
 __all__ = [
     "ALL_METHODS",
     "AUTO",
+    "GROUND_LOG",
     "OPTION_NAMES",
     "VOXEL_LOG",
     "Prepared",

@@ -84,7 +84,8 @@ def _valid_files(folder: Path) -> dict[str, bytes]:
     return files
 
 
-VALID = _valid_files(Path(tempfile.mkdtemp(prefix="lrgseg-valid-")))
+with tempfile.TemporaryDirectory(prefix="lrgseg-valid-") as _folder:  # the bytes are kept, not the files
+    VALID = _valid_files(Path(_folder))
 BINARY = ("s.ply", "s.las", "s.laz", "s.npy", "s.npz")
 
 

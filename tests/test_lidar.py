@@ -260,11 +260,43 @@ def test_a_file_of_ground_alone_is_one_instance(tmp_path: Path, capsys, tiles: l
     assert set(np.asarray(out["instance"])) == {0}
     code, _, err = run(capsys, "segment", tmp_path / "ground.las", "--ignore-classes", "2", "-f", "-q", *tiles)
     assert code == 2 and "every point is of an ignored class" in one_error_line(err)
-    las.classification[:] = 1
+    las.classification[:] = 5
     las.write(str(tmp_path / "none.las"))
     args = ["--method", "normal", "--voxel-size", "0.5", "--ground-instance"]
     code, _, err = run(capsys, "segment", tmp_path / "none.las", *args, *tiles)
     assert code == 0 and "no point is of class 2 (ground), so --ground-instance does nothing" in err
+    las.classification[:] = 1  # says nothing: in one pass the ground is estimated, tiles say they grow it
+    las.write(str(tmp_path / "raw.las"))
+    code, _, err = run(capsys, "segment", tmp_path / "raw.las", *args, *tiles)
+    assert code == 0 and "no point is of class 2" not in err
+    assert ("in tiles the ground is grown, not estimated" in err) == bool(tiles)
+
+
+def test_an_unclassified_outdoor_scan_has_its_ground_estimated() -> None:
+    """Without a classification an outdoor scan's ground is estimated (lrgseg.ground) and is one
+    instance, the last id; a room-sized scan, and ground_instance=False, grow it; feet or metres give
+    the same ground."""
+    from lrgseg.ground import estimate_ground
+    from lrgseg.synth import generate_scene
+    from lrgseg.synth.semantics import GROUND
+
+    scene = generate_scene("outdoor", 3, points_scale=0.1)
+    xyz = scene.local_xyz()
+    truth = scene.fields["semantic"] == GROUND
+    ground = estimate_ground(xyz)
+    assert (truth & ~ground).sum() <= 0.01 * truth.sum() and (ground & ~truth).sum() <= 0.03 * ground.sum()
+    assert np.array_equal(estimate_ground(xyz / 0.3048, "foot"), ground)
+    cloud = PointCloud.from_arrays(xyz)
+    labels = Segmenter(method="normal", voxel_size=0.5).segment(cloud)
+    assert np.array_equal(labels == labels.max(), ground)
+    grown = Segmenter(method="normal", voxel_size=0.5, ground_instance=False).segment(cloud)
+    assert not np.array_equal(grown == grown.max(), ground)
+    room = xyz[(xyz[:, 0] < xyz[:, 0].min() + 10) & (xyz[:, 1] < xyz[:, 1].min() + 10)]
+    small = PointCloud.from_arrays(room)
+    options = {"method": "normal", "voxel_size": 0.5}
+    assert np.array_equal(
+        Segmenter(**options).segment(small), Segmenter(**options, ground_instance=False).segment(small)
+    )
 
 
 # --- 5: units ---------------------------------------------------------------------------------------

@@ -110,7 +110,7 @@ def test_stray_points_in_their_own_tile() -> None:
     rng = np.random.default_rng(0)
     plane = np.c_[rng.uniform(0, 4, (3000, 2)), np.zeros(3000)]
     cloud = PointCloud.from_arrays(np.r_[plane, [[30.0, 30.0, 0.0]]])
-    labels = segment(cloud, tile_size=5.0, voxel_size=0.2, method="dbscan")
+    labels = segment(cloud, tile_size=5.0, voxel_size=0.2, method="dbscan", ground_instance=False)
     assert labels[-1] == -1 and (labels[:-1] == 0).all()
 
 

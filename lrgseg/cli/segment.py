@@ -38,7 +38,7 @@ from lrgseg.cli.common import (
 )
 from lrgseg.errors import LrgsegError
 from lrgseg.io.outputs import check_outputs
-from lrgseg.pipeline import VOXEL_LOG, Segmenter, SegmentOptions
+from lrgseg.pipeline import GROUND_LOG, VOXEL_LOG, Segmenter, SegmentOptions
 from lrgseg.provenance import record, sidecar_for
 from lrgseg.scale import tiled as scale
 from lrgseg.scale.binning import finite_bounds
@@ -378,15 +378,18 @@ def _tell(told: list) -> bool:
 
 
 def _tiles(options: SegmentOptions, unit: str | None) -> str:
-    """``1200 ft (buffer 240 ft)``: the tiling in the file's unit."""
+    """``1200 ft (buffer 240 ft)``, ``30 (buffer 6; file units)``: the tiling in the file's unit."""
     from lrgseg.units import length
 
+    if unit is None:
+        return f"{options.tile_size:g} (buffer {options.tile_buffer:g}; file units)"
     return f"{length(options.tile_size, unit)} (buffer {length(options.tile_buffer, unit)})"
 
 
 class _VoxelReport(logging.Handler):
-    """Catches the voxel size the segmentation resolves (:data:`lrgseg.pipeline.VOXEL_LOG`) and tells
-    ``say`` (None: nobody) in the file's unit as soon as it is known."""
+    """Catches the voxel size the segmentation resolves (:data:`lrgseg.pipeline.VOXEL_LOG`) and how
+    the ground became one instance (:data:`lrgseg.pipeline.GROUND_LOG`), and tells ``say`` (None:
+    nobody) in the file's unit as soon as they are known."""
 
     def __init__(self, unit: str | None, say: Callable[[str], object] | None) -> None:
         super().__init__(logging.INFO)
@@ -395,6 +398,11 @@ class _VoxelReport(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         from lrgseg.units import length
 
+        if record.name == GROUND_LOG.name:
+            if self.say is not None:
+                grows = "--no-ground-instance grows it"
+                self.say(f"lrgseg: ground: {record.points:,} points {record.how}, one instance ({grows})")
+            return
         self.voxel_size = getattr(record, "voxel_size", None)
         if self.say is not None and self.voxel_size is not None:
             how = getattr(record, "how", "as given")
@@ -402,9 +410,11 @@ class _VoxelReport(logging.Handler):
             self.say(f"lrgseg: voxel size {length(self.voxel_size, self.unit)}{unit}, {how}")
 
     def __enter__(self) -> _VoxelReport:
-        VOXEL_LOG.addHandler(self)
-        VOXEL_LOG.setLevel(logging.INFO)
+        for log in (VOXEL_LOG, GROUND_LOG):
+            log.addHandler(self)
+            log.setLevel(logging.INFO)
         return self
 
     def __exit__(self, *_: object) -> None:
-        VOXEL_LOG.removeHandler(self)
+        for log in (VOXEL_LOG, GROUND_LOG):
+            log.removeHandler(self)

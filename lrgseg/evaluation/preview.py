@@ -222,7 +222,7 @@ def render_preview(
             ("ground truth", _colours(gt[keep], gt_slot)),
         ]
     else:
-        panels = [("instances", _colours(labels[keep]))]
+        panels = [("labels", _colours(labels[keep]))]
     pts = (xyz[keep] - xyz[keep].mean(axis=0)) @ up_rotation(xyz[keep], seed).T
     fig = Figure(figsize=(6.0 * len(panels), 9.0))
     axes = fig.subplots(2, len(panels), squeeze=False)

@@ -9,11 +9,13 @@ for files) and, while a tile runs, that tile with its buffer.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import shutil
 import tempfile
 import time
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -22,15 +24,15 @@ import laspy
 import numpy as np
 
 from lrgseg.baselines import METHODS
-from lrgseg.classes import nothing_to_grow, selection, warn_no_ground
+from lrgseg.classes import GROUND, nothing_to_grow, selection, warn_no_ground
 from lrgseg.cloud import PointCloud
 from lrgseg.core.voxel import pack_keys, voxel_keys
 from lrgseg.errors import InputError, LrgsegError
 from lrgseg.io import las
 from lrgseg.io.atomic import atomic_output
 from lrgseg.io.las import write_exact
-from lrgseg.pipeline import Segmenter, finite_points
-from lrgseg.profiles import ScanProfile, scan_profile
+from lrgseg.pipeline import Segmenter, finite_points, log_ground
+from lrgseg.profiles import ROOM_MAX_M, ScanProfile, reach_m, scan_profile
 from lrgseg.scale.binning import Chunk, NoPoints, TileGrid, TileStore, bin_chunks, cloud_chunks, finite_bounds
 from lrgseg.scale.executor import run_tiles
 from lrgseg.scale.stitch import MIN_SHARE, Stitcher
@@ -198,10 +200,18 @@ def _taking_part(points, segmenter: Segmenter) -> tuple[np.ndarray | None, np.nd
     )
 
 
-def las_chunks(paths: Sequence[Path], segmenter: Segmenter, ground: list[int] | None = None) -> Iterator[Chunk]:
+@dataclasses.dataclass
+class ClassTally:
+    """What the chunks' classification held, as :func:`las_chunks` streams them."""
+
+    ground: list[int] = dataclasses.field(default_factory=list)  #: each chunk's count of ground given one instance
+    classified: bool = False  #: whether a point is of a class other than 0 and 1 (see lrgseg.classes.unclassified)
+
+
+def las_chunks(paths: Sequence[Path], segmenter: Segmenter, tally: ClassTally | None = None) -> Iterator[Chunk]:
     """The points of ``paths`` one after another as chunks, raw colour and intensity as stored; points
     of ignored classes (and withheld ones, and the ground given one instance) get NaN coordinates, so
-    that no tile takes them.  ``ground``: a list that gains each chunk's count of such ground points."""
+    that no tile takes them.  ``tally`` gains what the classification held."""
     start = 0
     for path in paths:
         with laspy.open(path, laz_backend=las.LAZ_BACKEND) as reader:
@@ -213,8 +223,10 @@ def las_chunks(paths: Sequence[Path], segmenter: Segmenter, ground: list[int] | 
                     keep, on_ground = _taking_part(points, segmenter)
                     if keep is not None:
                         xyz[~keep] = np.nan
-                    if ground is not None and on_ground is not None:
-                        ground.append(int(on_ground.sum()))
+                    if tally is not None:
+                        if on_ground is not None:
+                            tally.ground.append(int(on_ground.sum()))
+                        tally.classified |= bool((np.asarray(points.classification) > 1).any())
                     rgb = np.stack([points.red, points.green, points.blue], axis=1) if colour else None
                     yield Chunk(start, xyz, rgb, np.asarray(points.intensity))
                     start += len(xyz)
@@ -241,6 +253,23 @@ def header_profile(headers: Sequence[laspy.LasHeader]) -> ScanProfile:
 def header_extent(headers: Sequence[laspy.LasHeader]) -> tuple[np.ndarray, np.ndarray]:
     """The union of the headers' bounds."""
     return (np.min([h.mins for h in headers], axis=0), np.max([h.maxs for h in headers], axis=0))
+
+
+def _warn_ground_grown(name: str, segmenter: Segmenter, classified: bool, reach: float) -> None:
+    """Say so where a merge without classified ground would have had its ground estimated in one pass
+    (:meth:`lrgseg.pipeline.Segmenter.segment`): tiles stream the points, and the estimate needs the
+    whole merge's lowest points first."""
+    wanted = segmenter.options.ground_instance
+    if classified or wanted is False or GROUND in segmenter.options.ignored_classes:
+        if wanted and classified:
+            warn_no_ground(name)
+        return
+    if wanted or reach > ROOM_MAX_M:
+        warnings.warn(
+            f"{name}: no ground classification, and in tiles the ground is grown, not estimated as one "
+            "instance; classify it first (e.g. PDAL's filters.smrf) or run it in one pass (--tile-size 0)",
+            stacklevel=3,
+        )
 
 
 def segment_las(
@@ -271,15 +300,13 @@ def segment_las(
         tempfile.mkdtemp(prefix=f".{outputs[0].name}.", suffix=".lrgseg-tiles", dir=outputs[0].parent.resolve())
     )
     try:
-        ground_counts: list[int] = []
+        tally = ClassTally()
         nodes = np.lib.format.open_memmap(scratch / "nodes.npy", "w+", np.int32, (sum(counts),))
         nodes[:] = -1
         try:
-            store = bin_chunks(
-                las_chunks(inputs, segmenter, ground_counts), _grid(segmenter, lo, hi), scratch, raw=True
-            )
+            store = bin_chunks(las_chunks(inputs, segmenter, tally), _grid(segmenter, lo, hi), scratch, raw=True)
         except NoPoints:
-            if not ground_counts:
+            if not tally.ground:
                 raise nothing_to_grow(inputs[0].name) from None
             voxel, table = segmenter.options.voxel_size, np.full(1, -1, np.int32)  # ground alone: nothing to grow
         else:
@@ -294,10 +321,13 @@ def segment_las(
                 progress=progress,
                 min_share=min_share,
             )
-        if not ground_counts and segmenter.options.ground_instance:
-            warn_no_ground(inputs[0].name)
+        if tally.ground:
+            log_ground(inputs[0].name, sum(tally.ground), "of class 2")
+        else:
+            reach = reach_m(lo, hi, las.linear_unit(headers[0]))
+            _warn_ground_grown(inputs[0].name, segmenter, tally.classified, reach)
         ground_id = int(table.max(initial=-1)) + 1
-        label_range = np.array([0, ground_id if ground_counts else ground_id - 1])
+        label_range = np.array([0, ground_id if tally.ground else ground_id - 1])
         summary = []
         start = 0
         for src, dst, header, count in zip(inputs, outputs, headers, counts):
