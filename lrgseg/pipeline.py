@@ -230,7 +230,8 @@ class SegmentOptions:
                 )
             object.__setattr__(self, "tile_buffer", float(buffer))
         elif self.tile_buffer is not None:
-            raise LrgsegError("tile_buffer needs tile_size", param="tile_buffer")
+            one_pass = " above 0 (tile_size 0 is one pass, without tiles to buffer)" if self.tile_size == 0 else ""
+            raise LrgsegError(f"tile_buffer needs tile_size{one_pass}", param="tile_buffer")
         if self.ground_instance and GROUND in parse_classes(self.ignore_classes):
             raise LrgsegError(
                 "ground_instance and ignore_classes with 2 (the ground) contradict each other: give one of them",

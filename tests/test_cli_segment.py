@@ -110,6 +110,9 @@ def test_several_inputs_into_a_folder(tmp_path: Path, capsys, fake_segment: list
     assert sorted(p.name for p in (tmp_path / "results").iterdir()) == ["a.las", "b.ply", "c.txt", "c.txt.json"]
     assert (tmp_path / "results" / "c.txt").read_text() == "# x y z instance\n0 0 0 0\n1 0 0 0\n5 0 0 1\n6 0 0 1\n"
     assert len(fake_segment) == 3
+    code, _, err = run(capsys, "segment", *inputs, "-o", tmp_path / "new.ply", "-q")
+    assert code == 2 and "names a point file, but several inputs need a folder" in one_error_line(err)
+    assert not (tmp_path / "new.ply").exists()
 
 
 def test_single_input_output_file_in_another_format(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:

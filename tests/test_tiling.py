@@ -144,6 +144,7 @@ def test_tile_smaller_than_ten_voxels_is_refused(scene: PointCloud) -> None:
         (["--tile-size", "-5"], "--tile-size -5: must be a positive number"),
         (["--tile-size", "nan"], "--tile-size nan"),
         (["--tile-buffer", "2"], "--tile-buffer needs --tile-size"),
+        (["--tile-size", "0", "--tile-buffer", "2"], "--tile-buffer needs --tile-size above 0 (--tile-size 0 is one"),
         (["--tile-size", "10", "--tile-buffer", "6"], "--tile-buffer 6: must be at least 0 and below half"),
     ],
 )

@@ -264,6 +264,8 @@ def plan_outputs(inputs: Sequence[Path], output: Path | None) -> tuple[list[Path
         return [output], None
     if output.exists() and not output.is_dir():
         raise OutputError(f"{output}: -o must be a folder when several inputs are given")
+    if not output.exists() and output.suffix.lower() in lio.SUPPORTED_EXTENSIONS:  # a point file's name
+        raise OutputError(f"{output}: names a point file, but several inputs need a folder (or create it first)")
     return [output / f"{plain_stem(src)}{src.suffix}" for src in inputs], output
 
 

@@ -110,7 +110,8 @@ def segment(
     Withheld points and noise (classes 7, 18) take no part and are labelled -1 (see --ignore-classes).
     The output records how it was made (version, network, search, seed, voxel size; see lrgseg info).
     Every input field is kept bit for bit. Inputs are never overwritten; existing outputs, and inputs that
-    already have the label field, are refused without --force. A bad input prints one line and the others
+    already have the label field, are refused without --force. A missing input or an existing output
+    stops the run before any file is read; an input that proves bad prints one line and the others
     still run. Files that fit in memory run side by side on every core, each with the labels it gets
     alone; files too big for one pass are tiled (LAS/LAZ streamed in chunks) without --tile-size.
     Exit status: 0 done, 2 bad usage or input, 1 unexpected error.
