@@ -24,41 +24,66 @@ THRESHOLD_M = 0.2  #: how far above or below the ground model a ground point may
 SCALAR = 1.0  #: metres of threshold added per unit of the ground model's slope (steep ground is rougher)
 
 
-def estimate_ground(xyz: np.ndarray, unit: str | None = None) -> np.ndarray:
-    """Which of the finite points ``xyz`` (N, 3), z up, in file units ``unit``, are ground (bool, N)."""
-    per_metre = METRES_PER_UNIT.get(unit, 1.0)
-    xyz = np.asarray(xyz, np.float64) * per_metre  # the filter's settings are metres
-    lo = xyz[:, :2].min(axis=0)
-    cells = np.floor((xyz[:, :2] - lo) / CELL_M).astype(np.int64)
-    shape = tuple(cells.max(axis=0) + 1)
-    lowest = np.full(shape, np.inf)
-    np.minimum.at(lowest, (cells[:, 0], cells[:, 1]), xyz[:, 2])
-    model = _ground_model(lowest)
-    if model is None:
-        return np.zeros(len(xyz), bool)
-    height, slope = model
-    at = ((xyz[:, :2] - lo) / CELL_M - 0.5).T  # cell centres lie at (i + 0.5) cells
-    above = xyz[:, 2] - ndimage.map_coordinates(height, at, order=1, mode="nearest")
-    return np.abs(above) <= THRESHOLD_M + SCALAR * ndimage.map_coordinates(slope, at, order=1, mode="nearest")
+class GroundModel:
+    """The ground's height and slope on a raster of :data:`CELL_M` cells over the bounds ``lo``-``hi``
+    (file units ``unit``): fed each point's height, cell by cell (:meth:`add`, all at once or chunk by
+    chunk, so that a streamed merge gets the model a one-pass run gets), then :meth:`fit`, it tells
+    which points are ground (:meth:`is_ground`)."""
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, unit: str | None = None):
+        self.per_metre = METRES_PER_UNIT.get(unit, 1.0)  # the filter's settings are metres
+        self.lo = np.asarray(lo, np.float64)[:2] * self.per_metre
+        extent = (np.asarray(hi, np.float64)[:2] * self.per_metre - self.lo) / CELL_M
+        self.lowest = np.full(tuple(np.floor(np.maximum(extent, 0)).astype(np.int64) + 1), np.inf)
+        self.height: np.ndarray | None = None
+        self.slope: np.ndarray | None = None
+
+    def _cells(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cells = np.floor((np.asarray(xyz[:, :2], np.float64) * self.per_metre - self.lo) / CELL_M).astype(np.int64)
+        return tuple(np.clip(cells[:, a], 0, self.lowest.shape[a] - 1) for a in (0, 1))
+
+    def add(self, xyz: np.ndarray) -> None:
+        """Take finite points ``xyz`` (N, 3) into each cell's lowest height."""
+        np.minimum.at(self.lowest, self._cells(xyz), np.asarray(xyz[:, 2], np.float64) * self.per_metre)
+
+    def fit(self) -> GroundModel:
+        """Open the lowest heights with growing windows, mark the cells an opening lowers by more than
+        the slope allows as objects, and interpolate the ground over them."""
+        seen = np.isfinite(self.lowest)
+        if not seen.any():
+            return self
+        surface = _filled(self.lowest, seen)
+        objects = np.zeros(self.lowest.shape, bool)
+        for radius in range(1, int(round(WINDOW_M / CELL_M)) + 1):
+            size = 2 * radius + 1
+            opened = ndimage.maximum_filter(ndimage.minimum_filter(surface, size=size), size=size)
+            objects |= surface - opened > SLOPE * radius * CELL_M
+            surface = opened
+        ground = seen & ~objects
+        if ground.any():
+            self.height = _filled(self.lowest, ground)
+            flat = min(self.height.shape) < 2
+            self.slope = np.zeros(self.height.shape) if flat else np.hypot(*np.gradient(self.height, CELL_M))
+        return self
+
+    def is_ground(self, xyz: np.ndarray) -> np.ndarray:
+        """Which of the finite points ``xyz`` (N, 3) lie within the threshold of the fitted ground (bool, N)."""
+        if self.height is None:
+            return np.zeros(len(xyz), bool)
+        at = ((np.asarray(xyz[:, :2], np.float64) * self.per_metre - self.lo) / CELL_M - 0.5).T  # cell centres
+        above = np.asarray(xyz[:, 2], np.float64) * self.per_metre
+        above -= ndimage.map_coordinates(self.height, at, order=1, mode="nearest")
+        return np.abs(above) <= THRESHOLD_M + SCALAR * ndimage.map_coordinates(self.slope, at, order=1, mode="nearest")
 
 
-def _ground_model(lowest: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """The ground's height and slope in each cell, from each cell's lowest point (inf: no point), or
-    None when every cell holds an object."""
-    seen = np.isfinite(lowest)
-    surface = _filled(lowest, seen)
-    objects = np.zeros(lowest.shape, bool)
-    for radius in range(1, int(round(WINDOW_M / CELL_M)) + 1):
-        size = 2 * radius + 1
-        opened = ndimage.maximum_filter(ndimage.minimum_filter(surface, size=size), size=size)
-        objects |= surface - opened > SLOPE * radius * CELL_M
-        surface = opened
-    ground = seen & ~objects
-    if not ground.any():
-        return None
-    height = _filled(lowest, ground)
-    slope = np.hypot(*np.gradient(height, CELL_M)) if min(lowest.shape) > 1 else np.zeros(lowest.shape)
-    return height, slope
+def estimate_ground(xyz: np.ndarray, unit: str | None = None, *, bounds: np.ndarray | None = None) -> np.ndarray:
+    """Which of the finite points ``xyz`` (N, 3), z up, in file units ``unit``, are ground (bool, N).
+    ``bounds`` (2, 3): the raster's extent, when other points than these set it (default: theirs)."""
+    xyz = np.asarray(xyz, np.float64)
+    lo, hi = (xyz.min(axis=0), xyz.max(axis=0)) if bounds is None else bounds
+    model = GroundModel(lo, hi, unit)
+    model.add(xyz)
+    return model.fit().is_ground(xyz)
 
 
 def _filled(values: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -67,4 +92,4 @@ def _filled(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     return np.where(known, values, 0.0)[tuple(nearest)]
 
 
-__all__ = ["estimate_ground"]
+__all__ = ["GroundModel", "estimate_ground"]

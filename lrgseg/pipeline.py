@@ -342,10 +342,13 @@ def _estimated_ground(cloud: PointCloud, keep: np.ndarray | None) -> np.ndarray 
     from lrgseg.ground import estimate_ground
     from lrgseg.io import linear_unit
 
-    candidate = cloud.finite_mask() if keep is None else cloud.finite_mask() & keep
+    finite = cloud.finite_mask()
+    candidate = finite if keep is None else finite & keep
     ground = np.zeros(len(cloud), bool)
     if candidate.sum() >= 2:
-        ground[candidate] = estimate_ground(cloud.local_xyz()[candidate], linear_unit(cloud))
+        xyz = cloud.local_xyz()
+        bounds = xyz[finite].min(axis=0), xyz[finite].max(axis=0)  # every point's, as a LAS header's
+        ground[candidate] = estimate_ground(xyz[candidate], linear_unit(cloud), bounds=bounds)
     return ground if ground.any() else None
 
 

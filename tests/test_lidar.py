@@ -265,14 +265,13 @@ def test_a_file_of_ground_alone_is_one_instance(tmp_path: Path, capsys, tiles: l
     args = ["--method", "normal", "--voxel-size", "0.5", "--ground-instance"]
     code, _, err = run(capsys, "segment", tmp_path / "none.las", *args, *tiles)
     assert code == 0 and "no point is of class 2 (ground), so --ground-instance does nothing" in err
-    las.classification[:] = 1  # says nothing: in one pass the ground is estimated, tiles say they grow it
+    las.classification[:] = 1  # says nothing: the ground is estimated, in one pass and in tiles
     las.write(str(tmp_path / "raw.las"))
     code, _, err = run(capsys, "segment", tmp_path / "raw.las", *args, *tiles)
     assert code == 0 and "no point is of class 2" not in err
-    assert ("in tiles the ground is grown, not estimated" in err) == bool(tiles)
 
 
-def test_an_unclassified_outdoor_scan_has_its_ground_estimated() -> None:
+def test_an_unclassified_outdoor_scan_has_its_ground_estimated(tmp_path: Path, capsys) -> None:
     """Without a classification an outdoor scan's ground is estimated (lrgseg.ground) and is one
     instance, the last id; a room-sized scan, and ground_instance=False, grow it; feet or metres give
     the same ground."""
@@ -291,6 +290,25 @@ def test_an_unclassified_outdoor_scan_has_its_ground_estimated() -> None:
     assert np.array_equal(labels == labels.max(), ground)
     grown = Segmenter(method="normal", voxel_size=0.5, ground_instance=False).segment(cloud)
     assert not np.array_equal(grown == grown.max(), ground)
+    io.write(PointCloud.from_arrays(scene.xyz, classification=np.ones(len(xyz), np.uint8)), tmp_path / "raw.las")
+    whole = Segmenter(method="normal", voxel_size=0.5).segment(io.read(tmp_path / "raw.las"))
+    assert np.array_equal(whole == whole.max(), ground)  # a LAS whose classes say nothing: the same ground
+    code, _, err = run(
+        capsys,
+        "segment",
+        tmp_path / "raw.las",
+        "--method",
+        "normal",
+        "--voxel-size",
+        "0.5",
+        "--tile-size",
+        "25",
+        "-o",
+        tmp_path / "tiled.las",
+    )
+    assert code == 0 and "estimated (the scan has no classification), one instance" in err
+    tiled = np.asarray(laspy.read(tmp_path / "tiled.las")["instance"])
+    assert np.array_equal(tiled == tiled.max(), ground)  # streamed in tiles: the one-pass run's ground
     room = xyz[(xyz[:, 0] < xyz[:, 0].min() + 10) & (xyz[:, 1] < xyz[:, 1].min() + 10)]
     small = PointCloud.from_arrays(room)
     options = {"method": "normal", "voxel_size": 0.5}

@@ -9,13 +9,11 @@ for files) and, while a tile runs, that tile with its buffer.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import shutil
 import tempfile
 import time
-import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -28,6 +26,7 @@ from lrgseg.classes import GROUND, nothing_to_grow, selection, warn_no_ground
 from lrgseg.cloud import PointCloud
 from lrgseg.core.voxel import pack_keys, voxel_keys
 from lrgseg.errors import InputError, LrgsegError
+from lrgseg.ground import GroundModel
 from lrgseg.io import las
 from lrgseg.io.atomic import atomic_output
 from lrgseg.io.las import write_exact
@@ -189,29 +188,39 @@ def segment_cloud(
 # --- LAS/LAZ streamed from disk -------------------------------------------------------------------
 
 
-def _taking_part(points, segmenter: Segmenter) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _taking_part(
+    points, segmenter: Segmenter, ground_model: GroundModel | None = None
+) -> tuple[np.ndarray | None, np.ndarray | None]:
     """(points that take part, ground points given one instance) of a chunk, as
-    :func:`lrgseg.classes.selection` decides them for a whole cloud."""
+    :func:`lrgseg.classes.selection` decides them for a whole cloud, or with the ground that
+    ``ground_model`` finds where the merge has no classification (as ``Segmenter.segment`` estimates it)."""
     names = set(points.point_format.dimension_names)
     fields = {n: np.asarray(points[n]) for n in ("classification", "withheld") if n in names}
     options = segmenter.options
-    return selection(
+    keep, ground = selection(
         PointCloud(np.zeros((len(points), 3)), fields=fields), options.ignored_classes, options.ground_instance
     )
+    if ground_model is not None:
+        ground = ground_model.is_ground(_xyz(points))
+        if keep is not None:
+            ground &= keep
+        keep = ~ground if keep is None else keep & ~ground
+    return keep, ground
 
 
-@dataclasses.dataclass
-class ClassTally:
-    """What the chunks' classification held, as :func:`las_chunks` streams them."""
-
-    ground: list[int] = dataclasses.field(default_factory=list)  #: each chunk's count of ground given one instance
-    classified: bool = False  #: whether a point is of a class other than 0 and 1 (see lrgseg.classes.unclassified)
+def _xyz(points) -> np.ndarray:
+    return np.stack([np.asarray(points.x), np.asarray(points.y), np.asarray(points.z)], axis=1)
 
 
-def las_chunks(paths: Sequence[Path], segmenter: Segmenter, tally: ClassTally | None = None) -> Iterator[Chunk]:
+def las_chunks(
+    paths: Sequence[Path],
+    segmenter: Segmenter,
+    ground: list[int] | None = None,
+    ground_model: GroundModel | None = None,
+) -> Iterator[Chunk]:
     """The points of ``paths`` one after another as chunks, raw colour and intensity as stored; points
     of ignored classes (and withheld ones, and the ground given one instance) get NaN coordinates, so
-    that no tile takes them.  ``tally`` gains what the classification held."""
+    that no tile takes them.  ``ground``: a list that gains each chunk's count of such ground points."""
     start = 0
     for path in paths:
         with laspy.open(path, laz_backend=las.LAZ_BACKEND) as reader:
@@ -219,14 +228,12 @@ def las_chunks(paths: Sequence[Path], segmenter: Segmenter, tally: ClassTally | 
             expected, first = reader.header.point_count, start
             try:
                 for points in reader.chunk_iterator(CHUNK_POINTS):
-                    xyz = np.stack([np.asarray(points.x), np.asarray(points.y), np.asarray(points.z)], axis=1)
-                    keep, on_ground = _taking_part(points, segmenter)
+                    xyz = _xyz(points)
+                    keep, on_ground = _taking_part(points, segmenter, ground_model)
                     if keep is not None:
                         xyz[~keep] = np.nan
-                    if tally is not None:
-                        if on_ground is not None:
-                            tally.ground.append(int(on_ground.sum()))
-                        tally.classified |= bool((np.asarray(points.classification) > 1).any())
+                    if ground is not None and on_ground is not None and on_ground.any():
+                        ground.append(int(on_ground.sum()))
                     rgb = np.stack([points.red, points.green, points.blue], axis=1) if colour else None
                     yield Chunk(start, xyz, rgb, np.asarray(points.intensity))
                     start += len(xyz)
@@ -238,6 +245,28 @@ def las_chunks(paths: Sequence[Path], segmenter: Segmenter, tally: ClassTally | 
             raise InputError(
                 f"{path}: LAS file is truncated: its header says {expected:,} points, it holds {start - first:,}"
             )
+
+
+def fit_ground(paths: Sequence[Path], headers: Sequence[laspy.LasHeader], segmenter: Segmenter) -> GroundModel | None:
+    """The ground model of a merge whose classification says nothing (classes 0 and 1 only), where a
+    one-pass run would estimate its ground (:meth:`lrgseg.pipeline.Segmenter.segment`), from a first
+    read of its points; None elsewhere (it stops at the first chunk with a class above 1)."""
+    options = segmenter.options
+    lo, hi = header_extent(headers)
+    unit = las.linear_unit(headers[0])
+    if options.ground_instance is False or GROUND in options.ignored_classes:
+        return None
+    if not options.ground_instance and reach_m(lo, hi, unit) <= ROOM_MAX_M:
+        return None
+    model = GroundModel(lo, hi, unit)
+    for path in paths:
+        for points in _raw_chunks(path):
+            if (np.asarray(points.classification) > 1).any():
+                return None
+            keep = _taking_part(points, segmenter)[0]
+            xyz = _xyz(points)
+            model.add(xyz if keep is None else xyz[keep])
+    return model.fit()
 
 
 def _raw_chunks(path: Path) -> Iterator:
@@ -253,23 +282,6 @@ def header_profile(headers: Sequence[laspy.LasHeader]) -> ScanProfile:
 def header_extent(headers: Sequence[laspy.LasHeader]) -> tuple[np.ndarray, np.ndarray]:
     """The union of the headers' bounds."""
     return (np.min([h.mins for h in headers], axis=0), np.max([h.maxs for h in headers], axis=0))
-
-
-def _warn_ground_grown(name: str, segmenter: Segmenter, classified: bool, reach: float) -> None:
-    """Say so where a merge without classified ground would have had its ground estimated in one pass
-    (:meth:`lrgseg.pipeline.Segmenter.segment`): tiles stream the points, and the estimate needs the
-    whole merge's lowest points first."""
-    wanted = segmenter.options.ground_instance
-    if classified or wanted is False or GROUND in segmenter.options.ignored_classes:
-        if wanted and classified:
-            warn_no_ground(name)
-        return
-    if wanted or reach > ROOM_MAX_M:
-        warnings.warn(
-            f"{name}: no ground classification, and in tiles the ground is grown, not estimated as one "
-            "instance; classify it first (e.g. PDAL's filters.smrf) or run it in one pass (--tile-size 0)",
-            stacklevel=3,
-        )
 
 
 def segment_las(
@@ -300,13 +312,15 @@ def segment_las(
         tempfile.mkdtemp(prefix=f".{outputs[0].name}.", suffix=".lrgseg-tiles", dir=outputs[0].parent.resolve())
     )
     try:
-        tally = ClassTally()
+        ground_counts: list[int] = []
+        ground_model = fit_ground(inputs, headers, segmenter)
         nodes = np.lib.format.open_memmap(scratch / "nodes.npy", "w+", np.int32, (sum(counts),))
         nodes[:] = -1
         try:
-            store = bin_chunks(las_chunks(inputs, segmenter, tally), _grid(segmenter, lo, hi), scratch, raw=True)
+            chunks = las_chunks(inputs, segmenter, ground_counts, ground_model)
+            store = bin_chunks(chunks, _grid(segmenter, lo, hi), scratch, raw=True)
         except NoPoints:
-            if not tally.ground:
+            if not ground_counts:
                 raise nothing_to_grow(inputs[0].name) from None
             voxel, table = segmenter.options.voxel_size, np.full(1, -1, np.int32)  # ground alone: nothing to grow
         else:
@@ -321,13 +335,13 @@ def segment_las(
                 progress=progress,
                 min_share=min_share,
             )
-        if tally.ground:
-            log_ground(inputs[0].name, sum(tally.ground), "of class 2")
-        else:
-            reach = reach_m(lo, hi, las.linear_unit(headers[0]))
-            _warn_ground_grown(inputs[0].name, segmenter, tally.classified, reach)
+        if ground_counts:
+            how = "of class 2" if ground_model is None else "estimated (the scan has no classification)"
+            log_ground(inputs[0].name, sum(ground_counts), how)
+        elif segmenter.options.ground_instance:
+            warn_no_ground(inputs[0].name)
         ground_id = int(table.max(initial=-1)) + 1
-        label_range = np.array([0, ground_id if tally.ground else ground_id - 1])
+        label_range = np.array([0, ground_id if ground_counts else ground_id - 1])
         summary = []
         start = 0
         for src, dst, header, count in zip(inputs, outputs, headers, counts):
@@ -336,7 +350,7 @@ def segment_las(
             def labelled(src=src, at=start, seen=seen):
                 for points in _raw_chunks(src):
                     labels = table[nodes[at : at + len(points)]]
-                    ground = _taking_part(points, segmenter)[1]
+                    ground = _taking_part(points, segmenter, ground_model)[1]
                     if ground is not None:
                         labels[ground] = ground_id
                     seen += np.bincount(labels + 1, minlength=len(seen))
