@@ -52,7 +52,7 @@ ALL_METHODS = ("lrgnet", "oracle", *METHODS)
 DEFAULT_BUFFER_FRACTION = 0.2  #: default ``tile_buffer`` as a fraction of ``tile_size`` (docs/scale.md, session 9)
 #: every voxel size a Segmenter resolves is logged here (see :meth:`Segmenter.voxel_size_for`)
 VOXEL_LOG = logging.getLogger("lrgseg.voxel")
-#: how the ground became one instance: records with ``points`` and ``how`` (a phrase)
+#: how the ground became one instance (:func:`log_ground`)
 GROUND_LOG = logging.getLogger("lrgseg.ground")
 
 
@@ -332,9 +332,13 @@ class Prepared(NamedTuple):
     voxel_size: float
 
 
-def log_ground(name: str, points: int, how: str) -> None:
-    """Tell :data:`GROUND_LOG` that ``points`` ground points (``how`` they were found) are one instance."""
-    GROUND_LOG.info("%s: %d ground points %s are one instance", name, points, how, extra={"points": points, "how": how})
+def log_ground(name: str, points: int, estimated: bool) -> None:
+    """Tell :data:`GROUND_LOG` that ``points`` ground points (of class 2, or ``estimated``) are one
+    instance (record attributes ``points``, ``kind`` and ``how``, a phrase)."""
+    kind = "estimated" if estimated else "class 2"
+    how = "estimated (the scan has no classification)" if estimated else "of class 2"
+    extra = {"points": points, "kind": kind, "how": how}
+    GROUND_LOG.info("%s: %d ground points %s are one instance", name, points, how, extra=extra)
 
 
 def _estimated_ground(cloud: PointCloud, keep: np.ndarray | None) -> np.ndarray | None:
@@ -623,8 +627,7 @@ class Segmenter:
         if ground is None and self.options.ground_instance:
             warn_no_ground(_name(cloud))
         elif ground is not None:
-            how = "of class 2" if estimated is None else "estimated (the scan has no classification)"
-            log_ground(_name(cloud), int(ground.sum()), how)
+            log_ground(_name(cloud), int(ground.sum()), estimated is not None)
         if keep is None:
             return self._segment_points(cloud, truth_field, progress, **tiling)
         if not keep.any() and ground is None:

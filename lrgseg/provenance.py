@@ -16,8 +16,9 @@ PLY_COMMENT = "lrgseg "
 SIDECAR_SUFFIX = ".json"
 
 
-def record(options, *, voxel_size: float | None, unit: str | None, field: str) -> dict:
-    """The provenance of one labelling with :class:`lrgseg.pipeline.SegmentOptions` ``options``."""
+def record(options, *, voxel_size: float | None, unit: str | None, field: str, ground: str | None = None) -> dict:
+    """The provenance of one labelling with :class:`lrgseg.pipeline.SegmentOptions` ``options``;
+    ``ground``: how the ground became one instance ("class 2", "estimated"; None: it did not)."""
     from lrgseg import __version__
 
     lrgnet = options.method == "lrgnet"
@@ -40,6 +41,7 @@ def record(options, *, voxel_size: float | None, unit: str | None, field: str) -
         "field": field,
         "ignore_classes": list(options.ignored_classes),
         "ground_instance": options.ground_instance,
+        "ground": ground,
     }
 
 

@@ -309,6 +309,7 @@ def test_an_unclassified_outdoor_scan_has_its_ground_estimated(tmp_path: Path, c
     assert code == 0 and "estimated (the scan has no classification), one instance" in err
     tiled = np.asarray(laspy.read(tmp_path / "tiled.las")["instance"])
     assert np.array_equal(tiled == tiled.max(), ground)  # streamed in tiles: the one-pass run's ground
+    assert io.provenance_of(io.read(tmp_path / "tiled.las"))["ground"] == "estimated"
     room = xyz[(xyz[:, 0] < xyz[:, 0].min() + 10) & (xyz[:, 1] < xyz[:, 1].min() + 10)]
     small = PointCloud.from_arrays(room)
     options = {"method": "normal", "voxel_size": 0.5}

@@ -153,7 +153,7 @@ def segment(
                 f"{_tiles(tiles.options, unit)}, {workers} worker(s)"
                 f"{f', Dask {scheduler}' if scheduler else ''}"
             )
-        with _VoxelReport(unit, None if quiet else stderr.print):
+        with _VoxelReport(unit, None if quiet else stderr.print) as chosen:
             summary = scale.segment_las(
                 [inputs[k] for k in indices],
                 [outputs[k] for k in indices],
@@ -163,7 +163,9 @@ def segment(
                 workers=workers,
                 scheduler=scheduler,
                 progress=not quiet,
-                provenance=lambda voxel: record(tiles.options, voxel_size=voxel, unit=unit, field=field),
+                provenance=lambda voxel: record(
+                    tiles.options, voxel_size=voxel, unit=unit, field=field, ground=chosen.ground
+                ),
                 replace=force,
             )
         for k, (count, unlabelled) in zip(indices, summary):
@@ -253,7 +255,7 @@ def _segment_file(
     with _VoxelReport(unit, None if job.quiet else say) as chosen:
         run = {"workers": workers, "scheduler": scheduler, "scratch": job.dst.parent} if tiles.options.tiled else {}
         labels = tiles.segment(cloud, progress=progress and not job.quiet, **run)
-    made = record(tiles.options, voxel_size=chosen.voxel_size, unit=unit, field=job.field)
+    made = record(tiles.options, voxel_size=chosen.voxel_size, unit=unit, field=job.field, ground=chosen.ground)
     written = {"field": job.field, "replace_field": job.force, "replace": job.force, "provenance": made}
     lio.write(cloud, job.dst, labels=labels, **written)
     if job.preview is not None:
@@ -394,12 +396,13 @@ class _VoxelReport(logging.Handler):
 
     def __init__(self, unit: str | None, say: Callable[[str], object] | None) -> None:
         super().__init__(logging.INFO)
-        self.unit, self.say, self.voxel_size = unit, say, None
+        self.unit, self.say, self.voxel_size, self.ground = unit, say, None, None
 
     def emit(self, record: logging.LogRecord) -> None:
         from lrgseg.units import length
 
         if record.name == GROUND_LOG.name:
+            self.ground = record.kind
             if self.say is not None:
                 grows = "--no-ground-instance grows it"
                 self.say(f"lrgseg: ground: {record.points:,} points {record.how}, one instance ({grows})")

@@ -336,8 +336,7 @@ def segment_las(
                 min_share=min_share,
             )
         if ground_counts:
-            how = "of class 2" if ground_model is None else "estimated (the scan has no classification)"
-            log_ground(inputs[0].name, sum(ground_counts), how)
+            log_ground(inputs[0].name, sum(ground_counts), ground_model is not None)
         elif segmenter.options.ground_instance:
             warn_no_ground(inputs[0].name)
         ground_id = int(table.max(initial=-1)) + 1
