@@ -224,6 +224,8 @@ def test_a_batch_side_by_side_gives_each_file_its_own_labels(tmp_path: Path, cap
     assert written == sorted(p.name for p in (tmp_path / "two").iterdir()) and len(written) == 6  # + nan's sidecar
     for name in written:
         assert sha256(tmp_path / "one" / name) == sha256(tmp_path / "two" / name), name
+    code, _, err = run(capsys, "segment", *inputs, "-o", tmp_path / "two", *flags)  # every existing one named
+    assert code == 2 and "scan0.ply: already exists, and 3 more: " in one_error_line(err) and "scan3.ply" in err
 
 
 def test_missing_input_stops_before_any_work(tmp_path: Path, capsys, fake_segment: list[dict]) -> None:

@@ -36,6 +36,7 @@ def check_outputs(
     """
     sources = {_key(Path(src)): Path(src) for src in inputs}
     seen: dict[tuple, Path] = {}
+    existing: list[tuple[Path, str]] = []  # told together: a rerun into the same folder names every one
     for dst in map(Path, outputs):
         folder = new_folder.parent if new_folder is not None and dst.parent == new_folder else dst.parent
         check_name_length(dst, folder)
@@ -50,9 +51,13 @@ def check_outputs(
         if dst.is_dir():
             raise OutputError(f"{dst}: is a folder")
         if os.path.lexists(dst) and not force:
-            what = "a link to a missing file" if not dst.exists() else "already exists"
-            raise OutputError(f"{dst}: {what} (use --force to replace it)")
+            existing.append((dst, "a link to a missing file" if not dst.exists() else "already exists"))
+            continue
         if not folder.is_dir():
             raise OutputError(f"{dst}: output folder {folder} does not exist")
         if not os.access(folder, os.W_OK):
             raise OutputError(f"{dst}: output folder {folder} is not writable")
+    if existing:
+        (dst, what), more = existing[0], [str(path) for path, _ in existing[1:]]
+        also = f", and {len(more)} more: {', '.join(more[:5])}{', ...' if len(more) > 5 else ''}" if more else ""
+        raise OutputError(f"{dst}: {what}{also} (use --force to replace {'them' if more else 'it'})")
