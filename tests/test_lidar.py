@@ -531,6 +531,20 @@ def test_stats_table_csv_and_json(tmp_path: Path, capsys) -> None:
     assert code == 2 and ".csv or .json" in one_error_line(err)
 
 
+def test_reports_read_the_field_segment_wrote(tmp_path: Path, capsys) -> None:
+    """A segmented copy of a labelled scan holds its ground truth too: stats, split and preview read
+    the field the file's lrgseg record names unless --field says otherwise."""
+    src = tmp_path / "scan.ply"  # its ground truth is named 'instance': one object
+    io.write(io.read(make_ply(tmp_path / "raw.ply")), src, labels=np.zeros(500, np.int32))
+    code, _, err = run(capsys, "segment", src, "-o", tmp_path / "seg.ply", "--field", "seg", "--method", "normal", "-q")
+    assert code == 0, err
+    labels = io.read(tmp_path / "seg.ply").fields["seg"]
+    code, out, _ = run(capsys, "stats", tmp_path / "seg.ply")
+    assert code == 0 and len(out.splitlines()) - 1 == len(np.unique(labels[labels >= 0]))
+    code, out, _ = run(capsys, "stats", tmp_path / "seg.ply", "--field", "instance")
+    assert code == 0 and len(out.splitlines()) - 1 == 1
+
+
 # --- 9: small things --------------------------------------------------------------------------------
 
 

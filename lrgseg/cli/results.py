@@ -17,7 +17,14 @@ from lrgseg.cli.common import QuietOption, app, check_inputs, check_point_output
 from lrgseg.errors import InputError, LrgsegError, OutputError
 from lrgseg.io.outputs import check_outputs
 
-FieldOption = Annotated[str, typer.Option("--field", help="The instance field (-1 = no instance).")]
+FieldOption = Annotated[
+    str | None,
+    typer.Option(
+        "--field",
+        help="The instance field (-1 = no instance). Default: the one lrgseg segment wrote (its record says "
+        "which), else instance.",
+    ),
+]
 
 
 def _labels(cloud, field: str, path: Path) -> np.ndarray:
@@ -37,17 +44,22 @@ def _check_new_file(path: Path, force: bool, suffixes: tuple[str, ...], source: 
     check_outputs([source], [path], force=force)
 
 
-def _read_labelled(path: Path, field: str):
+def _read_labelled(path: Path, field: str | None):
+    """(cloud, labels, the field they came from): ``field``, else the field the file's lrgseg record
+    names (a segmented copy of a labelled scan holds the ground truth too), else ``instance``."""
     check_inputs([path])
     cloud = lio.read(path)
-    return cloud, _labels(cloud, field, path)
+    if field is None:
+        made = lio.provenance_of(cloud) or {}
+        field = made.get("field") if made.get("field") in cloud.fields else "instance"
+    return cloud, _labels(cloud, field, path), field
 
 
 @app.command()
 @guarded
 def preview(
     file: Annotated[Path, typer.Argument(help="A labelled point file.")],
-    field: FieldOption = "instance",
+    field: FieldOption = None,
     output: Annotated[
         Path | None, typer.Option("--output", "-o", help="The PNG to write (default: NAME.png beside FILE).")
     ] = None,
@@ -60,7 +72,7 @@ def preview(
 
     out = output if output is not None else file.with_name(f"{plain_stem(file)}.png")
     _check_new_file(out, force, (".png",), file)
-    cloud, labels = _read_labelled(file, field)
+    cloud, labels, field = _read_labelled(file, field)
     render_preview(cloud.xyz, labels, out, title=f"{file.name}: {field}", unit=lio.linear_unit(cloud), replace=force)
     if not quiet:
         stderr.print(f"lrgseg: {out}")
@@ -71,7 +83,7 @@ def preview(
 def split(
     file: Annotated[Path, typer.Argument(help="A labelled point file.")],
     output: Annotated[Path, typer.Option("--output", "-o", help="Folder for the files (created if new).")],
-    field: FieldOption = "instance",
+    field: FieldOption = None,
     largest: Annotated[
         int | None, typer.Option("--largest", min=1, help="Only the N instances with the most points.")
     ] = None,
@@ -87,7 +99,7 @@ def split(
         raise OutputError(f"{output}: -o must be a folder")
     if not output.exists() and not output.parent.is_dir():
         raise OutputError(f"{output}: its parent folder {output.parent} does not exist")
-    cloud, labels = _read_labelled(file, field)
+    cloud, labels, field = _read_labelled(file, field)
     chosen = groups(labels, largest)
     if not chosen:
         raise LrgsegError(f"{file}: no point has an instance in field {field!r}")
@@ -108,7 +120,7 @@ def split(
 @guarded
 def stats(
     file: Annotated[Path, typer.Argument(help="A labelled point file.")],
-    field: FieldOption = "instance",
+    field: FieldOption = None,
     output: Annotated[
         Path | None,
         typer.Option("--output", "-o", help="Write the table here: .csv or .json (default: CSV on standard output)."),
@@ -122,7 +134,7 @@ def stats(
 
     if output is not None:
         _check_new_file(output, force, (".csv", ".json"), file)
-    cloud, labels = _read_labelled(file, field)
+    cloud, labels, field = _read_labelled(file, field)
     rows = table(cloud, labels)
     if output is not None and output.suffix.lower() == ".json":
         text = (
