@@ -44,6 +44,7 @@ from lrgseg.errors import InputError, LrgsegError
 from lrgseg.grow import STRATEGIES
 from lrgseg.grow.models import check_device, load_model, model_file
 from lrgseg.grow.postprocess import MIN_SEGMENT, fill_unlabelled, join_split_regions, renumber_by_first_point
+from lrgseg.io.common import cloud_name
 from lrgseg.profiles import ROOM_MAX_M, ScanProfile, cloud_profile, reach_m, scan_profile
 
 AUTO = "auto"  #: the ``model`` that picks a network per scan (:mod:`lrgseg.profiles`)
@@ -625,13 +626,13 @@ class Segmenter:
             if ground is not None:
                 keep = ~ground if keep is None else keep & ~ground
         if ground is None and self.options.ground_instance:
-            warn_no_ground(_name(cloud))
+            warn_no_ground(cloud_name(cloud))
         elif ground is not None:
-            log_ground(_name(cloud), int(ground.sum()), estimated is not None)
+            log_ground(cloud_name(cloud), int(ground.sum()), estimated is not None)
         if keep is None:
             return self._segment_points(cloud, truth_field, progress, **tiling)
         if not keep.any() and ground is None:
-            raise nothing_to_grow(_name(cloud))
+            raise nothing_to_grow(cloud_name(cloud))
         from lrgseg.io import subset
 
         grown = self._segment_points(subset(cloud, keep), truth_field, progress, **tiling) if keep.any() else []
@@ -662,12 +663,12 @@ class Segmenter:
         scan, finite, voxel_size = self.prepare(cloud)
         if len(scan) < 2:
             raise InputError(
-                f"{_name(cloud)}: all points fall into one {voxel_size:g} voxel; use a smaller voxel size",
+                f"{cloud_name(cloud)}: all points fall into one {voxel_size:g} voxel; use a smaller voxel size",
                 param="voxel_size",
             )
         if self.options.voxel_size is not None and (isolated := isolated_share(scan.grid.keys)) > 0.5:
             warnings.warn(
-                f"{_name(cloud)}: {isolated:.0%} of the voxel points have no "
+                f"{cloud_name(cloud)}: {isolated:.0%} of the voxel points have no "
                 f"neighbour within one {voxel_size:g} voxel, so nearly every point would be its own "
                 "instance; the voxel size is far smaller than the point spacing (leave it out to have one "
                 "chosen)",
@@ -698,14 +699,10 @@ def segment(
     return Segmenter(**options).segment(cloud, colors, truth_field=truth_field, progress=progress)
 
 
-def _name(cloud: PointCloud) -> str:
-    return cloud.path.name if cloud.path is not None else "input"
-
-
 def finite_points(cloud: PointCloud) -> tuple[str, np.ndarray]:
     """The cloud's display name and its finite-coordinate mask; refuses clouds with no usable point
     and warns about the points that will be labelled -1."""
-    name = _name(cloud)
+    name = cloud_name(cloud)
     if len(cloud) == 0:
         raise InputError(f"{name}: the cloud has no points")
     finite = cloud.finite_mask()

@@ -218,7 +218,9 @@ def test_a_batch_side_by_side_gives_each_file_its_own_labels(tmp_path: Path, cap
     code, _, err = run(capsys, "segment", *batch, "-o", tmp_path / "two", *flags, "--workers", "2")
     lines = err.splitlines()
     assert code == 2 and sum("lrgseg: error: " in line and "bad.las: cannot read as LAS" in line for line in lines) == 1
-    assert sum("lrgseg: warning: nan.txt: 1 point(s) with NaN/Inf" in line for line in lines) == 1
+    assert (
+        sum(line.startswith("lrgseg: warning: ") and "nan.txt: 1 point(s) with NaN/Inf" in line for line in lines) == 1
+    )
     assert {line.split("]")[0] for line in lines if " instances, " in line} == {f"lrgseg: [{k}/6" for k in range(1, 6)}
     written = sorted(p.name for p in (tmp_path / "one").iterdir())
     assert written == sorted(p.name for p in (tmp_path / "two").iterdir()) and len(written) == 6  # + nan's sidecar
