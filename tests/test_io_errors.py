@@ -66,8 +66,19 @@ def test_truncated_and_corrupt(tmp_path: Path) -> None:
         data = src.read_bytes()
         cut = tmp_path / f"cut_{src.name}"
         cut.write_bytes(data[: len(data) * 2 // 3])
-        with pytest.raises(InputError, match=rf"cut_{src.name}: cannot read as \w+ \(corrupt or truncated"):
+        said = r"(cannot read as \w+ \(corrupt or truncated|LAS file is truncated: its (header says 600|extended VLR))"
+        with pytest.raises(InputError, match=rf"cut_{src.name}: {said}"):
             io.read(cut)
+    data = bytearray(sources[0].read_bytes())  # a LAS 1.4 point count 2**32 too large: refused, not allocated
+    data[251] += 1
+    (tmp_path / "huge.las").write_bytes(bytes(data))
+    with pytest.raises(InputError, match="huge.las: LAS file is truncated: its header says 4,294,967,"):
+        io.read(tmp_path / "huge.las")
+    laz = bytearray(sources[1].read_bytes())
+    laz[251] += 1
+    (tmp_path / "huge.laz").write_bytes(bytes(laz))
+    with pytest.raises(InputError, match="huge.laz: its header says 4,294,967,.* far more than a LAZ file"):
+        io.read(tmp_path / "huge.laz")
     (tmp_path / "junk.las").write_bytes(b"not a las file at all" * 10)
     with pytest.raises(InputError, match="junk.las: cannot read as LAS"):
         io.read(tmp_path / "junk.las")

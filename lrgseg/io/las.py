@@ -49,16 +49,15 @@ _BY_RETURN_14_OFFSET = 255  # LAS 1.4: 15 x uint64
 
 
 def read(path: Path, columns: str | None = None) -> PointCloud:
-    """Read a LAS/LAZ/COPC file in one ``laspy.read`` (``columns`` does not apply)."""
+    """Read a LAS/LAZ/COPC file in one ``laspy.read`` (``columns`` does not apply), its header
+    checked first (:func:`read_header`): laspy allocates whatever point count a header claims."""
+    read_header(path)
     las = laspy.read(path, laz_backend=LAZ_BACKEND)
     n = len(las.points)
     if n != las.header.point_count:  # laspy only logs this
         raise InputError(
             f"{path}: LAS file is truncated: its header says {las.header.point_count:,} points, it holds {n:,}"
         )
-    if n == 0:
-        raise InputError(f"{path}: LAS file has 0 points")
-    _check_extent(path, las.header)
     fields = point_fields(las)
     xyz = np.stack([fields["x"], fields["y"], fields["z"]], axis=1)
     colors = None
@@ -90,6 +89,10 @@ def point_fields(las: laspy.LasData) -> dict[str, np.ndarray]:
     return fields
 
 
+#: no LAZ file compresses its point records this many times (typical: 5-15): a header claiming more lies
+LAZ_MAX_RATIO = 1000
+
+
 def read_header(path: Path) -> laspy.LasHeader:
     """The header (VLRs and EVLRs included) of a LAS/LAZ file, without decompressing a point.
 
@@ -100,12 +103,18 @@ def read_header(path: Path) -> laspy.LasHeader:
         header = reader.header
     if header.point_count == 0:
         raise InputError(f"{path}: LAS file has 0 points")
+    size = Path(path).stat().st_size
     if not header.are_points_compressed:
-        holds = max(Path(path).stat().st_size - header.offset_to_point_data, 0) // header.point_format.size
+        holds = max(size - header.offset_to_point_data, 0) // header.point_format.size
         if holds < header.point_count:
             raise InputError(
                 f"{path}: LAS file is truncated: its header says {header.point_count:,} points, it holds {holds:,}"
             )
+    elif header.point_count * header.point_format.size > LAZ_MAX_RATIO * size:
+        raise InputError(
+            f"{path}: its header says {header.point_count:,} points, far more than a LAZ file of {size:,} "
+            "bytes can hold (corrupt header?)"
+        )
     _check_extent(Path(path), header)
     return header
 
