@@ -66,7 +66,7 @@ def test_truncated_and_corrupt(tmp_path: Path) -> None:
         data = src.read_bytes()
         cut = tmp_path / f"cut_{src.name}"
         cut.write_bytes(data[: len(data) * 2 // 3])
-        said = r"(cannot read as \w+ \(corrupt or truncated|LAS file is truncated: its (header says 600|extended VLR))"
+        said = r"(cannot read as \w+ \(corrupt or truncated|LAS file is truncated: its|its header claims)"
         with pytest.raises(InputError, match=rf"cut_{src.name}: {said}"):
             io.read(cut)
     data = bytearray(sources[0].read_bytes())  # a LAS 1.4 point count 2**32 too large: refused, not allocated
@@ -79,6 +79,10 @@ def test_truncated_and_corrupt(tmp_path: Path) -> None:
     (tmp_path / "huge.laz").write_bytes(bytes(laz))
     with pytest.raises(InputError, match="huge.laz: its header says 4,294,967,.* far more than a LAZ file"):
         io.read(tmp_path / "huge.laz")
+    np.save(tmp_path / "h.npy", np.zeros((60, 3)))  # an NPY header claiming more than the file: refused
+    (tmp_path / "huge.npy").write_bytes((tmp_path / "h.npy").read_bytes().replace(b"(60, 3)", b"(6000000000, 3)"))
+    with pytest.raises(InputError, match=r"huge.npy: its header claims 144,000,000,000 bytes of \(6000000000, 3\)"):
+        io.read(tmp_path / "huge.npy")
     (tmp_path / "junk.las").write_bytes(b"not a las file at all" * 10)
     with pytest.raises(InputError, match="junk.las: cannot read as LAS"):
         io.read(tmp_path / "junk.las")

@@ -9,6 +9,8 @@ a structured array with one named field per column, so that it reads back by nam
 from __future__ import annotations
 
 import json
+import math
+import zipfile
 from pathlib import Path
 from typing import BinaryIO
 
@@ -67,6 +69,8 @@ def read_npy(path: Path, columns: str | None = None) -> PointCloud:
     with open(path, "rb") as stream:
         if stream.read(6) != b"\x93NUMPY":
             raise InputError(f"{path}: not a NumPy .npy file (it does not start with the NPY header)")
+        stream.seek(0)
+        _check_npy_size(path, stream, path.stat().st_size)
     try:
         arr = np.load(path, allow_pickle=False)
     except ValueError as exc:
@@ -80,8 +84,29 @@ def read_npy(path: Path, columns: str | None = None) -> PointCloud:
     return cloud
 
 
+def _check_npy_size(name, stream, size: int) -> None:
+    """Refuse an NPY whose header claims more data than its ``size`` bytes hold, before numpy
+    allocates for it (a corrupt shape asks for terabytes)."""
+    try:
+        version = np.lib.format.read_magic(stream)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read(stream)
+    except ValueError:
+        return  # np.load tells what is wrong with the header
+    if dtype.hasobject:
+        return  # np.load refuses Python objects with its own message
+    claimed = math.prod(shape) * dtype.itemsize
+    if claimed > size - stream.tell():
+        raise InputError(f"{name}: its header claims {claimed:,} bytes of {shape} {dtype}, the file holds fewer")
+
+
 def read_npz(path: Path, columns: str | None = None) -> PointCloud:
     """Read a ``.npz``: ``xyz``/``points`` (or ``x``,``y``,``z``), optional ``rgb``/``colors``, ``intensity``."""
+    with zipfile.ZipFile(path) as archive:
+        for member in archive.infolist():
+            if member.filename.endswith(".npy"):
+                with archive.open(member) as stream:
+                    _check_npy_size(f"{path}: {member.filename}", stream, member.file_size)
     with np.load(path, allow_pickle=False) as npz:
         arrays = {key: npz[key] for key in npz.files}
     key = next((k for k in XYZ_KEYS if k in arrays), None)
