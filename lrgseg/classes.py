@@ -67,8 +67,8 @@ def selection(
     classes = _field(cloud, CLASS_FIELDS)
     withheld = _field(cloud, WITHHELD_FIELDS)
     if classes is None and required:
-        name = cloud.path.name if cloud.path is not None else "input cloud"
-        raise LrgsegError(f"{name}: has no classification field, so --ignore-classes / --ground-instance cannot apply")
+        name = str(cloud.path) if cloud.path is not None else "input cloud"
+        raise LrgsegError(f"{name}: has no classification field, so --ignore-classes cannot apply")
     withheld = np.zeros(len(cloud), bool) if withheld is None else withheld.astype(bool)
     out = withheld.copy()
     if classes is not None and ignore_classes:
@@ -83,11 +83,15 @@ def selection(
     return (~out if out.any() else None), ground
 
 
+#: classes that say nothing of the ground: 0 "never classified", 1 "unclassified" and noise
+SILENT_CLASSES = (0, 1, *NOISE)
+
+
 def unclassified(cloud: PointCloud) -> bool:
-    """Whether the cloud's classification says nothing: there is none, or every point is of LAS class
-    0 ("never classified") or 1 ("unclassified"), as a scanner's raw export has it."""
+    """Whether the cloud's classification says nothing of its ground: there is none, or every point is
+    of a :data:`SILENT_CLASSES` class, as a scanner's raw (perhaps noise-filtered) export has it."""
     classes = _field(cloud, CLASS_FIELDS)
-    return classes is None or bool(np.isin(classes, (0, 1)).all())
+    return classes is None or bool(np.isin(classes, SILENT_CLASSES).all())
 
 
 def nothing_to_grow(name: str) -> InputError:

@@ -12,6 +12,8 @@ the model's local slope) of it. Measured in docs/lidar.md.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy import ndimage
 
@@ -22,6 +24,30 @@ SLOPE = 0.15  #: the steepest terrain (rise over run) an opening may lower witho
 WINDOW_M = 18.0  #: the widest opening window (metres): the largest building footprint's half width
 THRESHOLD_M = 0.2  #: how far above or below the ground model a ground point may lie (metres)
 SCALAR = 1.0  #: metres of threshold added per unit of the ground model's slope (steep ground is rougher)
+#: the raster may hold at most this many cells per point (+ MIN_CELLS): a stray point kilometres
+#: away would otherwise make it mostly empty and too large for the memory
+CELLS_PER_POINT = 20
+MIN_CELLS = 4_000_000
+
+
+def raster_cells(lo: np.ndarray, hi: np.ndarray, unit: str | None = None) -> int:
+    """The cells of the ground filter's raster over the bounds ``lo``-``hi`` (file units)."""
+    per_metre = METRES_PER_UNIT.get(unit, 1.0)
+    extent = np.maximum((np.asarray(hi, np.float64)[:2] - np.asarray(lo, np.float64)[:2]) * per_metre, 0) / CELL_M
+    return int(np.prod(np.floor(extent) + 1))
+
+
+def fits_raster(lo: np.ndarray, hi: np.ndarray, unit: str | None, points: int) -> bool:
+    """Whether ``points`` spread over ``lo``-``hi`` are dense enough for the raster (see :data:`CELLS_PER_POINT`)."""
+    return raster_cells(lo, hi, unit) <= MIN_CELLS + CELLS_PER_POINT * points
+
+
+def warn_too_sparse(name: str) -> None:
+    warnings.warn(
+        f"{name}: its points are spread too thinly for the ground filter's 1 m raster (a stray point far "
+        "away?), so its ground is grown; remove the strays or classify the ground first",
+        stacklevel=3,
+    )
 
 
 class GroundModel:
@@ -92,4 +118,4 @@ def _filled(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     return np.where(known, values, 0.0)[tuple(nearest)]
 
 
-__all__ = ["GroundModel", "estimate_ground"]
+__all__ = ["GroundModel", "estimate_ground", "fits_raster", "warn_too_sparse"]

@@ -344,16 +344,27 @@ def log_ground(name: str, points: int, estimated: bool) -> None:
 
 def _estimated_ground(cloud: PointCloud, keep: np.ndarray | None) -> np.ndarray | None:
     """:func:`lrgseg.ground.estimate_ground` of the finite points that take part (None: none is ground)."""
-    from lrgseg.ground import estimate_ground
+    import laspy
+
+    from lrgseg.ground import estimate_ground, fits_raster, warn_too_sparse
     from lrgseg.io import linear_unit
 
     finite = cloud.finite_mask()
     candidate = finite if keep is None else finite & keep
     ground = np.zeros(len(cloud), bool)
-    if candidate.sum() >= 2:
-        xyz = cloud.local_xyz()
-        bounds = xyz[finite].min(axis=0), xyz[finite].max(axis=0)  # every point's, as a LAS header's
-        ground[candidate] = estimate_ground(xyz[candidate], linear_unit(cloud), bounds=bounds)
+    if candidate.sum() < 2:
+        return None
+    xyz = cloud.local_xyz()
+    header = getattr(cloud.source, "header", None)
+    if isinstance(header, laspy.LasHeader):  # a LAS file's raster lies where its streamed tiles put it
+        bounds = np.asarray(header.mins) - cloud.origin, np.asarray(header.maxs) - cloud.origin
+    else:
+        bounds = xyz[finite].min(axis=0), xyz[finite].max(axis=0)
+    unit = linear_unit(cloud)
+    if not fits_raster(*bounds, unit, int(candidate.sum())):
+        warn_too_sparse(cloud_name(cloud))
+        return None
+    ground[candidate] = estimate_ground(xyz[candidate], unit, bounds=bounds)
     return ground if ground.any() else None
 
 
@@ -635,7 +646,9 @@ class Segmenter:
             raise nothing_to_grow(cloud_name(cloud))
         from lrgseg.io import subset
 
-        grown = self._segment_points(subset(cloud, keep), truth_field, progress, **tiling) if keep.any() else []
+        # the ground may leave too little to grow (one stray point): that is unlabelled, not an error
+        growable = keep.any() and (ground is None or (keep & cloud.finite_mask()).sum() >= 2)
+        grown = self._segment_points(subset(cloud, keep), truth_field, progress, **tiling) if growable else -1
         return put_back(np.asarray(grown, np.int32), keep, ground, len(cloud))
 
     def _estimates_ground(self, cloud: PointCloud) -> bool:

@@ -318,6 +318,27 @@ def test_an_unclassified_outdoor_scan_has_its_ground_estimated(tmp_path: Path, c
     )
 
 
+def test_estimated_ground_edge_cases() -> None:
+    """All ground but a stray point: the ground instance and the stray unlabelled, no error; a stray
+    point kilometres away: the raster would be mostly empty, so the ground is grown with a warning;
+    noise classes do not count as a classification."""
+    rng = np.random.default_rng(0)
+    plane = np.c_[rng.uniform(0, 60, (4000, 2)), rng.normal(0, 0.01, 4000)]
+    options = {"method": "normal", "voxel_size": 0.5}
+    for extra in ([[30.0, 30.0, 5.0]], [[np.nan, 1.0, 1.0]]):
+        labels = Segmenter(**options).segment(PointCloud.from_arrays(np.r_[plane, extra]))
+        assert (labels[:-1] == 0).all() and labels[-1] == -1
+    far = PointCloud.from_arrays(np.r_[plane, [[30_000.0, 30_000.0, 0.0]]])
+    with pytest.warns(UserWarning, match="spread too thinly for the ground filter"):
+        labels = Segmenter(**options).segment(far)
+    assert len(np.unique(labels[:-1])) > 1  # grown
+    noisy = PointCloud.from_arrays(
+        np.r_[plane, [[30.0, 30.0, 9.0]]], classification=np.r_[np.ones(4000), 7].astype(np.uint8)
+    )
+    labels = Segmenter(**options).segment(noisy)
+    assert (labels[:-1] == 0).all() and labels[-1] == -1  # noise left out, the ground estimated
+
+
 # --- 5: units ---------------------------------------------------------------------------------------
 
 
@@ -367,6 +388,10 @@ def test_voxel_size_is_printed_in_the_file_unit_and_info_shows_it(tmp_path: Path
     code, out, _ = run(capsys, "info", tmp_path / "tile.lrgseg.las")
     assert code == 0 and "  unit       metre" in out
     assert "seed 0, voxel_size 0.2 m" in out  # a zero is shown, not dropped
+    for target in ("tile.ply", "tile.npz"):  # converted, the file keeps the WKT and so its unit
+        code, _, err = run(capsys, "convert", src, tmp_path / target, "-q")
+        assert code == 0, err
+        assert io.linear_unit(io.read(tmp_path / target)) == "metre"
 
 
 def _help(command: str) -> dict[str, str]:

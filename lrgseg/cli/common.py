@@ -235,12 +235,18 @@ def check_inputs(paths: Sequence[Path]) -> None:
 
 
 def check_point_outputs(
-    inputs: Sequence[Path], outputs: Sequence[Path], force: bool, new_folder: Path | None = None
+    inputs: Sequence[Path],
+    outputs: Sequence[Path],
+    force: bool,
+    new_folder: Path | None = None,
+    *,
+    also: Sequence[Path] = (),
 ) -> None:
-    """The shared output check (:func:`lrgseg.io.outputs.check_outputs`) for point files, formats included."""
+    """The shared output check (:func:`lrgseg.io.outputs.check_outputs`) for point files, formats
+    included, and for the files ``also`` written beside them (provenance sidecars)."""
     for dst in outputs:
         lio.format_of(dst)
-    check_outputs(inputs, outputs, force=force, new_folder=new_folder)
+    check_outputs(inputs, [*outputs, *also], force=force, new_folder=new_folder)
 
 
 def plain_stem(src: Path) -> str:

@@ -128,9 +128,9 @@ def segment(
     check_inputs(inputs)
     outputs, folder = plan_outputs(inputs, output)
     new_folder = folder if folder is not None and not folder.exists() else None
-    check_point_outputs(inputs, outputs, force, new_folder)
-    # the provenance sidecars are outputs too: the same check (a dangling link, a read-only folder, ...)
-    check_outputs(inputs, [s for s in map(sidecar_for, outputs) if s is not None], force=force, new_folder=new_folder)
+    # the provenance sidecars are outputs too: one check for both (existing ones all named at once)
+    sidecars = [s for s in map(sidecar_for, outputs) if s is not None]
+    check_point_outputs(inputs, outputs, force, new_folder, also=sidecars)
     previews, preview_folder = plan_previews(preview, [plain_stem(dst) for dst in outputs])
     if previews is not None:
         check_outputs(inputs, previews, force=force, new_folder=preview_folder)

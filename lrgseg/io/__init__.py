@@ -277,10 +277,12 @@ def describe(cloud: PointCloud) -> dict:
 
 
 def linear_unit(cloud: PointCloud) -> str | None:
-    """The length unit of the cloud's coordinates when its file says it (LAS CRS), else ``None``."""
+    """The length unit of the cloud's coordinates when its file says it (a LAS CRS, or the WKT that
+    a PLY or NPZ converted from LAS keeps, :func:`lrgseg.io.las.header_hints`), else ``None``."""
     if cloud.format == "las" and cloud.source is not None:
         return las.linear_unit(cloud.source.header)
-    return None
+    hints = las.header_hints(cloud)
+    return las.wkt_linear_unit(hints["crs_wkt"]) if hints and hints["crs_wkt"] else None
 
 
 def provenance_of(cloud: PointCloud) -> dict | None:

@@ -212,7 +212,7 @@ def linear_unit(header: laspy.LasHeader) -> str | None:
     vlrs = list(header.vlrs) + list(header.evlrs or [])
     for vlr in vlrs:
         if isinstance(vlr, laspy.vlrs.known.WktCoordinateSystemVlr) and vlr.string.strip("\0 "):
-            unit = _wkt_linear_unit(vlr.string)
+            unit = wkt_linear_unit(vlr.string)
             if unit:
                 return unit
     for vlr in vlrs:
@@ -226,7 +226,7 @@ def linear_unit(header: laspy.LasHeader) -> str | None:
     return None
 
 
-def _wkt_linear_unit(wkt: str) -> str | None:
+def wkt_linear_unit(wkt: str) -> str | None:
     """The unit of the projected CRS's axes in WKT 1 (its own UNIT) or WKT 2 (LENGTHUNIT of its
     CS/AXIS); "degree" for a geographic CRS."""
     stack: list[str] = []

@@ -22,11 +22,11 @@ import laspy
 import numpy as np
 
 from lrgseg.baselines import METHODS
-from lrgseg.classes import GROUND, nothing_to_grow, selection, warn_no_ground
+from lrgseg.classes import GROUND, SILENT_CLASSES, nothing_to_grow, selection, warn_no_ground
 from lrgseg.cloud import PointCloud
 from lrgseg.core.voxel import pack_keys, voxel_keys
 from lrgseg.errors import InputError, LrgsegError
-from lrgseg.ground import GroundModel
+from lrgseg.ground import GroundModel, fits_raster, warn_too_sparse
 from lrgseg.io import las
 from lrgseg.io.atomic import atomic_output
 from lrgseg.io.las import write_exact
@@ -92,10 +92,12 @@ def check_grid(name: str, store: TileStore, voxel_size: float) -> None:
 @contextmanager
 def _progress(enabled: bool, store: TileStore):
     """A bar over tiles with points/s and ETA on stderr; yields the per-tile callback."""
-    if not enabled:
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    if not enabled or not console.is_terminal:  # a log file would get an empty line of it
         yield lambda tile: None
         return
-    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     bar = Progress(
@@ -105,7 +107,7 @@ def _progress(enabled: bool, store: TileStore):
         TextColumn("{task.fields[rate]}"),
         TimeRemainingColumn(),
         transient=True,
-        console=Console(stderr=True),
+        console=console,
     )
     task = bar.add_task("tiles", total=len(store.tiles), rate="")
     start, points = time.perf_counter(), 0
@@ -248,9 +250,9 @@ def las_chunks(
 
 
 def fit_ground(paths: Sequence[Path], headers: Sequence[laspy.LasHeader], segmenter: Segmenter) -> GroundModel | None:
-    """The ground model of a merge whose classification says nothing (classes 0 and 1 only), where a
-    one-pass run would estimate its ground (:meth:`lrgseg.pipeline.Segmenter.segment`), from a first
-    read of its points; None elsewhere (it stops at the first chunk with a class above 1)."""
+    """The ground model of a merge whose classification says nothing of its ground (classes 0, 1 and
+    noise only), where a one-pass run would estimate its ground (:meth:`lrgseg.pipeline.Segmenter.segment`),
+    from a first read of its points; None elsewhere (it stops at the first chunk with another class)."""
     options = segmenter.options
     lo, hi = header_extent(headers)
     unit = las.linear_unit(headers[0])
@@ -258,15 +260,20 @@ def fit_ground(paths: Sequence[Path], headers: Sequence[laspy.LasHeader], segmen
         return None
     if not options.ground_instance and reach_m(lo, hi, unit) <= ROOM_MAX_M:
         return None
-    model = GroundModel(lo, hi, unit)
+    model = None
     for path in paths:
         for points in _raw_chunks(path):
-            if (np.asarray(points.classification) > 1).any():
+            if not np.isin(np.asarray(points.classification), SILENT_CLASSES).all():
                 return None
+            if model is None:  # only now: a classified merge never pays for the raster
+                if not fits_raster(lo, hi, unit, sum(int(h.point_count) for h in headers)):
+                    warn_too_sparse(str(paths[0]))
+                    return None
+                model = GroundModel(lo, hi, unit)
             keep = _taking_part(points, segmenter)[0]
             xyz = _xyz(points)
             model.add(xyz if keep is None else xyz[keep])
-    return model.fit()
+    return None if model is None else model.fit()
 
 
 def _raw_chunks(path: Path) -> Iterator:
@@ -321,10 +328,10 @@ def segment_las(
             store = bin_chunks(chunks, _grid(segmenter, lo, hi), scratch, raw=True)
         except NoPoints:
             if not ground_counts:
-                raise nothing_to_grow(inputs[0].name) from None
+                raise nothing_to_grow(str(inputs[0])) from None
             voxel, table = segmenter.options.voxel_size, np.full(1, -1, np.int32)  # ground alone: nothing to grow
         else:
-            voxel = _voxel_size(inputs[0].name, store, segmenter)
+            voxel = _voxel_size(str(inputs[0]), store, segmenter)
             table = label_store(
                 store,
                 nodes,
@@ -336,9 +343,9 @@ def segment_las(
                 min_share=min_share,
             )
         if ground_counts:
-            log_ground(inputs[0].name, sum(ground_counts), ground_model is not None)
+            log_ground(str(inputs[0]), sum(ground_counts), ground_model is not None)
         elif segmenter.options.ground_instance:
-            warn_no_ground(inputs[0].name)
+            warn_no_ground(str(inputs[0]))
         ground_id = int(table.max(initial=-1)) + 1
         label_range = np.array([0, ground_id if ground_counts else ground_id - 1])
         summary = []
