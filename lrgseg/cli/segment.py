@@ -153,7 +153,7 @@ def segment(
                 f"{_tiles(tiles.options, unit)}, {workers} worker(s)"
                 f"{f', Dask {scheduler}' if scheduler else ''}"
             )
-        with _VoxelReport(unit, None if quiet else stderr.print) as chosen:
+        with _RunReport(unit, None if quiet else stderr.print) as chosen:
             summary = scale.segment_las(
                 [inputs[k] for k in indices],
                 [outputs[k] for k in indices],
@@ -252,7 +252,7 @@ def _segment_file(
         say(f"lrgseg: [{job.k + 1}/{job.total}] {job.src}: {len(cloud):,} points{how}")
         if picked.profile is not None:
             say(f"lrgseg: model auto: {picked.profile.reason}")
-    with _VoxelReport(unit, None if job.quiet else say) as chosen:
+    with _RunReport(unit, None if job.quiet else say) as chosen:
         run = {"workers": workers, "scheduler": scheduler, "scratch": job.dst.parent} if tiles.options.tiled else {}
         labels = tiles.segment(cloud, progress=progress and not job.quiet, **run)
     made = record(tiles.options, voxel_size=chosen.voxel_size, unit=unit, field=job.field, ground=chosen.ground)
@@ -389,7 +389,7 @@ def _tiles(options: SegmentOptions, unit: str | None) -> str:
     return f"{length(options.tile_size, unit)} (buffer {length(options.tile_buffer, unit)})"
 
 
-class _VoxelReport(logging.Handler):
+class _RunReport(logging.Handler):
     """Catches the voxel size the segmentation resolves (:data:`lrgseg.pipeline.VOXEL_LOG`) and how
     the ground became one instance (:data:`lrgseg.pipeline.GROUND_LOG`), and tells ``say`` (None:
     nobody) in the file's unit as soon as they are known."""
@@ -413,7 +413,7 @@ class _VoxelReport(logging.Handler):
             unit = f" ({self.unit})" if self.unit and self.unit not in ("metre", "foot") else ""
             self.say(f"lrgseg: voxel size {length(self.voxel_size, self.unit)}{unit}, {how}")
 
-    def __enter__(self) -> _VoxelReport:
+    def __enter__(self) -> _RunReport:
         for log in (VOXEL_LOG, GROUND_LOG):
             log.addHandler(self)
             log.setLevel(logging.INFO)
