@@ -46,6 +46,7 @@ from lrgseg.grow.models import check_device, load_model, model_file
 from lrgseg.grow.postprocess import MIN_SEGMENT, fill_unlabelled, join_split_regions, renumber_by_first_point
 from lrgseg.io.common import cloud_name
 from lrgseg.profiles import ROOM_MAX_M, ScanProfile, cloud_profile, reach_m, scan_profile
+from lrgseg.units import warn_degrees
 
 AUTO = "auto"  #: the ``model`` that picks a network per scan (:mod:`lrgseg.profiles`)
 #: every value ``method`` takes: the network, the ground-truth oracle, and the classical baselines
@@ -624,6 +625,9 @@ class Segmenter:
         cloud = as_cloud(cloud, colors)
         if self.options.automatic:
             return self.for_cloud(cloud).segment(cloud, truth_field=truth_field, progress=progress, **tiling)
+        from lrgseg.io import linear_unit
+
+        warn_degrees(cloud_name(cloud), linear_unit(cloud))
         keep, ground = selection(
             cloud,
             self.options.ignored_classes,

@@ -368,6 +368,20 @@ def test_linear_unit_from_wkt(tmp_path: Path, wkt: str, unit: str) -> None:
     assert io.las.linear_unit(header) == unit
 
 
+def test_degrees_are_warned_of(tmp_path: Path, capsys) -> None:
+    """A CRS in degrees (longitude, latitude, height in metres) has no one voxel length: a warning,
+    not a refusal (such a CRS is often a wrong label on local coordinates, as laspy's simple1_4.las)."""
+    src = make_las(tmp_path / "tile.las")
+    las = laspy.read(src)
+    las.header.vlrs = [v for v in las.header.vlrs if not isinstance(v, laspy.vlrs.known.WktCoordinateSystemVlr)]
+    geographic = 'GEOGCS["WGS 84",DATUM["WGS_1984"],UNIT["degree",0.0174]]'
+    las.header.vlrs.append(laspy.vlrs.known.WktCoordinateSystemVlr(geographic))
+    las.write(str(tmp_path / "geo.las"))
+    for tiles in ([], ["--tile-size", "10"]):
+        code, _, err = run(capsys, "segment", tmp_path / "geo.las", "--method", "normal", "-f", "-q", *tiles)
+        assert code == 0 and err.count("its CRS gives longitude and latitude in degrees") == 1, (tiles, err)
+
+
 def test_linear_unit_from_geotiff_keys() -> None:
     header = laspy.LasHeader(point_format=3, version="1.2")
     keys = laspy.vlrs.known.GeoKeyDirectoryVlr()

@@ -35,6 +35,7 @@ from lrgseg.profiles import ROOM_MAX_M, ScanProfile, reach_m, scan_profile
 from lrgseg.scale.binning import Chunk, NoPoints, TileGrid, TileStore, bin_chunks, cloud_chunks, finite_bounds
 from lrgseg.scale.executor import run_tiles
 from lrgseg.scale.stitch import MIN_SHARE, Stitcher
+from lrgseg.units import warn_degrees
 
 MIN_TILE_VOXELS = 10  #: a tile must be at least this many voxels wide
 CHUNK_POINTS = 1 << 20  #: points read, binned and written at a time
@@ -313,6 +314,7 @@ def segment_las(
     Dask cluster's workers must reach: shared storage), removed at the end.  Returns (instances,
     unlabelled points) of each output.  ``replace=False`` refuses an output that appeared meanwhile
     (:func:`lrgseg.io.atomic.atomic_output`)."""
+    warn_degrees(str(inputs[0]), las.linear_unit(headers[0]))
     counts = [int(h.point_count) for h in headers]
     lo, hi = header_extent(headers)
     scratch = Path(
