@@ -49,10 +49,11 @@ _BY_RETURN_14_OFFSET = 255  # LAS 1.4: 15 x uint64
 
 
 def read(path: Path, columns: str | None = None) -> PointCloud:
-    """Read a LAS/LAZ/COPC file in one ``laspy.read`` (``columns`` does not apply), its header
-    checked first (:func:`read_header`): laspy allocates whatever point count a header claims."""
-    read_header(path)
-    las = laspy.read(path, laz_backend=LAZ_BACKEND)
+    """Read a LAS/LAZ/COPC file in one read (``columns`` does not apply), its header checked first
+    (:func:`check_header`): laspy allocates whatever point count a header claims."""
+    with laspy.open(path, laz_backend=LAZ_BACKEND) as reader:
+        check_header(path, reader.header)
+        las = reader.read()
     n = len(las.points)
     if n != las.header.point_count:  # laspy only logs this
         raise InputError(
@@ -100,7 +101,11 @@ def read_header(path: Path) -> laspy.LasHeader:
     LAZ file's points are only checked when they are read.
     """
     with laspy.open(path) as reader:
-        header = reader.header
+        return check_header(path, reader.header)
+
+
+def check_header(path: Path, header: laspy.LasHeader) -> laspy.LasHeader:
+    """Refuse a header that no points can match (see :func:`read_header`); returns it."""
     if header.point_count == 0:
         raise InputError(f"{path}: LAS file has 0 points")
     size = Path(path).stat().st_size
