@@ -12,6 +12,7 @@ the model's local slope) of it. Measured in docs/lidar.md.
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -30,16 +31,15 @@ CELLS_PER_POINT = 20
 MIN_CELLS = 4_000_000
 
 
-def raster_cells(lo: np.ndarray, hi: np.ndarray, unit: str | None = None) -> int:
-    """The cells of the ground filter's raster over the bounds ``lo``-``hi`` (file units)."""
-    per_metre = METRES_PER_UNIT.get(unit, 1.0)
+def _raster_shape(lo: np.ndarray, hi: np.ndarray, per_metre: float) -> tuple[int, int]:
+    """The ground filter's raster over the bounds ``lo``-``hi`` (file units of ``per_metre`` metres)."""
     extent = np.maximum((np.asarray(hi, np.float64)[:2] - np.asarray(lo, np.float64)[:2]) * per_metre, 0) / CELL_M
-    return int(np.prod(np.floor(extent) + 1))
+    return tuple(int(n) for n in np.floor(extent) + 1)
 
 
 def fits_raster(lo: np.ndarray, hi: np.ndarray, unit: str | None, points: int) -> bool:
     """Whether ``points`` spread over ``lo``-``hi`` are dense enough for the raster (see :data:`CELLS_PER_POINT`)."""
-    return raster_cells(lo, hi, unit) <= MIN_CELLS + CELLS_PER_POINT * points
+    return math.prod(_raster_shape(lo, hi, METRES_PER_UNIT.get(unit, 1.0))) <= MIN_CELLS + CELLS_PER_POINT * points
 
 
 def warn_too_sparse(name: str) -> None:
@@ -59,8 +59,7 @@ class GroundModel:
     def __init__(self, lo: np.ndarray, hi: np.ndarray, unit: str | None = None):
         self.per_metre = METRES_PER_UNIT.get(unit, 1.0)  # the filter's settings are metres
         self.lo = np.asarray(lo, np.float64)[:2] * self.per_metre
-        extent = (np.asarray(hi, np.float64)[:2] * self.per_metre - self.lo) / CELL_M
-        self.lowest = np.full(tuple(np.floor(np.maximum(extent, 0)).astype(np.int64) + 1), np.inf)
+        self.lowest = np.full(_raster_shape(lo, hi, self.per_metre), np.inf)
         self.height: np.ndarray | None = None
         self.slope: np.ndarray | None = None
 

@@ -655,21 +655,24 @@ class Segmenter:
         grown = self._segment_points(subset(cloud, keep), truth_field, progress, **tiling) if growable else -1
         return put_back(np.asarray(grown, np.int32), keep, ground, len(cloud))
 
-    def _estimates_ground(self, cloud: PointCloud) -> bool:
-        """Whether the ground of this cloud, which no class marks, is estimated to be one instance:
-        asked for (``ground_instance=True``), or by default on scans wider than a room (outdoor)."""
+    def estimates_ground(self, lo: np.ndarray, hi: np.ndarray, unit: str | None) -> bool:
+        """Whether the ground of a scan over ``lo``-``hi`` (file units) that no class marks is estimated
+        to be one instance: asked for (``ground_instance=True``), or by default on scans wider than a
+        room (outdoor). One rule for a cloud in memory and a merge streamed in tiles."""
         wanted = self.options.ground_instance
-        if wanted is False or GROUND in self.options.ignored_classes or not unclassified(cloud):
+        if wanted is False or GROUND in self.options.ignored_classes:
             return False
-        if wanted:
-            return True
+        return bool(wanted) or reach_m(lo, hi, unit) > ROOM_MAX_M
+
+    def _estimates_ground(self, cloud: PointCloud) -> bool:
+        """:meth:`estimates_ground` for a cloud whose classification says nothing of its ground."""
         from lrgseg.io import linear_unit
 
         finite = cloud.finite_mask()
-        if not finite.any():
+        if not finite.any() or not unclassified(cloud):
             return False
         xyz = cloud.local_xyz()[finite]
-        return reach_m(xyz.min(axis=0), xyz.max(axis=0), linear_unit(cloud)) > ROOM_MAX_M
+        return self.estimates_ground(xyz.min(axis=0), xyz.max(axis=0), linear_unit(cloud))
 
     def _segment_points(self, cloud: PointCloud, truth_field: str | None, progress: bool, **tiling: Any) -> np.ndarray:
         """:meth:`segment` on every point of ``cloud`` (the class selection made)."""

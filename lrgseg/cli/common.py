@@ -322,13 +322,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     sys.exit(code if isinstance(code, int) else 0)
 
 
-def stop_on_signals() -> dict:
-    """Make SIGTERM and SIGHUP raise :class:`Terminated`, so that they stop the run the way Ctrl-C
-    does; returns the handlers they had."""
+def stop_on_signals(handler: Callable[[int, Any], None] | None = None) -> dict:
+    """Make SIGTERM and SIGHUP raise :class:`Terminated` (or call ``handler``), so that they stop the
+    run the way Ctrl-C does; returns the handlers they had."""
     previous = {}
     for name in ("SIGTERM", "SIGHUP"):
         if hasattr(signal, name):
-            previous[name] = signal.signal(getattr(signal, name), _terminate)
+            previous[name] = signal.signal(getattr(signal, name), handler or _terminate)
     return previous
 
 

@@ -33,6 +33,7 @@ from lrgseg.cli.common import (
     plan_outputs,
     plan_previews,
     stderr,
+    stop_on_signals,
     warning_line,
     with_segment_options,
 )
@@ -335,9 +336,7 @@ def _helper_started() -> None:
     """A helper leaves Ctrl-C to the batch's process, which stops it with SIGTERM; idle, it just
     ends, busy, it unwinds its file first (removing the unfinished output) and ends quietly."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for name in ("SIGTERM", "SIGHUP"):
-        if hasattr(signal, name):
-            signal.signal(getattr(signal, name), _helper_stop)
+    stop_on_signals(_helper_stop)
 
 
 _BUSY = {"on": False}

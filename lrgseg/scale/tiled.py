@@ -22,7 +22,7 @@ import laspy
 import numpy as np
 
 from lrgseg.baselines import METHODS
-from lrgseg.classes import GROUND, SILENT_CLASSES, nothing_to_grow, selection, warn_no_ground
+from lrgseg.classes import SILENT_CLASSES, nothing_to_grow, selection, warn_no_ground
 from lrgseg.cloud import PointCloud
 from lrgseg.core.voxel import pack_keys, voxel_keys
 from lrgseg.errors import InputError, LrgsegError
@@ -31,7 +31,7 @@ from lrgseg.io import las
 from lrgseg.io.atomic import atomic_output
 from lrgseg.io.las import write_exact
 from lrgseg.pipeline import Segmenter, finite_points, log_ground
-from lrgseg.profiles import ROOM_MAX_M, ScanProfile, reach_m, scan_profile
+from lrgseg.profiles import ScanProfile, scan_profile
 from lrgseg.scale.binning import Chunk, NoPoints, TileGrid, TileStore, bin_chunks, cloud_chunks, finite_bounds
 from lrgseg.scale.executor import run_tiles
 from lrgseg.scale.stitch import MIN_SHARE, Stitcher
@@ -65,7 +65,7 @@ def auto_tile_size(points: int, area: float, workers: int, budget: int | None = 
     Otherwise tiles of about :data:`TILE_POINTS` points (fewer when ``workers`` such tiles would not
     fit the budget), their edge from the mean density, rounded to two significant figures."""
     budget = memory_budget() if budget is None else budget
-    if points * ONE_PASS_BYTES_PER_POINT <= budget or area <= 0:
+    if fits_beside(points, 1, budget) or area <= 0:
         return None
     per_tile = min(TILE_POINTS, budget // (workers * ONE_PASS_BYTES_PER_POINT * 2))
     edge = math.sqrt(area * per_tile / points)
@@ -254,12 +254,9 @@ def fit_ground(paths: Sequence[Path], headers: Sequence[laspy.LasHeader], segmen
     """The ground model of a merge whose classification says nothing of its ground (classes 0, 1 and
     noise only), where a one-pass run would estimate its ground (:meth:`lrgseg.pipeline.Segmenter.segment`),
     from a first read of its points; None elsewhere (it stops at the first chunk with another class)."""
-    options = segmenter.options
     lo, hi = header_extent(headers)
     unit = las.linear_unit(headers[0])
-    if options.ground_instance is False or GROUND in options.ignored_classes:
-        return None
-    if not options.ground_instance and reach_m(lo, hi, unit) <= ROOM_MAX_M:
+    if not segmenter.estimates_ground(lo, hi, unit):
         return None
     model = None
     for path in paths:
