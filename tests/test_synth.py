@@ -120,6 +120,38 @@ def test_scannet_misregistration_fuses_the_same_room_apart():
     assert np.median(apart.xyz[floor, 2]) == pytest.approx(0.0, abs=0.05)  # shifted across, not up
 
 
+def test_rounded_box_is_hit_on_its_rounded_surface_with_its_normal():
+    """Sphere tracing lands on the rounded box's surface (distance 0), inside the sharp box, never on
+    the corners it cuts away, with unit normals facing the rays; a box with no rounding is untouched."""
+    from lrgseg.synth.shapes import box
+
+    rng = np.random.default_rng(0)
+    half, r = np.array([0.5, 0.3, 0.2]), 0.1
+    soft, sharp = box([1, 2, 0.5], half, 0.4, rounding=r), box([1, 2, 0.5], half, 0.4)
+    origin = np.array([3.0, 3.5, 2.0])
+    d = rng.uniform(-0.6, 0.6, (5000, 3)) + [1, 2, 0.5] - origin
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    t, t_sharp = soft.intersect(origin, d, rng), sharp.intersect(origin, d, rng)
+    hit = np.isfinite(t)
+    assert 0.5 * np.isfinite(t_sharp).sum() < hit.sum() < np.isfinite(t_sharp).sum()
+    assert np.all(t[hit] >= t_sharp[hit])
+    p = origin + t[hit, None] * d[hit]
+    local = np.abs((p - soft.center) @ soft.rot) - (half - r)
+    distance = np.linalg.norm(np.maximum(local, 0), axis=1) + np.minimum(local.max(axis=1), 0) - r
+    assert np.abs(distance).max() < 1e-4
+    n = soft.normal(p, d[hit], rng)
+    assert np.allclose(np.linalg.norm(n, axis=1), 1) and np.all((n * d[hit]).sum(axis=1) < 0)
+    assert box([0, 0, 0], [0.1, 0.1, 0.02], rounding=0.5).rounding == pytest.approx(0.02)
+
+
+def test_scannet_soft_furniture_changes_the_shapes_not_the_room():
+    pytest.importorskip("open3d")
+    boxes, soft = small("scannet", 3, n_frames=20), small("scannet", 3, n_frames=20, soft=1.0)
+    assert np.array_equal(boxes.xyz, small("scannet", 3, n_frames=20, soft=0.0).xyz)
+    assert len(boxes) == len(soft) and not np.array_equal(boxes.xyz, soft.xyz)
+    assert set(np.unique(soft.fields["instance"])) == set(np.unique(boxes.fields["instance"]))
+
+
 def test_scannet_without_open3d_is_one_clear_error(monkeypatch):
     import sys
 

@@ -43,7 +43,9 @@ top at z = 0), ``voxel`` (thinning voxel in m, default 0.005; None keeps every p
 room: ``n_scanners`` (default random 1-3).
 scannet: ``n_points`` (points kept of the fused mesh, default 50,000, times ``points_scale``),
 ``n_frames`` (camera frames, default random 90-139), ``misregistration`` (m, default 0: a failed
-loop closure that fuses the later frames this far off; the room and frames stay the seed's).
+loop closure that fuses the later frames this far off; the room and frames stay the seed's), ``soft``
+(default 0: furniture of sharp boxes; 1: sofas, beds, cushions, pillows, curtains and bags rounded as
+upholstery is, 2-8 cm; the room stays the seed's).
 outdoor: ``sensor`` ("mobile", "terrestrial", "airborne"; default random), ``offset`` (None default,
 a 3-tuple added to every coordinate, or "random" for a UTM-like offset), ``size`` (tile edge in m,
 default random 60-100).

@@ -101,10 +101,10 @@ class _Room:
         return o + u * s + n * out, float(np.arctan2(u[1], u[0]))
 
 
-def _part(obj: Obj, xy: np.ndarray, yaw: float, local: tuple, half: tuple, pal=None) -> None:
+def _part(obj: Obj, xy: np.ndarray, yaw: float, local: tuple, half: tuple, pal=None, rounding: float = 0.0) -> None:
     """Append a box given in an object's own frame (origin ``xy`` on the floor, turned by ``yaw``)."""
     c = np.array([*(xy + _rot2(yaw) @ np.asarray(local[:2], float)), local[2]])
-    p = box(c, half, yaw)
+    p = box(c, half, yaw, rounding=rounding)
     p.palette = pal
     obj.prims.append(p)
 

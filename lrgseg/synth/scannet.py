@@ -125,7 +125,12 @@ def _wall_items(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
                     along = s + side * (width / 2 + cw * (k + 0.5) / n)
                     xy, yaw = room.frame(w, along, 0.1 + 0.03 * (k % 2))
                     curtain.prims.append(
-                        box([*xy, (z1 + 0.15) / 2 + 0.05], [cw / n / 2 + 0.01, 0.015, (z1 + 0.05) / 2], yaw)
+                        box(
+                            [*xy, (z1 + 0.15) / 2 + 0.05],
+                            [cw / n / 2 + 0.01, 0.015, (z1 + 0.05) / 2],
+                            yaw,
+                            rounding=0.015,
+                        )
                     )
     for _ in range(int(rng.integers(0, 4))):
         w = int(rng.integers(4))
@@ -151,15 +156,22 @@ def _sofa(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
     sofa = scene.add(SOFA, fabric, rng, texture=0.05, mix=0.6, smooth=True)
     arm, seat_h = rng.uniform(0.12, 0.25), rng.uniform(0.38, 0.45)
     inner = width / 2 - arm
-    _part(sofa, xy, yaw, (0, 0.05, 0.12), (inner, depth / 2 - 0.05, 0.12))
-    _part(sofa, xy, yaw, (0, -depth / 2 + 0.09, 0.45), (inner, 0.09, 0.45))
+    _part(sofa, xy, yaw, (0, 0.05, 0.12), (inner, depth / 2 - 0.05, 0.12), rounding=0.05)
+    _part(sofa, xy, yaw, (0, -depth / 2 + 0.09, 0.45), (inner, 0.09, 0.45), rounding=0.06)
     for sx in (-1, 1):
-        _part(sofa, xy, yaw, (sx * (width / 2 - arm / 2), 0, 0.32), (arm / 2, depth / 2, 0.32))
+        _part(sofa, xy, yaw, (sx * (width / 2 - arm / 2), 0, 0.32), (arm / 2, depth / 2, 0.32), rounding=0.06)
     n = int(rng.integers(2, 4))
     for k in range(n):
         x = -inner + (k + 0.5) * 2 * inner / n
-        _part(sofa, xy, yaw, (x, 0.08, (0.24 + seat_h) / 2), (inner / n - 0.01, depth / 2 - 0.2, (seat_h - 0.24) / 2))
-        _part(sofa, xy, yaw, (x, -depth / 2 + 0.25, seat_h + 0.22), (inner / n - 0.01, 0.07, 0.22))
+        _part(
+            sofa,
+            xy,
+            yaw,
+            (x, 0.08, (0.24 + seat_h) / 2),
+            (inner / n - 0.01, depth / 2 - 0.2, (seat_h - 0.24) / 2),
+            rounding=0.05,
+        )
+        _part(sofa, xy, yaw, (x, -depth / 2 + 0.25, seat_h + 0.22), (inner / n - 0.01, 0.07, 0.22), rounding=0.05)
     for _ in range(int(rng.integers(0, 3))):
         pillow = scene.add(
             CLUTTER, palette(rng, random_color(rng, val=(0.2, 0.95)), 3, 0.05), rng, texture=0.05, mix=0.4
@@ -170,6 +182,7 @@ def _sofa(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
             yaw + rng.normal(0, 0.3),
             (rng.uniform(-0.7, 0.7) * inner, -depth / 2 + 0.38, seat_h + 0.2),
             (0.2, 0.06, 0.18),
+            rounding=0.05,
         )
 
 
@@ -189,8 +202,8 @@ def _bed(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
         mix=0.6,
     )
     top = rng.uniform(0.45, 0.6)
-    _part(bed, xy, yaw, (0, 0, 0.15), (width / 2, length / 2, 0.15))
-    _part(bed, xy, yaw, (0, -length / 2 + 0.03, 0.55), (width / 2, 0.03, 0.55))
+    _part(bed, xy, yaw, (0, 0, 0.15), (width / 2, length / 2, 0.15), rounding=0.03)
+    _part(bed, xy, yaw, (0, -length / 2 + 0.03, 0.55), (width / 2, 0.03, 0.55), rounding=0.02)
     duvet = palette(rng, random_color(rng, sat=(0.0, 0.6), val=(0.4, 0.95)), 4, 0.04)
     _part(
         bed,
@@ -199,13 +212,16 @@ def _bed(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
         (0, 0.15, (0.3 + top) / 2 + 0.02),
         (width / 2 + 0.03, length / 2 - 0.12, (top - 0.3) / 2 + 0.03),
         duvet,
+        rounding=0.08,
     )
     for k in range(1 if width < 1.3 else 2):
         pillow = scene.add(
             CLUTTER, palette(rng, random_color(rng, sat=(0, 0.3), val=(0.6, 1.0)), 2, 0.02), rng, texture=0.05, mix=0.6
         )
         x = 0 if width < 1.3 else (k - 0.5) * width / 2
-        _part(pillow, xy, yaw, (x, -length / 2 + 0.3, top + 0.07), (min(0.35, width / 4 + 0.1), 0.2, 0.07))
+        _part(
+            pillow, xy, yaw, (x, -length / 2 + 0.3, top + 0.07), (min(0.35, width / 4 + 0.1), 0.2, 0.07), rounding=0.06
+        )
 
 
 def _things_on(scene: Scene, rng: np.random.Generator, xy: np.ndarray, yaw: float, half: tuple, top: float) -> None:
@@ -333,7 +349,7 @@ def _floor_things(scene: Scene, room: _Room, rng: np.random.Generator) -> None:
         thing = scene.add(
             CLUTTER, palette(rng, random_color(rng, val=(0.05, 0.9)), 3, 0.06), rng, texture=0.05, mix=0.4, smooth=True
         )
-        thing.prims.append(box([*xy, d[2] / 2], d / 2, yaw))
+        thing.prims.append(box([*xy, d[2] / 2], d / 2, yaw, rounding=0.04))
 
 
 def build_room(rng: np.random.Generator) -> tuple[Scene, _Room]:
@@ -444,6 +460,7 @@ def generate(
     n_points: int = 50_000,
     n_frames: int | None = None,
     misregistration: float = 0.0,
+    soft: float = 0.0,
 ) -> PointCloud:
     """Build a room, film it and fuse the frames; see :func:`lrgseg.synth.generate_scene` for the options.
 
@@ -451,10 +468,15 @@ def generate(
     walk on, the poses given to the fusion are shifted by this much in a random horizontal direction
     and turned by as much at 3 m, so that surfaces filmed before and after are fused apart, and the
     misplaced copies are annotated as the objects they show.  The room, the camera and every frame
-    stay those of the same seed without it."""
+    stay those of the same seed without it.
+
+    ``soft``: upholstery, cushions, mattresses, pillows, curtains and bags get edges rounded to this
+    many times their natural radius (2-8 cm at 1; 0 keeps the boxes); the room stays the seed's."""
     o3d = optional_import("open3d", "open3d", "scene kind 'scannet'")
     o3c = o3d.core
     scene, room = build_room(rng)
+    for prim in (p for o in scene.objects for p in o.prims):
+        prim.rounding = min(prim.rounding * soft, float(prim.size.min()))
     n_frames = int(n_frames or rng.integers(90, 140))
     lamps = _lamps(room, rng)
     ambient, max_range = rng.uniform(0.15, 0.35), rng.uniform(3.5, 4.5)

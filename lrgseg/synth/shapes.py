@@ -7,7 +7,9 @@ occlusion and grazing-angle losses, at no cost for surfaces it does not see.
 
 Primitive kinds (all in a local frame ``(p - center) @ rot``, ``rot`` columns = local axes):
 
-- ``box``: solid box, ``size`` = half extents.
+- ``box``: solid box, ``size`` = half extents; with ``rounding`` r > 0 its edges and corners are
+  rounded with radius r (upholstery, cushions, mattresses: real soft furniture has no sharp edges),
+  hit by sphere tracing its signed distance inside the box's slabs.
 - ``cylinder``: solid capped cylinder along local z, ``size`` = (radius, radius, half height).
 - ``sphere``: ``size[0]`` = radius.
 - ``bowl``: open hemispherical shell (the lower half of a sphere), seen from outside and inside.
@@ -98,6 +100,7 @@ class Prim:
     density: float = 0.0
     terrain: Terrain | None = None
     palette: np.ndarray | None = None  # overrides the object's palette (a trunk in a tree, books on a shelf)
+    rounding: float = 0.0  # a box's edge radius (see the module docstring)
 
     @property
     def radius(self) -> float:
@@ -122,7 +125,9 @@ class Prim:
         if self.density > 0:
             return _hit_volume(ol, dl, self.size, self.kind, self.density, rng)
         if self.kind == "box":
-            return _hit_box(ol, dl, self.size)
+            return (
+                _hit_rounded_box(ol, dl, self.size, self.rounding) if self.rounding > 0 else _hit_box(ol, dl, self.size)
+            )
         if self.kind == "cylinder":
             return _hit_cylinder(ol, dl, self.size[0], self.size[2])
         if self.kind in ("sphere", "bowl"):
@@ -146,6 +151,9 @@ class Prim:
                 nl = np.zeros_like(pl)
                 rows = np.arange(len(pl))
                 nl[rows, axis] = np.sign(pl[rows, axis])
+                if self.rounding > 0:  # the rounded box's distance gradient: away from its inner box
+                    off = np.sign(pl) * np.maximum(np.abs(pl) - (self.size - self.rounding), 0)
+                    nl = np.where(off.any(axis=1)[:, None], off, nl)
             elif self.kind == "cylinder":
                 r, hh = self.size[0], self.size[2]
                 side = np.hypot(pl[:, 0], pl[:, 1]) / r > np.abs(pl[:, 2]) / hh
@@ -178,6 +186,28 @@ def _hit_box(o: np.ndarray, d: np.ndarray, h: np.ndarray) -> np.ndarray:
     """Slab test: entry distance (rays starting inside a box miss it)."""
     t0, tf = _slabs(o, d, h)
     return np.where((tf >= t0) & (t0 > 1e-6), t0, np.inf)
+
+
+def _hit_rounded_box(o: np.ndarray, d: np.ndarray, h: np.ndarray, r: float) -> np.ndarray:
+    """Sphere tracing of a box of half extents ``h`` with edges rounded to radius ``r``, from where
+    the ray enters the box's slabs (which hold it) until it leaves them; rays starting inside miss."""
+    t, t_out = _slabs(o, d, h)
+    out = np.full(len(d), np.inf)
+    idx = np.flatnonzero((t_out >= t) & (t > 1e-6))
+    t = t[idx]
+    inner = h - min(r, float(h.min()))
+    for _ in range(64):
+        q = np.abs(o[idx] + t[:, None] * d[idx]) - inner
+        outside = np.maximum(q, 0)
+        dist = np.sqrt(dot(outside, outside)) + np.minimum(q.max(axis=1), 0) - r
+        hit = dist < 1e-5
+        out[idx[hit]] = t[hit]
+        t = t + dist
+        go = ~hit & (t <= t_out[idx])
+        idx, t = idx[go], t[go]
+        if not len(idx):
+            break
+    return out
 
 
 def _hit_cylinder(o: np.ndarray, d: np.ndarray, r: float, hh: float) -> np.ndarray:
@@ -298,9 +328,12 @@ class Scene:
         return obj
 
 
-def box(center, half, yaw: float = 0.0, rot: np.ndarray | None = None) -> Prim:
-    """An oriented box from its centre and half extents (rotated by ``yaw`` about z, or by ``rot``)."""
-    return Prim("box", np.asarray(center, float), rot_z(yaw) if rot is None else rot, np.asarray(half, float))
+def box(center, half, yaw: float = 0.0, rot: np.ndarray | None = None, rounding: float = 0.0) -> Prim:
+    """An oriented box from its centre and half extents (rotated by ``yaw`` about z, or by ``rot``),
+    its edges rounded to radius ``rounding`` (at most its smallest half extent)."""
+    half = np.asarray(half, float)
+    rot = rot_z(yaw) if rot is None else rot
+    return Prim("box", np.asarray(center, float), rot, half, rounding=min(float(rounding), float(half.min())))
 
 
 def cylinder(center, radius: float, half_height: float, rot: np.ndarray | None = None) -> Prim:
