@@ -682,8 +682,10 @@ class Segmenter:
             return segment_tiled(self, cloud, truth_field=truth_field, progress=progress, **tiling)
         scan, finite, voxel_size = self.prepare(cloud)
         if len(scan) < 2:
+            chosen = " (chosen from the point spacing)" if self.options.voxel_size is None else ""
             raise InputError(
-                f"{cloud_name(cloud)}: all points fall into one {voxel_size:g} voxel; use a smaller voxel size",
+                f"{cloud_name(cloud)}: all points fall into one voxel of {voxel_size:g}{chosen}; "
+                "give a smaller voxel size",
                 param="voxel_size",
             )
         if self.options.voxel_size is not None and (isolated := isolated_share(scan.grid.keys)) > 0.5:

@@ -250,7 +250,7 @@ def _segment_file(
     )
     if not job.quiet:
         how = (f", tiles of {_tiles(tiles.options, unit)}, {workers} worker(s)") if tiles.options.tiled else ""
-        say(f"lrgseg: [{job.k + 1}/{job.total}] {job.src}: {len(cloud):,} points{how}")
+        say(f"lrgseg: [{job.k + 1}/{job.total}] {job.src}: {len(cloud):,} point{'s' * (len(cloud) != 1)}{how}")
         if picked.profile is not None:
             say(f"lrgseg: model auto: {picked.profile.reason}")
     with _RunReport(unit, None if job.quiet else say) as chosen:
