@@ -328,6 +328,9 @@ def _segment_beside(segmenter: Segmenter, jobs: list[_File], workers: int) -> bo
         except BaseException:
             for helper in active_children():
                 helper.terminate()
+            for future in pending:  # files the helpers finished are complete: their lines still count
+                if future.done() and not future.cancelled() and future.exception() is None:
+                    _tell(future.result())
             raise
     return failed
 
