@@ -340,3 +340,37 @@ def test_average_epochs_ships_the_mean_of_the_last_epochs_weights(tmp_path):
         assert torch.allclose(averaged[k], (first[k] + second[k]) / 2, atol=1e-6)
     with pytest.raises(LrgsegError, match="average_epochs 3"):
         train(run_config("bad", 2, 3), **quiet)
+
+
+def test_a_run_folder_is_continued_or_replaced_only_when_asked_and_a_failed_run_leaves_none(tmp_path, capsys):
+    """A second run into a run's folder is refused (it trained on the first run's samples, shards
+    being named by position); --force starts over, --resume needs a state and the same samples; a
+    run that fails before its first epoch leaves no folder; bad sources and --init exit 2."""
+    from lrgseg import io
+
+    for s in range(2):
+        io.write(boxes_on_floor(s), tmp_path / f"boxes{s}.npz")
+    quiet = {"log": lambda line: None}
+    first = tiny_config([f"{tmp_path}/boxes0.npz@0.1"], tmp_path / "run", epochs=1)
+    train(first, **quiet)
+    other = tiny_config([f"{tmp_path}/boxes1.npz@0.1"], tmp_path / "run", epochs=1)
+    with pytest.raises(LrgsegError, match="already holds a run"):
+        train(other, **quiet)
+    train(other, force=True, **quiet)
+    assert TrainConfig.load(tmp_path / "run" / "config.json").sources == other.sources
+    assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 1  # the old log went too
+    with pytest.raises(LrgsegError, match="other sources or settings"):
+        train(tiny_config([f"{tmp_path}/boxes0.npz@0.1"], tmp_path / "run", epochs=2), resume=True, **quiet)
+    with pytest.raises(LrgsegError, match="no state.pt to resume"):
+        train(tiny_config(first.sources, tmp_path / "new"), resume=True, **quiet)
+    with pytest.raises(LrgsegError, match="no field 'nope'"):
+        train(tiny_config(first.sources, tmp_path / "failed", field="nope"), **quiet)
+    assert not (tmp_path / "new").exists() and not (tmp_path / "failed").exists()
+    for args, message in (
+        (["synth:foo:0-1"], "unknown scene kind 'foo'"),
+        (["synth:tabletop:3-1"], "FIRST <= LAST"),
+        ([first.sources[0], "--init", "bogus"], "--init 'bogus': no such file"),
+    ):
+        code, _, err = run(capsys, "train", *args, "--out", tmp_path / "bad", "--epochs", "1")
+        assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / "bad").exists()

@@ -18,15 +18,15 @@ def train(
     sources: list[str] = typer.Argument(
         None,
         help="Labelled scans: files, folders, globs, dataset roots or "
-        "synth:KIND:FIRST-LAST; each may end in @VOXEL (metres).",
+        "synth:KIND:FIRST-LAST; each may end in @VOXEL (a voxel size in file units).",
     ),
     config: Path | None = typer.Option(
         None, "--config", help="JSON config (see lrgseg.training.train.TrainConfig); command-line options override it."
     ),
     out: Path | None = typer.Option(None, "--out", help="Run folder (config, log, checkpoints)."),
     validation: list[str] | None = typer.Option(None, "--val", help="Validation sources (repeatable)."),
-    epochs: int | None = typer.Option(None, min=1),
-    batch_size: int | None = typer.Option(None, "--batch", min=1),
+    epochs: int | None = typer.Option(None, min=1, help="Passes over the samples (default 10)."),
+    batch_size: int | None = typer.Option(None, "--batch", min=1, help="Samples per step (default 64)."),
     learning_rate: float | None = typer.Option(
         None,
         "--lr",
@@ -41,10 +41,12 @@ def train(
     field: str | None = typer.Option(None, help="Instance field of the labelled scans."),
     workers: int | None = typer.Option(None, min=1, help="Processes for the simulation."),
     resume: bool = typer.Option(False, help="Continue the run in --out from its last epoch."),
+    force: bool = typer.Option(False, "--force", "-f", help="Replace the run --out already holds."),
     init: str | None = typer.Option(
         None,
         "--init",
-        help="Fine-tune this network ('default', 'rgbd' or a .pt) instead of starting from random weights.",
+        help="Fine-tune this network (a bundled one, see 'lrgseg models', or a .pt) instead of starting from "
+        "random weights.",
     ),
 ) -> None:
     """Train the network on labelled scans (region-growing simulation, then fitting)."""
@@ -70,7 +72,7 @@ def train(
     if not base.get("sources"):
         raise LrgsegError("no training sources: give SOURCES or --config")
     cfg = TrainConfig(**base)
-    path = run_training(cfg, resume=resume, log=lambda line: print(line, file=sys.stderr, flush=True))
+    path = run_training(cfg, resume=resume, force=force, log=lambda line: print(line, file=sys.stderr, flush=True))
     print(path)
 
 
@@ -94,7 +96,7 @@ def synth(
     try:
         span = seed_range(seeds)
     except ValueError:
-        raise LrgsegError(f"--seeds {seeds!r}: expected N or FIRST-LAST") from None
+        raise LrgsegError(f"--seeds {seeds!r}: expected N or FIRST-LAST, FIRST <= LAST") from None
     targets = [out_dir / f"{kind}_{s:04d}.{fmt}" for s in span]
     out_dir.mkdir(parents=True, exist_ok=True)
     check_point_outputs([], targets, force)

@@ -47,19 +47,20 @@ def resolve_device(device: str):
     return torch.device(device)
 
 
-def model_file(model: str | Path | None = None) -> Path:
-    """The checkpoint file ``model`` names: a name of :data:`BUNDLED_MODELS` (``None``: ``default``) or a path."""
+def model_file(model: str | Path | None = None, param: str = "model") -> Path:
+    """The checkpoint file ``model`` names: a name of :data:`BUNDLED_MODELS` (``None``: ``default``) or a
+    path; errors name the parameter ``param`` that gave it (``init`` for a fine-tuning start)."""
     name = "default" if model is None else str(model)
     if name not in BUNDLED_MODELS:
         path = Path(model)
         if not path.is_file():
             hint = f" (bundled: {', '.join(BUNDLED_MODELS)})" if not path.suffix else ""
-            raise LrgsegError(f"model {str(model)!r}: no such file{hint}", param="model")
+            raise LrgsegError(f"{param} {str(model)!r}: no such file{hint}", param=param)
         return path.resolve()
     path = bundled_model_path(name)
     if not path.is_file():
         raise LrgsegError(
-            f"the bundled model {path.name} is missing from this installation; name a file", param="model"
+            f"the bundled model {path.name} is missing from this installation; name a file", param=param
         )
     return path.resolve()
 

@@ -105,6 +105,9 @@ def generate_scene(
 
 
 def seed_range(text: str) -> range:
-    """Seeds from ``"N"`` or ``"FIRST-LAST"`` (inclusive); ValueError for anything else."""
+    """Seeds from ``"N"`` or ``"FIRST-LAST"`` (inclusive, FIRST <= LAST); ValueError for anything else."""
     first, _, last = text.partition("-")
-    return range(int(first), int(last or first) + 1)
+    seeds = range(int(first), int(last or first) + 1)
+    if not seeds:
+        raise ValueError(f"seed range {text!r} is empty")
+    return seeds

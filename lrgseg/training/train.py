@@ -7,7 +7,7 @@ format) and ``state.pt`` (optimizer and epoch, for ``--resume``).
 
 Sources are strings: a path, folder or glob of labelled scans (anything :func:`lrgseg.training.datasets.iter_scans`
 reads), or ``synth:KIND:FIRST-LAST`` for the project's generator; each may end in ``@VOXEL`` to set
-its voxel size (metres), e.g. ``synth:tabletop:0-199@0.005``.
+its voxel size (in the scans' units), e.g. ``synth:tabletop:0-199@0.005``.
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import os
+import shutil
 import time
 from collections.abc import Iterator
 from concurrent.futures import ALL_COMPLETED, FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -24,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from lrgseg.cloud import PointCloud
-from lrgseg.errors import LrgsegError
+from lrgseg.errors import LrgsegError, OutputError
 from lrgseg.io.atomic import atomic_output
 from lrgseg.training.simulate import Augmentation, Samples, SimulationSettings, simulate_cloud
 
@@ -119,18 +121,21 @@ def parse_source(source: str, default_voxel: float) -> tuple[str, float]:
     try:
         return spec, float(voxel) if voxel else default_voxel
     except ValueError:
-        raise LrgsegError(f"source {source!r}: the part after @ must be a voxel size in metres") from None
+        raise LrgsegError(f"source {source!r}: the part after @ must be a voxel size (file units)") from None
 
 
 def _synth_spec(spec: str) -> tuple[str, range]:
     """``synth:KIND:FIRST-LAST`` -> (KIND, seeds)."""
-    from lrgseg.synth import seed_range
+    from lrgseg.synth import SCENE_KINDS, seed_range
 
     try:
         _, kind, span = spec.split(":")
-        return kind, seed_range(span)
+        seeds = seed_range(span)
     except ValueError:
-        raise LrgsegError(f"source {spec!r}: expected synth:KIND:FIRST-LAST") from None
+        raise LrgsegError(f"source {spec!r}: expected synth:KIND:FIRST-LAST, FIRST <= LAST") from None
+    if kind not in SCENE_KINDS:
+        raise LrgsegError(f"source {spec!r}: unknown scene kind {kind!r}; choose one of {', '.join(SCENE_KINDS)}")
+    return kind, seeds
 
 
 def _scans(spec: str, field: str) -> Iterator[tuple[int, object]]:
@@ -176,7 +181,9 @@ def _simulate_job(args) -> int:
 def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=print) -> list[Path]:
     """Simulate every scan of ``sources`` into ``folder`` (one shard per scan; existing shards reused).
 
-    At most two scans per worker are in flight, so a large dataset is never held in memory at once."""
+    At most two scans per worker are in flight, so a large dataset is never held in memory at once.
+    The folder's ``made_of.json`` records what the shards were simulated from, so that shards of other
+    sources or settings are refused rather than trained on."""
     folder.mkdir(parents=True, exist_ok=True)
     settings = SimulationSettings(
         inlier_points=config.inlier_points,
@@ -188,6 +195,7 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
         reach=config.reach if config.simulation_reach is None else config.simulation_reach,
     )
     augment = augmentation(config)
+    _check_made_of(folder, sources, config, settings, augment)
     workers = max(1, config.workers)
     shards: list[Path] = []
     done = total = 0
@@ -219,6 +227,55 @@ def build_samples(sources: list[str], config: TrainConfig, folder: Path, log=pri
     if done:
         log(f"simulated {done} scans, {total} samples, {time.time() - start:.0f} s")
     return shards
+
+
+def _check_made_of(folder: Path, sources, config: TrainConfig, settings, augment) -> None:
+    """Record what ``folder``'s samples are simulated from, refusing shards made from anything else."""
+    made_of = {
+        "sources": list(sources),
+        "voxel_size": config.voxel_size,
+        "field": config.field,
+        "seed": config.seed,
+        "settings": asdict(settings),
+        "augment": asdict(augment) if augment is not None else None,
+    }
+    made_of = json.loads(json.dumps(made_of))
+    record = folder / "made_of.json"
+    if any(folder.glob("*.npz")) and (not record.is_file() or json.loads(record.read_text()) != made_of):
+        raise LrgsegError(
+            f"{folder}: holds samples simulated from other sources or settings than this run's; "
+            "start a new run (another --out, or --force to replace the run)"
+        )
+    with atomic_output(record) as stream:
+        stream.write(json.dumps(made_of, indent=1).encode())
+
+
+RUN_FILES = ("config.json", "model.pt", "state.pt", "log.jsonl", "samples")  #: what a run folder holds
+
+
+def open_run(out: Path, *, resume: bool = False, force: bool = False) -> bool:
+    """Make ``out`` ready for a run; True if this call created it.  A folder holding a run is
+    continued only with ``resume`` and replaced only with ``force`` (its files removed first, so no
+    stale sample or log of the old run survives into the new one)."""
+    held = [name for name in RUN_FILES if (out / name).exists()]
+    if resume:
+        if not (out / "state.pt").is_file():
+            raise OutputError(f"{out}: no state.pt to resume from; start the run without --resume")
+        return False
+    if held and not force:
+        raise OutputError(
+            f"{out}: already holds a run ({', '.join(held)}); use --resume to continue it or --force to start over"
+        )
+    for name in held:
+        (shutil.rmtree if (out / name).is_dir() else Path.unlink)(out / name)
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot make the run folder ({exc.strerror})") from None
+    if not os.access(out, os.W_OK):
+        raise OutputError(f"{out}: the run folder is not writable")
+    return created
 
 
 def load_samples(shards: list[Path]) -> Samples:
@@ -341,7 +398,7 @@ def _init_network(config: TrainConfig):
 
     if unknown := _unknown(config.init_settings, ModelConfig):
         raise LrgsegError(f"init_settings: unknown network settings {unknown}")
-    start = load_checkpoint(model_file(config.init), "cpu", overrides=config.init_settings).model
+    start = load_checkpoint(model_file(config.init, param="init"), "cpu", overrides=config.init_settings).model
     for name in NETWORK_FIELDS:
         setattr(config, name, getattr(start.config, name))
     return start
@@ -361,20 +418,40 @@ def _blend(model, init_state: dict | None, share: float):
     return blended
 
 
-def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
-    """Run the whole recipe; returns the path of the final ``model.pt``."""
-    import torch
-
+def train(config: TrainConfig, *, resume: bool = False, force: bool = False, log=print) -> Path:
+    """Run the whole recipe; returns the path of the final ``model.pt``.  A run that fails before its
+    first epoch is saved leaves no run behind (see :func:`open_run` for an existing run folder)."""
     from lrgseg.grow.models import resolve_device
-    from lrgseg.grow.network import save_checkpoint, step_loss
 
     if not 1 <= config.average_epochs <= config.epochs:
         raise LrgsegError(f"average_epochs {config.average_epochs}: must be 1 to epochs ({config.epochs})")
+    for source in [*config.sources, *(config.validation or [])]:
+        spec, _ = parse_source(source, config.voxel_size)
+        if spec.startswith("synth:"):
+            _synth_spec(spec)
     start = _init_network(config)
-    out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
-    config.save(out / "config.json")
     device = resolve_device(config.device)
+    out = Path(config.out)
+    created = open_run(out, resume=resume, force=force)
+    try:
+        return _fit(config, start, device, out, resume, log)
+    except BaseException:
+        if not (out / "model.pt").exists():
+            for name in RUN_FILES if not resume else ():
+                path = out / name
+                (shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True))
+            if created:
+                shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+def _fit(config: TrainConfig, start, device, out: Path, resume: bool, log) -> Path:
+    """:func:`train` in a run folder made ready: simulate, then fit epoch by epoch."""
+    import torch
+
+    from lrgseg.grow.network import save_checkpoint, step_loss
+
+    config.save(out / "config.json")
     torch.manual_seed(config.seed)
     train_samples = load_samples(build_samples(config.sources, config, out / "samples" / "train", log))
     val_samples = (
@@ -394,7 +471,7 @@ def train(config: TrainConfig, *, resume: bool = False, log=print) -> Path:
     first_epoch = 0
     average = None  #: running mean of the weights over the averaged epochs so far
     state_path = out / "state.pt"
-    if resume and state_path.exists():
+    if resume:
         state = torch.load(state_path, map_location=device, weights_only=False)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
