@@ -59,9 +59,7 @@ def model_file(model: str | Path | None = None, param: str = "model") -> Path:
         return path.resolve()
     path = bundled_model_path(name)
     if not path.is_file():
-        raise LrgsegError(
-            f"the bundled model {path.name} is missing from this installation; name a file", param=param
-        )
+        raise LrgsegError(f"the bundled model {path.name} is missing from this installation; name a file", param=param)
     return path.resolve()
 
 
