@@ -142,6 +142,11 @@ def test_text_variants(tmp_path: Path) -> None:
         tmp_path / "o.xyz"
     ).read_bytes() == b"//X,Y,Z,R,G,B,instance\r\n0.1,0.2,0.3,0.5,0.5,1.0,4\r\n1,2,3,0,0,0,5\r\n"
 
+    (tmp_path / "d.xyz").write_text("0.1,0.2,0.3\n1,2,3\n")  # no header: the one written is comma-separated
+    io.write(io.read(tmp_path / "d.xyz"), tmp_path / "od.xyz", labels=np.array([4, 5], np.int32))
+    assert (tmp_path / "od.xyz").read_text() == "# x,y,z,instance\n0.1,0.2,0.3,4\n1,2,3,5\n"
+    assert list(io.read(tmp_path / "od.xyz").fields) == ["x", "y", "z", "instance"]
+
     (tmp_path / "c.txt").write_text("x y z\n0 0 0\n1 1 1\n")
     assert list(io.read(tmp_path / "c.txt").fields) == ["x", "y", "z"]
 

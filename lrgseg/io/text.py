@@ -185,7 +185,9 @@ def write(cloud: PointCloud, stream: BinaryIO, labels: np.ndarray | None, field:
             if src.header_row is not None:
                 lines[src.header_row] = f"{src.lines[src.header_row].rstrip()}{src.sep}{field}"
             else:
-                names = np.array([f"{'//' if pts else '#'} {' '.join(src.names)} {field}"], dtype=_STR)
+                # in the rows' own separator, so that the labelled file reads back with these names
+                sep = src.sep if src.sep.strip() else " "
+                names = np.array([f"{'//' if pts else '#'} {sep.join([*src.names, field])}"], dtype=_STR)
                 lines = np.insert(lines, src.data_rows[0], names)
         newline = src.newline
     else:
