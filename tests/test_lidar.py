@@ -507,6 +507,36 @@ def test_preview_command_and_segment_preview(tmp_path: Path, capsys, fake_segmen
     assert code == 2 and "no field 'instance'" in one_error_line(err)
 
 
+def test_a_preview_that_cannot_be_written_leaves_no_output(tmp_path: Path, capsys, fake_segment, monkeypatch) -> None:
+    """A file is done with both of its outputs or with neither; a preview folder the system refuses
+    is one line, and the -o folder made for the same run goes again."""
+    from lrgseg.errors import OutputError
+    from lrgseg.evaluation import preview
+
+    src, second = make_las(tmp_path / "tile.las"), make_las(tmp_path / "other.las")
+
+    def refused(*args, **kwargs):
+        raise OutputError(f"{tmp_path / 'seg.png'}: cannot write in {tmp_path} (No space left on device)")
+
+    monkeypatch.setattr(preview, "render_preview", refused)
+    code, _, err = run(capsys, "segment", src, "--preview", tmp_path / "seg.png", "-q")
+    assert code == 2 and "No space left" in one_error_line(err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other.las", "tile.las"]
+
+    mkdir = Path.mkdir
+
+    def read_only_views(folder: Path, *args, **kwargs):
+        if folder.name == "views":
+            raise OSError(30, "Read-only file system")
+        return mkdir(folder, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "mkdir", read_only_views)
+    argv = ["segment", src, second, "-o", tmp_path / "out", "--preview", f"{tmp_path / 'views'}/", "-q"]
+    code, _, err = run(capsys, *argv)
+    assert code == 2 and "views: cannot make the output folder (Read-only file system)" in one_error_line(err)
+    assert not (tmp_path / "out").exists()
+
+
 def test_preview_views_have_file_unit_axes_and_a_scale_bar() -> None:
     from matplotlib.figure import Figure
 

@@ -157,6 +157,12 @@ def test_rejects_non_open3d_input():
         segment_point_cloud(np.zeros((10, 3)))
 
 
+def test_an_empty_cloud_is_one_clear_error_in_both_apis():
+    for empty in (o3d.geometry.PointCloud(), o3d.t.geometry.PointCloud()):
+        with pytest.raises(LrgsegError, match="the cloud has no points"):
+            segment_point_cloud(empty, 0.005)
+
+
 def test_clear_message_without_open3d(monkeypatch):
     monkeypatch.setitem(sys.modules, "open3d", None)
     with pytest.raises(LrgsegError, match=r"lrgseg\[open3d\]"):

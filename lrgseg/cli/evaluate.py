@@ -21,7 +21,7 @@ from lrgseg.cli.common import (
 from lrgseg.errors import LrgsegError
 from lrgseg.evaluation import report
 from lrgseg.grow import STRATEGIES
-from lrgseg.io.outputs import check_outputs
+from lrgseg.io.outputs import check_outputs, make_folder
 from lrgseg.pipeline import ALL_METHODS, SegmentOptions, check_length
 
 
@@ -82,7 +82,7 @@ def evaluate(
     reports = [p for p in (json_out, csv_out, *(previews or [])) if p is not None]
     check_outputs([p for pair in pairs for p in pair if p is not None], reports, force=force, new_folder=new_folder)
     if new_folder is not None:
-        new_folder.mkdir()
+        make_folder(new_folder)
     rows = report.evaluate_files(
         pairs, gt_field=gt_field, pred_field=pred_field, voxel_size=voxel_size, previews=previews, replace=force
     )

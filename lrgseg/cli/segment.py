@@ -38,7 +38,7 @@ from lrgseg.cli.common import (
     with_segment_options,
 )
 from lrgseg.errors import LrgsegError
-from lrgseg.io.outputs import check_outputs
+from lrgseg.io.outputs import check_outputs, make_folder
 from lrgseg.pipeline import GROUND_LOG, VOXEL_LOG, Segmenter, SegmentOptions
 from lrgseg.provenance import record, sidecar_for
 from lrgseg.scale import tiled as scale
@@ -135,9 +135,16 @@ def segment(
     previews, preview_folder = plan_previews(preview, [plain_stem(dst) for dst in outputs])
     if previews is not None:
         check_outputs(inputs, previews, force=force, new_folder=preview_folder)
-    for made in (new_folder, preview_folder):
-        if made is not None:
-            made.mkdir()
+    made: list[Path] = []
+    try:
+        for folder in (new_folder, preview_folder):
+            if folder is not None and folder not in made:
+                make_folder(folder)
+                made.append(folder)
+    except LrgsegError:
+        for folder in made:  # both or neither
+            folder.rmdir()
+        raise
     segmenter = Segmenter(options)
 
     def job(k: int) -> _File:
@@ -262,7 +269,13 @@ def _segment_file(
     if job.preview is not None:
         from lrgseg.evaluation.preview import render_preview
 
-        render_preview(cloud.xyz, labels, job.preview, title=job.dst.name, unit=unit, replace=job.force)
+        try:
+            render_preview(cloud.xyz, labels, job.preview, title=job.dst.name, unit=unit, replace=job.force)
+        except BaseException:  # a file is done with both of its outputs or with neither
+            for made in (job.dst, sidecar_for(job.dst)):
+                if made is not None:
+                    made.unlink(missing_ok=True)
+            raise
     if not job.quiet:
         say(_done_line(job, int(labels.max(initial=-1)) + 1, int((labels < 0).sum()), start))
 

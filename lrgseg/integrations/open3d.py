@@ -60,7 +60,8 @@ def from_open3d(pcd: Any) -> PointCloud:
         return PointCloud.from_arrays(xyz, colors=colors, **extra)
 
     attrs = {key: _tensor_numpy(pcd.point[key]) for key in pcd.point}
-    xyz = attrs.pop("positions").astype(np.float64)
+    # an empty tensor cloud has no positions attribute at all: it is a cloud of no points
+    xyz = attrs.pop("positions", np.zeros((0, 3))).astype(np.float64)
     n = len(xyz)
     attrs = {k: (v.reshape(n) if v.ndim == 2 and v.shape[1] == 1 else v) for k, v in attrs.items()}
     colors = normalize_colors(attrs.pop("colors")) if "colors" in attrs else None

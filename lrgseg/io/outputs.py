@@ -61,3 +61,12 @@ def check_outputs(
         (dst, what), more = existing[0], [str(path) for path, _ in existing[1:]]
         also = f", and {len(more)} more: {', '.join(more[:5])}{', ...' if len(more) > 5 else ''}" if more else ""
         raise OutputError(f"{dst}: {what}{also} (use --force to replace {'them' if more else 'it'})")
+
+
+def make_folder(folder: Path) -> None:
+    """Make an output folder that the output check planned (existing already is fine), as one
+    :class:`OutputError` line where the system refuses (a read-only or virtual file system)."""
+    try:
+        Path(folder).mkdir(exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{folder}: cannot make the output folder ({exc.strerror})") from None
