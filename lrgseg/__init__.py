@@ -45,3 +45,8 @@ def __getattr__(name: str):
 
         return getattr(import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'lrgseg' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    """The lazy names too, so that tab completion and ``dir(lrgseg)`` show the API."""
+    return sorted({*globals(), *__all__})

@@ -51,6 +51,8 @@ from lrgseg.units import warn_degrees
 AUTO = "auto"  #: the ``model`` that picks a network per scan (:mod:`lrgseg.profiles`)
 #: every value ``method`` takes: the network, the ground-truth oracle, and the classical baselines
 ALL_METHODS = ("lrgnet", "oracle", *METHODS)
+#: the methods the command line offers (the oracle, an upper bound for research, is left to the API)
+LISTED_METHODS = tuple(m for m in ALL_METHODS if m != "oracle")
 DEFAULT_BUFFER_FRACTION = 0.2  #: default ``tile_buffer`` as a fraction of ``tile_size`` (docs/scale.md, session 9)
 #: every voxel size a Segmenter resolves is logged here (see :meth:`Segmenter.voxel_size_for`)
 VOXEL_LOG = logging.getLogger("lrgseg.voxel")
@@ -102,7 +104,7 @@ class SegmentOptions:
 
     method: str = field(
         default="lrgnet",
-        metadata={"help": (f"Segmentation method: {', '.join(m for m in ALL_METHODS if m != 'oracle')}.")},
+        metadata={"help": (f"Segmentation method: {', '.join(LISTED_METHODS)}.")},
     )
     model: str = field(
         default=AUTO,
@@ -203,7 +205,9 @@ class SegmentOptions:
 
     def __post_init__(self) -> None:
         if self.method not in ALL_METHODS:
-            raise LrgsegError(f"method {self.method!r}: unknown; choose from {', '.join(ALL_METHODS)}", param="method")
+            raise LrgsegError(
+                f"method {self.method!r}: unknown; choose from {', '.join(LISTED_METHODS)}", param="method"
+            )
         if self.search not in STRATEGIES:
             raise LrgsegError(f"search {self.search!r}: unknown; choose from {', '.join(STRATEGIES)}", param="search")
         if self.model is None or isinstance(self.model, Path):

@@ -154,7 +154,7 @@ def test_refusals_leave_everything_untouched(tmp_path: Path, capsys, fake_segmen
     ("option", "message"),
     [
         (["--search", "sideways"], "--search 'sideways': unknown; choose from greedy"),
-        (["--device", "tpu"], "unknown device 'tpu'"),
+        (["--device", "tpu"], "--device 'tpu': unknown"),
         (["--voxel-size", "0"], "--voxel-size 0: must be a positive"),
         (["--voxel-size", "nan"], "must be a positive"),
         (["--seed", "-3"], "--seed -3: must be a whole number, 0 or more"),

@@ -170,6 +170,15 @@ def test_evaluate_scan_uses_first_point_per_voxel():
     assert s["all_miou"] == pytest.approx((1 / 2 + 1 / 2) / 2)  # A vs p0: 1/2; B vs p1: 1/2
 
 
+def test_evaluate_with_a_voxel_size_needs_positions_and_a_positive_size():
+    gt = pred = np.array([0, 0, 1])
+    with pytest.raises(InputError, match="voxel_size needs the points' xyz"):
+        ev.evaluate(gt, pred, voxel_size=0.01)  # it scored every label as if no voxel size were given
+    with pytest.raises(InputError, match="voxel_size -1: must be a positive"):
+        ev.evaluate(gt, pred, xyz=np.zeros((3, 3)), voxel_size=-1)
+    assert ev.evaluate(gt, pred, xyz=np.eye(3), voxel_size=0.01)["points"] == 3
+
+
 def test_mean_row_weights_scans_equally():
     rows = [{"scan": "a", "nmi": 1.0, "points": 10}, {"scan": "b", "nmi": 0.5, "points": 1000}]
     assert ev.mean_row(rows) == {"scan": "mean", "nmi": 0.75, "points": 505.0}
@@ -356,7 +365,7 @@ def test_benchmark_harness_and_cli(tmp_path, capsys):
     assert "dbscan" in out and "s/scan" in out
     assert len(json.loads((tmp_path / "b.json").read_text())) == 3
     code, _, err = run(capsys, "bench", tmp_path / "scans", "--methods", "watershed")
-    assert code == 2 and "--method 'watershed': unknown" in one_error_line(err)
+    assert code == 2 and "--methods 'watershed': unknown" in one_error_line(err)
     code, _, err = run(capsys, "bench", tmp_path / "scans", "--methods", "dbscan", "--score-voxel-size", "0")
     assert code == 2 and "--score-voxel-size 0: must be a positive number" in one_error_line(err)
 

@@ -22,7 +22,7 @@ from lrgseg.errors import LrgsegError
 from lrgseg.evaluation import report
 from lrgseg.grow import STRATEGIES
 from lrgseg.io.outputs import check_outputs, make_folder
-from lrgseg.pipeline import ALL_METHODS, SegmentOptions, check_length
+from lrgseg.pipeline import ALL_METHODS, LISTED_METHODS, SegmentOptions, check_length
 
 
 @app.command()
@@ -97,9 +97,7 @@ def bench(
     inputs: Annotated[list[Path], typer.Argument(help="Labelled scans: files and/or folders.")],
     methods: Annotated[
         str,
-        typer.Option(
-            "--methods", help=f"Comma-separated: any of {', '.join(m for m in ALL_METHODS if m != 'oracle')}."
-        ),
+        typer.Option("--methods", help=f"Comma-separated: any of {', '.join(LISTED_METHODS)}."),
     ] = "lrgnet,smoothness",
     search: Annotated[
         str, typer.Option("--search", help=f"Comma-separated search strategies for lrgnet ({', '.join(STRATEGIES)}).")
@@ -129,6 +127,8 @@ def bench(
     searches = [s.strip() for s in search.split(",") if s.strip()]
     if not names or not searches:
         raise LrgsegError("give at least one method and one search strategy")
+    if unknown := [m for m in names if m not in ALL_METHODS]:
+        raise LrgsegError(f"--methods {unknown[0]!r}: unknown; choose from {', '.join(LISTED_METHODS)}")
     check_length(score_voxel_size, "score_voxel_size")
     shared = {k: v for k, v in dataclasses.asdict(options).items() if k not in ("method", "search")}
     segmenters = segmenters_for(names, searches, **shared)

@@ -374,7 +374,11 @@ def evaluate(
     With ``xyz`` and ``voxel_size`` the protocol's figures are computed on one point per voxel and
     the all-point figures are added with an ``all_`` prefix; otherwise on the labels as given.
     """
-    if xyz is not None and voxel_size is not None:
+    if voxel_size is not None:
+        if xyz is None:  # a voxel needs the points' positions: scoring every label would mislead
+            raise InputError("voxel_size needs the points' xyz to score one point per voxel", param="voxel_size")
+        if not (np.isfinite(voxel_size) and voxel_size > 0):
+            raise InputError(f"voxel_size {voxel_size!r}: must be a positive number", param="voxel_size")
         return evaluate_scan(xyz, gt, pred, voxel_size)
     return scores(gt, pred)
 

@@ -24,7 +24,7 @@ def bundled_model_path(name: str = "default") -> Path:
 def check_device(device: str) -> str:
     """Refuse a device name torch would not understand here, before any work is done."""
     if device not in DEVICES and not device.startswith("cuda:"):
-        raise LrgsegError(f"unknown device {device!r}; use auto, cpu or cuda", param="device")
+        raise LrgsegError(f"device {device!r}: unknown; use auto, cpu, cuda or cuda:N", param="device")
     if device.startswith("cuda"):
         import torch
 

@@ -45,7 +45,8 @@ def check_outputs(
             raise OutputError(f"{dst}: is an input of this run ({sources[key]}); lrgseg never overwrites its input")
         if key in seen:
             raise OutputError(
-                f"{dst}: two outputs of this run would both be written there; give -o a folder or name them apart"
+                f"{dst}: two outputs of this run would both be written there "
+                "(inputs of the same name, or one report path given twice)"
             )
         seen[key] = dst
         if dst.is_dir():
