@@ -227,3 +227,20 @@ def test_ascii_ply_with_mixed_polygons(tmp_path: Path) -> None:
         1,
     ]
     assert [list(f) for f in out["face"]["vertex_indices"]] == [[0, 1, 2], [0, 1, 2, 3]]
+
+
+def test_ascii_ply_keeps_the_users_tokens(tmp_path: Path) -> None:
+    """Rows come back as the user wrote them, plus the label: 0.649719656 (a float32's 9 digits) is
+    not rewritten as the float64 digits 0.6497196555137634 of the same value; a label replacing a
+    property in place is formatted."""
+    header = (
+        "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 1\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    (tmp_path / "t.ply").write_text(header + "0.649719656 1e-3 +2.50\n7 8 9\n3 0 1 1\n")
+    io.write(io.read(tmp_path / "t.ply"), tmp_path / "o.ply", labels=np.array([4, -1], np.int32))
+    text = (tmp_path / "o.ply").read_text()
+    assert text.endswith("end_header\n0.649719656 1e-3 +2.50 4\n7 8 9 -1\n3 0 1 1\n")
+    assert "property int instance\n" in text
+    io.write(io.read(tmp_path / "o.ply"), tmp_path / "p.ply", labels=np.array([5, 6], np.int32), replace_field=True)
+    assert list(io.read(tmp_path / "p.ply").fields["instance"]) == [5, 6]

@@ -78,12 +78,16 @@ def _read_ascii(path: Path) -> plyfile.PlyData | None:
             return None
         out = plyfile.PlyElement(element.name, element.properties, count, comments=element.comments)
         out.data = data
+        out.text_rows = rows  # the user's own tokens, written back as they were (see _write_ascii)
         elements.append(out)
     return plyfile.PlyData(elements, text=True, comments=skeleton.comments, obj_info=skeleton.obj_info)
 
 
 def _write_ascii(data: plyfile.PlyData, stream: BinaryIO) -> bool:
-    """Write an ASCII PLY with vectorised formatting; False (nothing written) where that does not apply."""
+    """Write an ASCII PLY with vectorised formatting; False (nothing written) where that does not apply.
+
+    An element read from ASCII keeps its rows' text (``text_rows``: ``0.649719656`` stays so, not the
+    float64 digits of the same float32), with a label appended to each row where one was added."""
     if any(
         isinstance(p, plyfile.PlyListProperty) and el.data.dtype[p.name].shape == ()
         for el in data.elements
@@ -93,6 +97,9 @@ def _write_ascii(data: plyfile.PlyData, stream: BinaryIO) -> bool:
     stream.write(data.header.encode("ascii") + b"\n")
     for el in data.elements:
         if not len(el.data):
+            continue
+        if (text := getattr(el, "text_rows", None)) is not None:
+            stream.write(("\n".join(text) + "\n").encode("ascii"))
             continue
         parts = []
         for p in el.properties:
@@ -193,6 +200,9 @@ def _with_label(element: plyfile.PlyElement, labels: np.ndarray, field: str) -> 
         new[p.name] = labels if p.name == field else old[p.name]
     out = plyfile.PlyElement(element.name, props, len(new), comments=element.comments)
     out.data = new
+    if (text := getattr(element, "text_rows", None)) is not None and field not in names:
+        rows = np.strings.add(np.strings.rstrip(np.array(text, dtype=_STR)), " ")
+        out.text_rows = np.strings.add(rows, labels.astype(_STR)).tolist()
     return out
 
 
