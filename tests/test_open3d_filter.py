@@ -107,6 +107,12 @@ def test_add_instance_attribute_accepts_filter_output_and_checks_length():
         add_instance_attribute(tpcd, np.zeros(3, dtype=np.int32))
     with pytest.raises(LrgsegError, match="legacy"):
         add_instance_attribute(o3d.geometry.PointCloud(), np.zeros(0, dtype=np.int32))
+    with pytest.raises(LrgsegError, match="already has an attribute 'labels'.*replace=True"):
+        add_instance_attribute(tpcd, np.ones(4, dtype=np.int32), key="labels")  # a ground truth, say
+    add_instance_attribute(tpcd, np.ones(4, dtype=np.int32), key="labels", replace=True)
+    np.testing.assert_array_equal(tpcd.point["labels"].numpy().ravel(), [1, 1, 1, 1])
+    with pytest.raises(LrgsegError, match="'positions'; name another key$"):
+        add_instance_attribute(tpcd, np.ones(4, dtype=np.int32), key="positions", replace=True)
 
 
 def test_colorize_instances_legacy_and_tensor():

@@ -129,17 +129,23 @@ def _labels_numpy(labels: Any, n: int) -> np.ndarray:
     return labels.astype(np.int32)
 
 
-def add_instance_attribute(tpcd: Any, labels: Any, key: str = "instance") -> Any:
+def add_instance_attribute(tpcd: Any, labels: Any, key: str = "instance", *, replace: bool = False) -> Any:
     """Store labels in a tensor cloud as an (N,1) Int32 attribute, the shape Open3D's PLY writer keeps.
 
     Returns the same cloud, so ``o3d.t.io.write_point_cloud(path, add_instance_attribute(pcd, labels))``
     writes a PLY whose int ``instance`` vertex property lrgseg and Open3D read back (for CloudCompare,
-    name it ``scalar_instance``: see ``plugins/cloudcompare/README.md``).
+    name it ``scalar_instance``: see ``plugins/cloudcompare/README.md``).  An attribute of that name
+    (a ground truth, often) is replaced only with ``replace=True``, as ``lrgseg segment`` asks ``--force``.
     """
     if _kind(tpcd) != "tensor":
         raise LrgsegError(
             "legacy Open3D clouds cannot carry attributes: convert with "
             "open3d.t.geometry.PointCloud.from_legacy(pcd) first"
+        )
+    if key in ("positions", "colors", "normals") or (key in tpcd.point and not replace):
+        raise LrgsegError(
+            f"the cloud already has an attribute {key!r}; name another key"
+            + ("" if key in ("positions", "colors", "normals") else " or pass replace=True")
         )
     o3d = _open3d()
     values = _labels_numpy(labels, len(tpcd.point["positions"])).reshape(-1, 1)
