@@ -11,6 +11,7 @@ written with the same ``instance`` and ``semantic`` fields to a new folder::
     python benchmarks/room_stress.py ghost DEV OUT        # half the room's surfaces doubled, 2-5 cm off
     python benchmarks/room_stress.py thin DEV OUT --share 0.4   # 40 % of the points: a 2.5x larger room
     python benchmarks/room_stress.py decimate DEV OUT --share 0.15  # flat areas thinned to 15 %, detail kept
+    python benchmarks/room_stress.py turn DEV OUT [--tilt 3]   # walls 15-75 degrees off the grid's axes
 
 then ``lrgseg bench OUT --methods lrgnet,smoothness --voxel-size 0.1 --score-voxel-size 0.1``.
 """
@@ -119,14 +120,40 @@ def decimate(cloud: PointCloud, rng: np.random.Generator, *, share: float = 0.15
     return _with(cloud, cloud.xyz[keep], cloud.colors[keep], keep)
 
 
+def turn(cloud: PointCloud, rng: np.random.Generator, *, tilt: float = 0.0) -> PointCloud:
+    """The room turned about its vertical axis by 15-75 degrees (its walls off the voxel grid's axes,
+    as a scan's are unless it was aligned) and tipped by up to ``tilt`` degrees (a reconstruction whose
+    gravity was estimated, not measured)."""
+    xyz = cloud.local_xyz()
+    centre = xyz.mean(axis=0)
+    yaw = np.radians(rng.uniform(15, 75))
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    if tilt:
+        axis = np.array([*rng.normal(size=2), 0.0])
+        axis /= np.linalg.norm(axis)
+        angle = np.radians(rng.uniform(-tilt, tilt))
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        rot = (np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k) @ rot
+    return _with(cloud, (xyz - centre) @ rot.T + centre + (cloud.xyz[0] - xyz[0]), cloud.colors)
+
+
 def _with(cloud: PointCloud, xyz: np.ndarray, colors: np.ndarray, keep: np.ndarray | None = None) -> PointCloud:
     """A cloud of ``xyz`` and ``colors`` with the source's label fields (of the ``keep`` points, a mask or rows)."""
     fields = {name: cloud.fields[name] if keep is None else cloud.fields[name][keep] for name in KEPT_FIELDS}
     return PointCloud.from_arrays(xyz, colors=colors, **fields)
 
 
-FAULTS = {"texture": texture, "holes": holes, "warp": warp, "ghost": ghost, "thin": thin, "decimate": decimate}
-OPTIONS = {"amplitude": "warp", "share": ("thin", "decimate")}  #: each fault's own option
+FAULTS = {
+    "texture": texture,
+    "holes": holes,
+    "warp": warp,
+    "ghost": ghost,
+    "thin": thin,
+    "decimate": decimate,
+    "turn": turn,
+}
+OPTIONS = {"amplitude": "warp", "share": ("thin", "decimate"), "tilt": "turn"}  #: each fault's own option
 
 
 def main() -> None:
@@ -140,6 +167,7 @@ def main() -> None:
         type=float,
         help="thin: the share of the points kept (0.4); decimate: the share kept on flat areas (0.15)",
     )
+    parser.add_argument("--tilt", type=float, help="turn only: the largest tip off vertical in degrees (0)")
     args = parser.parse_args()
     options = {name: getattr(args, name) for name in OPTIONS if getattr(args, name) is not None}
     for name in options:

@@ -38,7 +38,7 @@ from lrgseg.classes import (
     warn_no_ground,
 )
 from lrgseg.cloud import PointCloud
-from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size
+from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size, wall_yaw
 from lrgseg.core.voxel import isolated_share
 from lrgseg.errors import InputError, LrgsegError
 from lrgseg.grow import STRATEGIES
@@ -89,6 +89,10 @@ class SegmentOptions:
     merge_planes : after growing, join nearby coplanar segments of one colour
         (:func:`lrgseg.grow.merge.merge_coplanar`; lrgnet only; None: the profile's under
         ``model="auto"``, else off).
+    align_walls : before thinning, turn the scan about the vertical so that its dominant walls run
+        along the voxel grid (:func:`lrgseg.core.features.wall_yaw`; every point keeps its label;
+        one pass only, not tiles; None: the profile's under ``model="auto"``, on for laser-scanned
+        rooms, else off).
     restarts, beam_width : the sizes of the ``restart-*`` and ``beam-*`` searches.
     tile_size, tile_buffer : segment in square XY tiles of ``tile_size`` with a ``tile_buffer``
         overlap (file units; default 20 % of the tile) to bound memory (None: no tiling).
@@ -159,6 +163,16 @@ class SegmentOptions:
             )
         },
     )
+    align_walls: bool | None = field(
+        default=None,
+        metadata={
+            "help": (
+                "Turn the scan about the vertical so that its walls run along the voxel grid before thinning (a "
+                "scan comes at any angle; the network reads walls across the grid worse). Default: on for room "
+                "scans of uneven density (laser scans) with --model auto, else off."
+            )
+        },
+    )
     restarts: int = field(default=10, metadata={"help": "Stochastic runs per seed of the restart-* searches."})
     beam_width: int = field(
         default=3, metadata={"help": "Regions kept, and candidates per region, of the beam-* searches."}
@@ -222,7 +236,11 @@ class SegmentOptions:
                 _check_int(getattr(self, name), name)
         for name in ("restarts", "beam_width"):
             _check_int(getattr(self, name), name, least=1)
-        for name, value in (("merge_planes", self.merge_planes), ("ground_instance", self.ground_instance)):
+        for name, value in (
+            ("merge_planes", self.merge_planes),
+            ("align_walls", self.align_walls),
+            ("ground_instance", self.ground_instance),
+        ):
             if not isinstance(value, (bool, np.bool_, type(None))):
                 raise LrgsegError(f"{name} {getattr(self, name)!r}: expected true or false", param=name)
         check_length(self.tile_size, "tile_size", zero_is_none=True)
@@ -536,6 +554,8 @@ class Segmenter:
         name, finite = finite_points(cloud)
         if voxel_size is None:
             voxel_size = self.voxel_size_for(name, lambda: cloud.local_xyz()[finite])
+        # tiles (an origin given) keep the whole cloud's grid, so only a cloud in one pass is turned
+        yaw = wall_yaw(cloud.local_xyz()[finite]) if self.options.align_walls and origin is None else 0.0
         try:
             scan = prepare_scan(
                 cloud,
@@ -544,6 +564,7 @@ class Segmenter:
                 normal_reach=self.normal_reach,
                 origin=origin,
                 normals_k=self.normals_k,
+                yaw=yaw,
             )
         except ValueError as exc:  # voxel keys out of range: a voxel far too small for the extent
             raise InputError(f"{name}: {exc}") from None

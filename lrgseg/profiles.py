@@ -67,8 +67,13 @@ def scan_profile(
         voxel = ROOM_VOXEL_M / per_metre
         grid = f"coplanar merge, voxels of {ROOM_VOXEL_M:g} m or more"
         if density_cv is None or density_cv >= EVEN_DENSITY_CV:
+            # the grid turned along the walls: all six figures up on turned laser rooms, not on
+            # reconstructed ones (docs/experiments/real-rooms.md, "Rooms off the grid's axes")
             return ScanProfile(
-                "room", f"a room-sized scan of uneven density ({across}, a laser scan): default, {grid}", merge, voxel
+                "room",
+                f"a room-sized scan of uneven density ({across}, a laser scan): default, {grid} along the walls",
+                (*merge, ("align_walls", True)),
+                voxel,
             )
         return ScanProfile(
             "room",

@@ -29,7 +29,7 @@ def test_the_extent_in_metres_and_the_density_decide() -> None:
     assert dict(reconstructed.settings) == {"model": "rooms", "merge_planes": True}
     assert reconstructed.min_voxel == pytest.approx(0.1)
     laser = scan_profile(*_box(7.0), unit=None, density_cv=1.8)
-    assert dict(laser.settings) == {"merge_planes": True} and laser.min_voxel == pytest.approx(0.1)
+    assert dict(laser.settings) == {"merge_planes": True, "align_walls": True} and laser.min_voxel == pytest.approx(0.1)
     assert scan_profile(*_box(7.0), unit=None).settings == laser.settings  # density unknown: taken as uneven
     outdoor = scan_profile(*_box(300.0), unit=None)
     assert outdoor.kind == "outdoor" and outdoor.settings == () and outdoor.min_voxel is None
@@ -88,3 +88,41 @@ def test_the_automatic_switches_can_be_turned_off_on_the_command_line(tmp_path, 
     for flags, expected in [([], None), (["--merge-planes"], True), (["--no-merge-planes"], False)]:
         code, _, _ = run(capsys, "segment", tmp_path / "scan.ply", "-o", tmp_path / "out.ply", "-f", "-q", *flags)
         assert code == 0 and seen[-1].merge_planes is expected
+
+
+def _walls(yaw_degrees: float, n: int = 40_000) -> np.ndarray:
+    """A 6 x 4 m room's four walls and floor, noisy by a few millimetres, turned by ``yaw_degrees``."""
+    rng = np.random.default_rng(3)
+    u, v = rng.random(n), rng.random(n) * 2.5
+    side = rng.integers(0, 5, n)
+    xyz = np.select(
+        [side[:, None] == k for k in range(5)],
+        [np.c_[u * 6, 0 * u, v], np.c_[u * 6, 0 * u + 4, v], np.c_[0 * u, u * 4, v], np.c_[0 * u + 6, u * 4, v]]
+        + [np.c_[u * 6, rng.random(n) * 4, 0 * u]],
+    )
+    xyz += rng.normal(0, 0.003, xyz.shape)
+    a = np.radians(yaw_degrees)
+    return xyz @ np.array([[np.cos(a), np.sin(a), 0], [-np.sin(a), np.cos(a), 0], [0, 0, 1]]) + [500.0, 200.0, 3.0]
+
+
+@pytest.mark.parametrize("yaw", [-40.0, 12.5, 33.0])
+def test_a_turned_room_is_turned_back_onto_the_grid(yaw: float) -> None:
+    """The walls' direction is found to a fraction of a degree, and a room segmenter thins the scan with
+    its walls along the grid (each wall one layer of voxels) while every point keeps its place."""
+    from lrgseg.core.features import wall_yaw
+
+    xyz = _walls(yaw)
+    assert np.degrees(wall_yaw(xyz)) == pytest.approx(yaw, abs=0.3)
+    assert wall_yaw(_walls(0.5)) == 0.0  # already on the grid: left as it is
+    ball = np.random.default_rng(0).normal(size=(20_000, 3))
+    assert wall_yaw(ball / np.linalg.norm(ball, axis=1)[:, None]) == 0.0  # no walls
+    cloud = PointCloud.from_arrays(xyz)
+    room = Segmenter(model="default", align_walls=True, voxel_size=0.1)
+    scan = room.prepare(cloud).scan
+    walls = np.abs(scan.normals[:, 2]) < 0.5
+    assert np.median(np.abs(scan.normals[walls, :2]).max(axis=1)) > 0.999  # normals along x or y
+    plain = Segmenter(model="default", voxel_size=0.1).prepare(cloud).scan
+    assert np.median(np.abs(plain.normals[np.abs(plain.normals[:, 2]) < 0.5, :2]).max(axis=1)) < 0.99
+    tile = room.prepare(cloud, origin=cloud.origin).scan  # tiles keep the whole cloud's grid: not turned
+    assert np.allclose(tile.points, plain.points)
+    assert Segmenter(voxel_size=0.1).for_cloud(cloud).options.align_walls is None  # evenly sampled: not a laser scan

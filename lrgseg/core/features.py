@@ -173,6 +173,44 @@ class Scan:
         return self.grid.neighbors()
 
 
+#: walls are "dominant" when the fourfold mean direction of the vertical surfaces' normals is at least
+#: this long (1: every wall along two perpendicular directions; a round or cluttered scan is near 0)
+WALL_STRENGTH = 0.3
+#: smaller turns are left out: the grid already lies along the walls (a generated room is exact)
+MIN_WALL_TURN_DEG = 1.0
+
+
+def wall_yaw(xyz: np.ndarray, sample: int = 20_000) -> float:
+    """The angle (radians, -45 to 45 degrees) by which the scan's dominant walls stand off the x and y
+    axes, or 0 where it has none (z up).
+
+    Why: a voxel grid that runs along a room's walls thins each wall into one clean layer, while a
+    wall at 30 degrees becomes a staircase whose normals and neighbourhoods the network reads worse
+    (docs/experiments/real-rooms.md, "Rooms turned off the grid"); classical growing hardly cares.
+    Real scans come at any yaw.  From kNN-15 normals of an evenly strided sample: the vertical, flat
+    ones (|nz| < 0.2, curvature < 0.05) vote with their azimuth four times over (walls at right angles
+    agree), as ScanNet's axis alignment and Manhattan-world estimators do."""
+    xyz = np.asarray(xyz, dtype=np.float64)
+    if len(xyz) < 100:
+        return 0.0
+    xyz = xyz[:: max(1, len(xyz) // (5 * sample))]  # a wall's direction needs no more than 100,000 points
+    normals, curvature = knn_normals(xyz, 15, query=xyz[:: max(1, len(xyz) // sample)])
+    wall = (np.abs(normals[:, 2]) < 0.2) & (curvature < 0.05)
+    if wall.sum() < 50:
+        return 0.0
+    vote = np.exp(4j * np.arctan2(normals[wall, 1], normals[wall, 0]).astype(np.float64)).mean()
+    yaw = float(np.angle(vote) / 4)
+    return yaw if abs(vote) >= WALL_STRENGTH and abs(np.degrees(yaw)) >= MIN_WALL_TURN_DEG else 0.0
+
+
+def turned(xyz: np.ndarray, yaw: float) -> np.ndarray:
+    """``xyz`` turned about the z axis by ``-yaw``: walls standing ``yaw`` off the axes come onto them."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = xyz.copy()
+    out[:, 0], out[:, 1] = c * xyz[:, 0] + s * xyz[:, 1], -s * xyz[:, 0] + c * xyz[:, 1]
+    return out
+
+
 def prepare_scan(
     cloud: PointCloud,
     voxel_size: float,
@@ -181,6 +219,7 @@ def prepare_scan(
     normal_reach: int = 1,
     origin: np.ndarray | None = None,
     normals_k: int = 0,
+    yaw: float = 0.0,
 ) -> Scan:
     """Thin ``cloud`` to one point per voxel and compute everything growing needs.
 
@@ -189,13 +228,16 @@ def prepare_scan(
     (default: the cloud's own) fixes the voxel grid, so that tiles of one cloud share its grid.
     ``normals_k`` > 0 takes each kept point's normal over its ``normals_k`` nearest raw points instead
     (:func:`knn_normals`, before thinning, as PCL does): a neighbourhood that follows the scan's own
-    density rather than the voxel block.
+    density rather than the voxel block.  ``yaw`` (:func:`wall_yaw`) turns the points about the
+    vertical first, so that the grid runs along the walls; the scan's points are in that frame.
     """
     xyz = cloud.xyz - (cloud.origin if origin is None else origin)
     colors = color_channels(cloud)
     if points_mask is not None:
         xyz = xyz[points_mask]
         colors = None if colors is None else colors[points_mask]
+    if yaw:
+        xyz = turned(xyz, yaw)
     grid = voxel_thin(xyz, voxel_size)
     if normals_k > 0:
         normals, curvature = knn_normals(xyz, normals_k, query=xyz[grid.kept])
