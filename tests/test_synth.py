@@ -199,8 +199,8 @@ def test_outdoor_scenes_written_as_las_are_classified(tmp_path, capsys):
     codes = np.array([GROUND, BUILDING, TREE, CAR, LOW_VEGETATION])
     assert asprs_classification(codes).tolist() == [2, 6, 5, 1, 3]
     for fmt in ("laz", "ply"):
-        code, _, err = run(capsys, "synth", "outdoor", tmp_path, "--seeds", "3", "--format", fmt)
-        assert code == 0, err
+        code, out, err = run(capsys, "synth", "outdoor", tmp_path, "--seeds", "3", "--format", fmt, "-q")
+        assert code == 0 and out == "", err  # -q: nothing listed
     las = laspy.read(tmp_path / "outdoor_0003.laz")
     assert np.array_equal(np.asarray(las.classification), asprs_classification(np.asarray(las["semantic"])))
     assert (np.asarray(las.classification) == 2).any()

@@ -232,7 +232,7 @@ def test_train_command_options_override_the_config_file(tmp_path, capsys):
     assert (saved.epochs, saved.anneal_epochs, saved.learning_rate) == (1, 1, 0.002)
     assert saved.encoder_widths == [16, 16, 32]  # the rest comes from the file
     load_checkpoint(tmp_path / "run" / "model.pt")
-    code, out, _ = run(
+    code, out, err = run(
         capsys,
         "train",
         "--config",
@@ -243,8 +243,10 @@ def test_train_command_options_override_the_config_file(tmp_path, capsys):
         "1",
         "--init",
         tmp_path / "run" / "model.pt",
+        "-q",
     )
     assert code == 0 and TrainConfig.load(tmp_path / "tuned" / "config.json").init == str(tmp_path / "run" / "model.pt")
+    assert out.strip() == str(tmp_path / "tuned" / "model.pt") and err == ""  # -q: the path, nothing else
 
 
 def test_fine_tuning_starts_from_a_network_and_keeps_its_settings(tmp_path):

@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 
 from lrgseg import io as lio
-from lrgseg.cli.common import app, check_point_outputs, guarded
+from lrgseg.cli.common import QuietOption, app, check_point_outputs, guarded
 from lrgseg.errors import LrgsegError
 
 
@@ -42,6 +42,7 @@ def train(
     workers: int | None = typer.Option(None, min=1, help="Processes for the simulation."),
     resume: bool = typer.Option(False, help="Continue the run in --out from its last epoch."),
     force: bool = typer.Option(False, "--force", "-f", help="Replace the run --out already holds."),
+    quiet: QuietOption = False,
     init: str | None = typer.Option(
         None,
         "--init",
@@ -72,7 +73,8 @@ def train(
     if not base.get("sources"):
         raise LrgsegError("no training sources: give SOURCES or --config")
     cfg = TrainConfig(**base)
-    path = run_training(cfg, resume=resume, force=force, log=lambda line: print(line, file=sys.stderr, flush=True))
+    say = (lambda line: None) if quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    path = run_training(cfg, resume=resume, force=force, log=say)
     print(path)
 
 
@@ -83,7 +85,8 @@ def synth(
     out_dir: Path = typer.Argument(..., help="Folder for the scenes."),
     seeds: str = typer.Option("0", help="Seed or range FIRST-LAST."),
     fmt: str = typer.Option("ply", "--format", help="ply | las | laz | npz | txt"),
-    force: bool = typer.Option(False, help="Replace existing files."),
+    force: bool = typer.Option(False, "--force", "-f", help="Replace existing files."),
+    quiet: QuietOption = False,
 ) -> None:
     """Write labelled synthetic scenes (fields instance and semantic) from the project's generator.
     Outdoor scenes written as LAS/LAZ are classified as a LiDAR provider would (ASPRS classes: ground
@@ -105,4 +108,5 @@ def synth(
         if kind == "outdoor" and lio.format_of(target) == "las":
             scene.fields["classification"] = asprs_classification(scene.fields["semantic"])
         lio.write(scene, target, replace=force)
-        print(target)
+        if not quiet:
+            print(target)
