@@ -4,8 +4,12 @@ Growing decides point by point at a region's frontier, so a large surface whose 
 (a wall lit by one lamp) or whose fused geometry ripples can end in several pure pieces. Seen whole,
 two such pieces are one plane: their normals agree, their common border lies on both planes, and
 the colours on either side of it match. :func:`merge_coplanar` joins exactly those pairs, so it never joins two
-surfaces at an angle (seat and back of a sofa, wall and floor), nor a picture or a door that stands
-proud of its wall or differs in colour.
+surfaces at an angle (seat and back of a sofa, wall and floor), nor a picture or a door that differs
+in colour from its wall or stands a voxel proud of it.
+
+The tolerances were set on development rooms with real scans' faults (doubled, wavy, turned
+surfaces: docs/experiments/real-rooms.md, "A development set that reproduces the failure"), where
+the pieces of one wall lie up to 0.8 voxels apart and their colours drift by up to 0.2.
 """
 
 from __future__ import annotations
@@ -37,10 +41,10 @@ def merge_coplanar(
     *,
     min_points: int = 30,
     max_angle: float = 10.0,
-    max_offset: float = 0.3,
-    max_rms: float = 0.6,
-    max_colour: float = 0.12,
-    max_gap: float = 8.0,
+    max_offset: float = 0.8,
+    max_rms: float = 1.0,
+    max_colour: float = 0.2,
+    max_gap: float = 12.0,
     min_pairs: int = 5,
     per_segment: int = 400,
     seed: int = 0,
