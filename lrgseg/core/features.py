@@ -180,7 +180,7 @@ WALL_STRENGTH = 0.3
 MIN_WALL_TURN_DEG = 1.0
 
 
-def wall_yaw(xyz: np.ndarray, sample: int = 20_000) -> float:
+def wall_yaw(xyz: np.ndarray, sample: int = 5_000) -> float:
     """The angle (radians, -45 to 45 degrees) by which the scan's dominant walls stand off the x and y
     axes, or 0 where it has none (z up).
 
@@ -193,7 +193,7 @@ def wall_yaw(xyz: np.ndarray, sample: int = 20_000) -> float:
     xyz = np.asarray(xyz, dtype=np.float64)
     if len(xyz) < 100:
         return 0.0
-    xyz = xyz[:: max(1, len(xyz) // (5 * sample))]  # a wall's direction needs no more than 100,000 points
+    xyz = xyz[:: max(1, len(xyz) // (5 * sample))]  # a wall's direction needs no more than 25,000 points
     normals, curvature = knn_normals(xyz, 15, query=xyz[:: max(1, len(xyz) // sample)])
     wall = (np.abs(normals[:, 2]) < 0.2) & (curvature < 0.05)
     if wall.sum() < 50:

@@ -46,7 +46,7 @@ def merge_coplanar(
     max_colour: float = 0.2,
     max_gap: float = 12.0,
     min_pairs: int = 5,
-    per_segment: int = 400,
+    per_segment: int = 120,
     seed: int = 0,
 ) -> np.ndarray:
     """Labels with nearby coplanar, same-coloured segments joined (-1 kept; ids may have gaps).
