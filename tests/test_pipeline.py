@@ -14,6 +14,10 @@ from lrgseg.errors import LrgsegError
 from lrgseg.pipeline import OPTION_NAMES, Segmenter, SegmentOptions
 
 
+def test_the_lazy_api_is_listed_for_tab_completion() -> None:
+    assert set(lrgseg.__all__) <= set(dir(lrgseg))
+
+
 def test_options_are_frozen_and_validated_by_parameter_name() -> None:
     options = SegmentOptions(voxel_size=0.1)
     with pytest.raises(dataclasses.FrozenInstanceError):
