@@ -38,7 +38,7 @@ from lrgseg.classes import (
     warn_no_ground,
 )
 from lrgseg.cloud import PointCloud
-from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size, wall_yaw
+from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size
 from lrgseg.core.voxel import isolated_share
 from lrgseg.errors import InputError, LrgsegError
 from lrgseg.grow import STRATEGIES
@@ -365,32 +365,6 @@ def log_ground(name: str, points: int, estimated: bool) -> None:
     GROUND_LOG.info("%s: %d ground points %s are one instance", name, points, how, extra=extra)
 
 
-def _estimated_ground(cloud: PointCloud, keep: np.ndarray | None) -> np.ndarray | None:
-    """:func:`lrgseg.ground.estimate_ground` of the finite points that take part (None: none is ground)."""
-    import laspy
-
-    from lrgseg.ground import estimate_ground, fits_raster, warn_too_sparse
-    from lrgseg.io import linear_unit
-
-    finite = cloud.finite_mask()
-    candidate = finite if keep is None else finite & keep
-    ground = np.zeros(len(cloud), bool)
-    if candidate.sum() < 2:
-        return None
-    xyz = cloud.local_xyz()
-    header = getattr(cloud.source, "header", None)
-    if isinstance(header, laspy.LasHeader):  # a LAS file's raster lies where its streamed tiles put it
-        bounds = np.asarray(header.mins) - cloud.origin, np.asarray(header.maxs) - cloud.origin
-    else:
-        bounds = xyz[finite].min(axis=0), xyz[finite].max(axis=0)
-    unit = linear_unit(cloud)
-    if not fits_raster(*bounds, unit, int(candidate.sum())):
-        warn_too_sparse(cloud_name(cloud))
-        return None
-    ground[candidate] = estimate_ground(xyz[candidate], unit, bounds=bounds)
-    return ground if ground.any() else None
-
-
 def as_cloud(data: PointCloud | np.ndarray, colors: np.ndarray | None = None) -> PointCloud:
     """A :class:`PointCloud` from what a script has at hand: a cloud, or (N, 3) coordinates and optional colours."""
     if isinstance(data, PointCloud):
@@ -554,8 +528,6 @@ class Segmenter:
         name, finite = finite_points(cloud)
         if voxel_size is None:
             voxel_size = self.voxel_size_for(name, lambda: cloud.local_xyz()[finite])
-        # tiles (an origin given) keep the whole cloud's grid, so only a cloud in one pass is turned
-        yaw = wall_yaw(cloud.local_xyz()[finite]) if self.options.align_walls and origin is None else 0.0
         try:
             scan = prepare_scan(
                 cloud,
@@ -564,7 +536,8 @@ class Segmenter:
                 normal_reach=self.normal_reach,
                 origin=origin,
                 normals_k=self.normals_k,
-                yaw=yaw,
+                # tiles (an origin given) keep the whole cloud's grid: only a cloud in one pass is turned
+                align_walls=bool(self.options.align_walls) and origin is None,
             )
         except ValueError as exc:  # voxel keys out of range: a voxel far too small for the extent
             raise InputError(f"{name}: {exc}") from None
@@ -661,8 +634,8 @@ class Segmenter:
             required=self.options.ignore_classes is not None and bool(self.options.ignored_classes),
         )
         estimated = None
-        if ground is None and self._estimates_ground(cloud):
-            ground = estimated = _estimated_ground(cloud, keep)
+        if ground is None:
+            ground = estimated = self._estimated_ground(cloud, keep)
             if ground is not None:
                 keep = ~ground if keep is None else keep & ~ground
         if ground is None and self.options.ground_instance:
@@ -689,15 +662,35 @@ class Segmenter:
             return False
         return bool(wanted) or reach_m(lo, hi, unit) > ROOM_MAX_M
 
-    def _estimates_ground(self, cloud: PointCloud) -> bool:
-        """:meth:`estimates_ground` for a cloud whose classification says nothing of its ground."""
+    def _estimated_ground(self, cloud: PointCloud, keep: np.ndarray | None) -> np.ndarray | None:
+        """The ground of a cloud whose classification says nothing of it, where :meth:`estimates_ground`
+        says so: :func:`lrgseg.ground.estimate_ground` of the finite points that take part (None: not
+        estimated, or none is ground)."""
+        import laspy
+
+        from lrgseg.ground import estimate_ground, fits_raster, warn_too_sparse
         from lrgseg.io import linear_unit
 
         finite = cloud.finite_mask()
         if not finite.any() or not unclassified(cloud):
-            return False
-        xyz = cloud.local_xyz()[finite]
-        return self.estimates_ground(xyz.min(axis=0), xyz.max(axis=0), linear_unit(cloud))
+            return None
+        xyz = cloud.local_xyz()
+        extent = xyz[finite].min(axis=0), xyz[finite].max(axis=0)
+        unit = linear_unit(cloud)
+        candidate = finite if keep is None else finite & keep
+        if not self.estimates_ground(*extent, unit) or candidate.sum() < 2:
+            return None
+        header = getattr(cloud.source, "header", None)
+        if isinstance(header, laspy.LasHeader):  # a LAS file's raster lies where its streamed tiles put it
+            bounds = np.asarray(header.mins) - cloud.origin, np.asarray(header.maxs) - cloud.origin
+        else:
+            bounds = extent
+        if not fits_raster(*bounds, unit, int(candidate.sum())):
+            warn_too_sparse(cloud_name(cloud))
+            return None
+        ground = np.zeros(len(cloud), bool)
+        ground[candidate] = estimate_ground(xyz[candidate], unit, bounds=bounds)
+        return ground if ground.any() else None
 
     def _segment_points(self, cloud: PointCloud, truth_field: str | None, progress: bool, **tiling: Any) -> np.ndarray:
         """:meth:`segment` on every point of ``cloud`` (the class selection made)."""

@@ -21,7 +21,7 @@ from lrgseg.cli.common import (
 from lrgseg.errors import LrgsegError
 from lrgseg.evaluation import report
 from lrgseg.grow import STRATEGIES
-from lrgseg.io.outputs import check_outputs, make_folder
+from lrgseg.io.outputs import check_outputs, make_folders
 from lrgseg.pipeline import ALL_METHODS, LISTED_METHODS, SegmentOptions, check_length
 
 
@@ -81,8 +81,7 @@ def evaluate(
     previews, new_folder = plan_previews(preview, [report.scan_name(g) for g, _ in pairs])
     reports = [p for p in (json_out, csv_out, *(previews or [])) if p is not None]
     check_outputs([p for pair in pairs for p in pair if p is not None], reports, force=force, new_folder=new_folder)
-    if new_folder is not None:
-        make_folder(new_folder)
+    make_folders(new_folder)
     rows = report.evaluate_files(
         pairs, gt_field=gt_field, pred_field=pred_field, voxel_size=voxel_size, previews=previews, replace=force
     )

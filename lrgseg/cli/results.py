@@ -15,7 +15,7 @@ import typer
 from lrgseg import io as lio
 from lrgseg.cli.common import QuietOption, app, check_inputs, check_point_outputs, guarded, plain_stem, stderr
 from lrgseg.errors import InputError, LrgsegError, OutputError
-from lrgseg.io.outputs import check_outputs, make_folder
+from lrgseg.io.outputs import check_outputs, make_folders
 
 FieldOption = Annotated[
     str | None,
@@ -107,7 +107,7 @@ def split(
     suffix = file.suffix
     targets = [output / f"{plain_stem(file)}_{field}_{ident:0{width}d}{suffix}" for ident, _ in chosen]
     check_point_outputs([file], targets, force, None if output.exists() else output)
-    make_folder(output)
+    make_folders(output)
     for (_, index), dst in zip(chosen, targets):
         keep = np.zeros(len(cloud), bool)
         keep[index] = True

@@ -38,7 +38,7 @@ from lrgseg.cli.common import (
     with_segment_options,
 )
 from lrgseg.errors import LrgsegError
-from lrgseg.io.outputs import check_outputs, make_folder
+from lrgseg.io.outputs import check_outputs, make_folders
 from lrgseg.pipeline import GROUND_LOG, VOXEL_LOG, Segmenter, SegmentOptions
 from lrgseg.provenance import record, sidecar_for
 from lrgseg.scale import tiled as scale
@@ -135,16 +135,7 @@ def segment(
     previews, preview_folder = plan_previews(preview, [plain_stem(dst) for dst in outputs])
     if previews is not None:
         check_outputs(inputs, previews, force=force, new_folder=preview_folder)
-    made: list[Path] = []
-    try:
-        for folder in (new_folder, preview_folder):
-            if folder is not None and folder not in made:
-                make_folder(folder)
-                made.append(folder)
-    except LrgsegError:
-        for folder in made:  # both or neither
-            folder.rmdir()
-        raise
+    make_folders(new_folder, preview_folder)
     segmenter = Segmenter(options)
 
     def job(k: int) -> _File:

@@ -186,7 +186,7 @@ def wall_yaw(xyz: np.ndarray, sample: int = 5_000) -> float:
 
     Why: a voxel grid that runs along a room's walls thins each wall into one clean layer, while a
     wall at 30 degrees becomes a staircase whose normals and neighbourhoods the network reads worse
-    (docs/experiments/real-rooms.md, "Rooms turned off the grid"); classical growing hardly cares.
+    (docs/experiments/real-rooms.md, "Rooms off the grid's axes"); classical growing hardly cares.
     Real scans come at any yaw.  From kNN-15 normals of an evenly strided sample: the vertical, flat
     ones (|nz| < 0.2, curvature < 0.05) vote with their azimuth four times over (walls at right angles
     agree), as ScanNet's axis alignment and Manhattan-world estimators do."""
@@ -219,7 +219,7 @@ def prepare_scan(
     normal_reach: int = 1,
     origin: np.ndarray | None = None,
     normals_k: int = 0,
-    yaw: float = 0.0,
+    align_walls: bool = False,
 ) -> Scan:
     """Thin ``cloud`` to one point per voxel and compute everything growing needs.
 
@@ -228,15 +228,15 @@ def prepare_scan(
     (default: the cloud's own) fixes the voxel grid, so that tiles of one cloud share its grid.
     ``normals_k`` > 0 takes each kept point's normal over its ``normals_k`` nearest raw points instead
     (:func:`knn_normals`, before thinning, as PCL does): a neighbourhood that follows the scan's own
-    density rather than the voxel block.  ``yaw`` (:func:`wall_yaw`) turns the points about the
-    vertical first, so that the grid runs along the walls; the scan's points are in that frame.
+    density rather than the voxel block.  ``align_walls`` turns the points about the vertical first
+    (:func:`wall_yaw`), so that the grid runs along the walls; the scan's points are in that frame.
     """
     xyz = cloud.xyz - (cloud.origin if origin is None else origin)
     colors = color_channels(cloud)
     if points_mask is not None:
         xyz = xyz[points_mask]
         colors = None if colors is None else colors[points_mask]
-    if yaw:
+    if align_walls and (yaw := wall_yaw(xyz)):
         xyz = turned(xyz, yaw)
     grid = voxel_thin(xyz, voxel_size)
     if normals_k > 0:

@@ -64,10 +64,18 @@ def check_outputs(
         raise OutputError(f"{dst}: {what}{also} (use --force to replace {'them' if more else 'it'})")
 
 
-def make_folder(folder: Path) -> None:
-    """Make an output folder that the output check planned (existing already is fine), as one
-    :class:`OutputError` line where the system refuses (a read-only or virtual file system)."""
-    try:
-        Path(folder).mkdir(exist_ok=True)
-    except OSError as exc:
-        raise OutputError(f"{folder}: cannot make the output folder ({exc.strerror})") from None
+def make_folders(*folders: Path | None) -> None:
+    """Make the output folders the output check planned (None and existing ones left as they are),
+    all or none: one :class:`OutputError` line where the system refuses one (a read-only or virtual
+    file system), the ones made before it removed again."""
+    made: list[Path] = []
+    for folder in (Path(f) for f in folders if f is not None):
+        if folder.is_dir():
+            continue
+        try:
+            folder.mkdir()
+        except OSError as exc:
+            for path in reversed(made):
+                path.rmdir()
+            raise OutputError(f"{folder}: cannot make the output folder ({exc.strerror})") from None
+        made.append(folder)

@@ -266,8 +266,8 @@ def open_run(out: Path, *, resume: bool = False, force: bool = False) -> bool:
         raise OutputError(
             f"{out}: already holds a run ({', '.join(held)}); use --resume to continue it or --force to start over"
         )
-    for name in held:
-        (shutil.rmtree if (out / name).is_dir() else Path.unlink)(out / name)
+    if held:
+        _remove_run(out)
     created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -276,6 +276,13 @@ def open_run(out: Path, *, resume: bool = False, force: bool = False) -> bool:
     if not os.access(out, os.W_OK):
         raise OutputError(f"{out}: the run folder is not writable")
     return created
+
+
+def _remove_run(out: Path) -> None:
+    """Remove the files of a run (:data:`RUN_FILES`) from ``out``, and nothing else of it."""
+    for name in RUN_FILES:
+        path = out / name
+        shutil.rmtree(path) if path.is_dir() else path.unlink(missing_ok=True)
 
 
 def load_samples(shards: list[Path]) -> Samples:
@@ -436,12 +443,11 @@ def train(config: TrainConfig, *, resume: bool = False, force: bool = False, log
     try:
         return _fit(config, start, device, out, resume, log)
     except BaseException:
-        if not (out / "model.pt").exists():
-            for name in RUN_FILES if not resume else ():
-                path = out / name
-                (shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True))
+        if not resume and not (out / "model.pt").exists():  # no epoch saved: no run to leave behind
             if created:
                 shutil.rmtree(out, ignore_errors=True)
+            else:
+                _remove_run(out)
         raise
 
 
