@@ -18,31 +18,54 @@ SIDECAR_SUFFIX = ".json"
 
 def record(options, *, voxel_size: float | None, unit: str | None, field: str, ground: str | None = None) -> dict:
     """The provenance of one labelling with :class:`lrgseg.pipeline.SegmentOptions` ``options``;
-    ``ground``: how the ground became one instance ("class 2", "estimated"; None: it did not)."""
+    ``ground``: how the ground became one instance ("class 2", "estimated"; None: it did not).
+
+    Every setting that decides the labels is in it (None: the network's own, which its name or
+    checksum fixes), so that the same version remakes them."""
     from lrgseg import __version__
 
     lrgnet = options.method == "lrgnet"
-    network = None
+    network = checksum = None
     if lrgnet:
-        network = (
-            "default"
-            if options.model is None
-            else (options.model if Path(options.model).suffix == "" else Path(options.model).name)
-        )
+        network = "default" if options.model is None else options.model
+        if Path(network).suffix:  # a checkpoint of the user's: its name alone does not say which
+            checksum = _sha256(Path(network))
+            network = Path(network).name
+    search = options.search if lrgnet else None
     return {
         "software": "lrgseg",
         "version": __version__,
         "method": options.method,
         "network": network,
-        "search": options.search if lrgnet else None,
+        "network_sha256": checksum,
+        "search": search,
+        "restarts": options.restarts if search and search.startswith("restart") else None,
+        "beam_width": options.beam_width if search and search.startswith("beam") else None,
         "seed": options.seed,
         "voxel_size": voxel_size,
         "unit": unit,
+        "normals_k": options.normals_k,
+        "min_points": options.min_points,
+        "join_min_points": options.join_min_points if lrgnet else None,
+        "merge_planes": options.merge_planes if lrgnet else None,
+        "align_walls": options.align_walls,
+        "tile_size": options.tile_size,
+        "tile_buffer": options.tile_buffer,
         "field": field,
         "ignore_classes": list(options.ignored_classes),
         "ground_instance": options.ground_instance,
         "ground": ground,
     }
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    with path.open("rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 #: formats that carry the provenance inside the file; the others get a sidecar

@@ -221,7 +221,7 @@ def test_a_batch_side_by_side_gives_each_file_its_own_labels(tmp_path: Path, cap
     assert (
         sum(line.startswith("lrgseg: warning: ") and "nan.txt: 1 point(s) with NaN/Inf" in line for line in lines) == 1
     )
-    assert {line.split("]")[0] for line in lines if " instances, " in line} == {f"lrgseg: [{k}/6" for k in range(1, 6)}
+    assert {line.split("]")[0] for line in lines if "unlabelled" in line} == {f"lrgseg: [{k}/6" for k in range(1, 6)}
     written = sorted(p.name for p in (tmp_path / "one").iterdir())
     assert written == sorted(p.name for p in (tmp_path / "two").iterdir()) and len(written) == 6  # + nan's sidecar
     for name in written:

@@ -487,6 +487,25 @@ def test_provenance_in_las_ply_and_a_sidecar(tmp_path: Path, capsys) -> None:
     assert len(again) == 1 and json.loads(again[0].data)["seed"] == 4  # replaced, not added
 
 
+def test_provenance_names_a_users_checkpoint_by_checksum_and_keeps_every_setting(tmp_path: Path, capsys) -> None:
+    """Two checkpoints may share a file name; the settings that decide the labels must all be there."""
+    import shutil
+
+    mine = tmp_path / "model.pt"
+    shutil.copyfile(Path(lrgseg.__file__).parent / "models" / "lrgnet-default.pt", mine)
+    src = make_ply(tmp_path / "scan.ply")
+    code, _, err = run(
+        capsys, "segment", src, "--model", mine, "--min-points", "5", "--merge-planes", "--no-align-walls", "-q"
+    )
+    assert code == 0, err
+    made = io.provenance_of(io.read(tmp_path / "scan.lrgseg.ply"))
+    assert made["network"] == "model.pt" and made["network_sha256"] == sha256(mine)
+    assert made["min_points"] == 5 and made["merge_planes"] is True and made["align_walls"] is False
+    assert made["restarts"] is None and made["beam_width"] is None  # greedy: no search sizes
+    code, out, _ = run(capsys, "info", tmp_path / "scan.lrgseg.ply")
+    assert code == 0 and f"network_sha256 {sha256(mine)}" in out and "min_points 5" in out
+
+
 # --- 7: preview -------------------------------------------------------------------------------------
 
 

@@ -273,8 +273,8 @@ def _segment_file(
 
 def _done_line(job: _File, count: int, unlabelled: int, start: float) -> str:
     return (
-        f"lrgseg: [{job.k + 1}/{job.total}] {job.dst}: {count} instances, "
-        f"{unlabelled:,} unlabelled points, {time.perf_counter() - start:.1f} s"
+        f"lrgseg: [{job.k + 1}/{job.total}] {job.dst}: {count:,} instance{'s' * (count != 1)}, "
+        f"{unlabelled:,} unlabelled point{'s' * (unlabelled != 1)}, {time.perf_counter() - start:.1f} s"
     )
 
 
