@@ -1,12 +1,16 @@
-"""The coplanar merge's tolerances scored on folders of labelled rooms (docs/experiments/real-rooms.md,
-"A development set that reproduces the failure").
+"""The tolerances of the rooms' clean-up after growing (the coplanar merge, then the planes taking
+back their points) scored on folders of labelled rooms (docs/experiments/real-rooms.md, "A
+development set that reproduces the failure" and "A plane takes back its points").
 
-The merge is the pipeline's last step, so each room is grown once (lrgseg's defaults, the merge
-off) and its pre-merge labels are cached beside the folder; every setting then costs only the merge
-and the scoring::
+The clean-up is the pipeline's last step, so each room is grown once (lrgseg's defaults, the
+clean-up off) and its labels before it are cached beside the folder; every setting then costs only
+the clean-up and the scoring. ``--step`` says whose keywords a setting or grid gives (``merge``:
+:func:`~lrgseg.grow.merge.merge_coplanar`, ``reclaim``: :func:`~lrgseg.grow.merge.reclaim_plane_points`;
+the other step runs with its defaults)::
 
     python benchmarks/merge_tolerances.py tune HARD         # a grid on the first half, checked on the second
     python benchmarks/merge_tolerances.py check DEV... --setting '{"max_offset": 0.8}'
+    python benchmarks/merge_tolerances.py tune HARD --step reclaim --grid '{"max_angle": [15, 30, 45]}'
 
 Scores are NMI / AMI / ARI / PRC / RCL / mIoU on one point per 0.1 m voxel, mean over rooms.
 """
@@ -23,23 +27,32 @@ import numpy as np
 
 from lrgseg import io
 from lrgseg.evaluation.scores import evaluate_scan
-from lrgseg.grow.merge import merge_coplanar
+from lrgseg.grow.merge import merge_coplanar, reclaim_plane_points
 from lrgseg.pipeline import Segmenter
 
 VOXEL = 0.1
 KEYS = ("nmi", "ami", "ari", "prc", "rcl", "miou")
-#: the first grid of session 11; the second, around its best, was given with --grid (real-rooms.md)
-GRID = {
-    "max_offset": [0.3, 0.5, 0.8],
-    "max_rms": [0.6, 1.0],
-    "max_angle": [10, 15, 20],
-    "max_colour": [0.12, 0.2],
-    "max_gap": [8, 12],
+#: the first grids of sessions 11 (merge) and 12 (reclaim); the second of each, around its best, was
+#: given with --grid (real-rooms.md)
+GRIDS = {
+    "merge": {
+        "max_offset": [0.3, 0.5, 0.8],
+        "max_rms": [0.6, 1.0],
+        "max_angle": [10, 15, 20],
+        "max_colour": [0.12, 0.2],
+        "max_gap": [8, 12],
+    },
+    "reclaim": {
+        "max_offset": [0.3, 0.4],
+        "min_points": [100, 300, 1000],
+        "max_angle": [15, 30],
+        "rounds": [3, 6],
+    },
 }
 
 
 def pre_merge(folder: Path) -> list[tuple]:
-    """(xyz, truth, scan, labels, inverse) of every room, grown without the merge (cached)."""
+    """(xyz, truth, scan, labels, inverse) of every room, grown without the clean-up (cached)."""
     cache = folder.with_name(folder.name + ".premerge.pkl")
     if cache.exists():
         return pickle.loads(cache.read_bytes())
@@ -58,9 +71,13 @@ def pre_merge(folder: Path) -> list[tuple]:
     return rooms
 
 
-def score(rooms: list[tuple], **setting) -> np.ndarray:
-    """Mean scores of the merged labels of ``rooms`` with ``setting`` (merge_coplanar's keywords)."""
-    rows = [evaluate_scan(x, g, merge_coplanar(s, lab, **setting)[inv], VOXEL) for x, g, s, lab, inv in rooms]
+def score(rooms: list[tuple], step: str = "merge", **setting) -> np.ndarray:
+    """Mean scores of ``rooms`` after the clean-up, ``step`` (merge or reclaim) run with ``setting``."""
+    merge, reclaim = (setting, {}) if step == "merge" else ({}, setting)
+    rows = [
+        evaluate_scan(x, g, reclaim_plane_points(s, merge_coplanar(s, lab, **merge), **reclaim)[inv], VOXEL)
+        for x, g, s, lab, inv in rooms
+    ]
     return np.array([np.mean([r[k] for r in rows]) for k in KEYS])
 
 
@@ -73,30 +90,33 @@ def main() -> None:
     sub = parser.add_subparsers(dest="command", required=True)
     tune = sub.add_parser("tune", help="the grid on the first half of the rooms, the best checked on the rest")
     tune.add_argument("folder", type=Path)
-    tune.add_argument("--grid", type=json.loads, default=GRID, help="JSON: merge_coplanar keyword -> values")
+    tune.add_argument("--grid", type=json.loads, help="JSON: keyword -> values (default: the step's first grid)")
     check = sub.add_parser("check", help="one setting against the default on each folder")
     check.add_argument("folders", type=Path, nargs="+")
-    check.add_argument("--setting", type=json.loads, required=True, help="JSON: merge_coplanar keywords")
+    check.add_argument("--setting", type=json.loads, required=True, help="JSON: the step's keywords")
+    for command in (tune, check):
+        command.add_argument("--step", choices=tuple(GRIDS), default="merge", help="whose keywords (default: merge)")
     args = parser.parse_args()
     if args.command == "check":
         for folder in args.folders:
             rooms = pre_merge(folder)
             _show(f"{folder} default", score(rooms))
-            _show(f"{folder} {json.dumps(args.setting)}", score(rooms, **args.setting))
+            _show(f"{folder} {args.step} {json.dumps(args.setting)}", score(rooms, args.step, **args.setting))
         return
     rooms = pre_merge(args.folder)
     half = len(rooms) // 2
     tuning, checking = rooms[:half], rooms[half:]
     _show("tuning half, default", score(tuning))
     _show("checking half, default", score(checking))
+    grid = args.grid or GRIDS[args.step]
     results = []
-    for values in itertools.product(*args.grid.values()):
-        setting = dict(zip(args.grid, values))
-        results.append((score(tuning, **setting), setting))
+    for values in itertools.product(*grid.values()):
+        setting = dict(zip(grid, values))
+        results.append((score(tuning, args.step, **setting), setting))
     results.sort(key=lambda r: -r[0].mean())
     for values, setting in results[:8]:
         _show(f"tuning half, {json.dumps(setting)}", values)
-    _show(f"checking half, {json.dumps(results[0][1])}", score(checking, **results[0][1]))
+    _show(f"checking half, {json.dumps(results[0][1])}", score(checking, args.step, **results[0][1]))
 
 
 if __name__ == "__main__":

@@ -86,8 +86,9 @@ class SegmentOptions:
         grow into each other are joined after growing (None: the network's own; 0 never).
     normals_k : > 0: normals over the k nearest raw points before thinning instead of the voxel block
         (None: the profile's under ``model="auto"``, else the network's own).
-    merge_planes : after growing, join nearby coplanar segments of one colour
-        (:func:`lrgseg.grow.merge.merge_coplanar`; lrgnet only; None: the profile's under
+    merge_planes : after growing, join nearby coplanar segments of one colour and give each large
+        plane back the points the segments beside it took (:func:`lrgseg.grow.merge.merge_coplanar`,
+        :func:`~lrgseg.grow.merge.reclaim_plane_points`; lrgnet only; None: the profile's under
         ``model="auto"``, else off).
     align_walls : before thinning, turn the scan about the vertical so that its dominant walls run
         along the voxel grid (:func:`lrgseg.core.features.wall_yaw`; every point keeps its label;
@@ -159,7 +160,8 @@ class SegmentOptions:
         metadata={
             "help": (
                 "After growing, join nearby segments that are one plane in one colour (pieces of a wall split by "
-                "lighting or by an object in front of it). Default: on for room scans with --model auto, else off."
+                "lighting or by an object in front of it), and give a wall or floor back the points the objects "
+                "beside it took. Default: on for room scans with --model auto, else off."
             )
         },
     )
@@ -599,9 +601,9 @@ class Segmenter:
                 )
         labels = fill_unlabelled(scan, labels, min_size=self.min_points)
         if self.options.merge_planes:
-            from lrgseg.grow.merge import merge_coplanar
+            from lrgseg.grow.merge import merge_coplanar, reclaim_plane_points
 
-            labels = merge_coplanar(scan, labels)
+            labels = reclaim_plane_points(scan, merge_coplanar(scan, labels))
         return labels
 
     def segment(

@@ -1,4 +1,5 @@
-"""Region-level merge after growing: join touching segments that are one plane in one colour.
+"""Region-level clean-up after growing: join touching segments that are one plane in one colour, and
+give a large plane back the points the segments beside it took.
 
 Growing decides point by point at a region's frontier, so a large surface whose colour drifts
 (a wall lit by one lamp) or whose fused geometry ripples can end in several pure pieces. Seen whole,
@@ -10,6 +11,9 @@ in colour from its wall or stands a voxel proud of it.
 The tolerances were set on development rooms with real scans' faults (doubled, wavy, turned
 surfaces: docs/experiments/real-rooms.md, "A development set that reproduces the failure"), where
 the pieces of one wall lie up to 0.8 voxels apart and their colours drift by up to 0.2.
+
+Growing also runs on from an object into the wall or floor behind it: :func:`reclaim_plane_points`
+gives such points back to the plane they lie on (its settings chosen on the same rooms).
 """
 
 from __future__ import annotations
@@ -69,12 +73,7 @@ def merge_coplanar(
     centre, normal, rms = _plane_fits(points[valid], lab, n)
     candidate = (np.bincount(lab, minlength=n) >= min_points) & (rms <= max_rms)
     members = np.flatnonzero(valid & candidate[np.where(valid, labels, 0)])
-    rng = np.random.default_rng(seed)
-    members = rng.permutation(members)
-    rank = np.empty(len(members), np.int64)  # each point's rank among its segment's (shuffled) points
-    order = np.argsort(labels[members], kind="stable")
-    starts = np.searchsorted(labels[members][order], labels[members][order])
-    rank[order] = np.arange(len(members)) - starts
+    members, rank = _shuffled_ranks(members, labels, np.random.default_rng(seed))
     picked = members[rank < per_segment]
     if len(picked) < 2:
         return labels
@@ -107,3 +106,85 @@ def merge_coplanar(
     out = labels.copy()
     out[valid] = component[lab]
     return out
+
+
+def reclaim_plane_points(
+    scan: Scan,
+    labels: np.ndarray,
+    *,
+    min_points: int = 100,
+    max_rms: float = 0.6,
+    max_offset: float = 0.4,
+    max_angle: float = 45.0,
+    max_share: float = 0.5,
+    rounds: int = 3,
+    per_segment: int = 120,
+    seed: int = 0,
+) -> np.ndarray:
+    """Labels with the points a large plane lost to the segments beside it given back (-1 kept).
+
+    Growing from a bookcase or a sofa runs on into the wall or floor behind it for a voxel or two,
+    and slivers of a wall end up in segments of their own; seen whole, those points lie on the
+    wall's plane. Segments of at least ``min_points`` voxel points within ``max_rms`` voxels (rms)
+    of their plane take back, ``rounds`` times over, each touching point of another segment that
+    lies within ``max_offset`` voxels of the plane with a normal within ``max_angle`` degrees of
+    it, unless that segment itself lies on the plane (a ``max_share`` or more of up to
+    ``per_segment`` of its points: a picture, a rug, a coplanar piece, which :func:`merge_coplanar`
+    judges). A point two planes claim goes to the nearer.
+    """
+    labels = np.array(labels, copy=True)
+    valid = labels >= 0
+    if not valid.any():
+        return labels
+    n = int(labels.max()) + 1
+    points = scan.points / scan.voxel_size
+    centre, normal, rms = _plane_fits(points[valid], labels[valid], n)
+    plane = (np.bincount(labels[valid], minlength=n) >= min_points) & (rms <= max_rms)
+    if not plane.any():
+        return labels
+    edges = scan.neighbors.tocoo()  # symmetric: every touching pair both ways
+    cos = np.cos(np.radians(max_angle))
+    rng = np.random.default_rng(seed)
+    for _ in range(rounds):
+        a, b = labels[edges.row], labels[edges.col]
+        near = (a != b) & (a >= 0) & (b >= 0)
+        near[near] = plane[a[near]]
+        point, a, b = edges.col[near], a[near], b[near]
+        offset = np.abs(np.einsum("ij,ij->i", points[point] - centre[a], normal[a]))
+        near = (offset <= max_offset) & (np.abs(np.einsum("ij,ij->i", scan.normals[point], normal[a])) >= cos)
+        point, a, b, offset = point[near], a[near], b[near], offset[near]
+        if not len(point):
+            break
+        pair, which = np.unique(a.astype(np.int64) * n + b, return_inverse=True)
+        pa, pb = np.divmod(pair, n)
+        sample = _samples(labels, n, per_segment, rng)[pb]  # (pairs, per_segment), -1 padded
+        held = sample >= 0
+        off = np.abs(np.einsum("ijk,ik->ij", points[np.maximum(sample, 0)] - centre[pa][:, None], normal[pa]))
+        on_plane = ((off <= max_offset) & held).sum(1) >= max_share * held.sum(1)
+        keep = ~on_plane[which]
+        point, a, offset = point[keep], a[keep], offset[keep]
+        if not len(point):
+            break
+        order = np.lexsort((offset, point))  # per point, its nearest claiming plane first
+        first = order[np.r_[True, point[order][1:] != point[order][:-1]]]
+        labels[point[first]] = a[first]
+    return labels
+
+
+def _samples(labels: np.ndarray, n: int, size: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, size) indices of up to ``size`` random points of each segment 0..n-1, padded with -1."""
+    members, rank = _shuffled_ranks(np.flatnonzero(labels >= 0), labels, rng)
+    kept = rank < size
+    table = np.full((n, size), -1, dtype=np.int64)
+    table[labels[members[kept]], rank[kept]] = members[kept]
+    return table
+
+
+def _shuffled_ranks(members: np.ndarray, labels: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``members`` shuffled, and each one's rank among its own segment's shuffled members."""
+    members = rng.permutation(members)
+    order = np.argsort(labels[members], kind="stable")
+    ordered = labels[members][order]
+    rank = np.empty(len(members), np.int64)
+    rank[order] = np.arange(len(members)) - np.searchsorted(ordered, ordered)
+    return members, rank
