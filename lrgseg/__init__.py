@@ -39,11 +39,17 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str):
-    if name in _LAZY:
-        from importlib import import_module
+#: submodules the documentation names as ``lrgseg.NAME`` (imported on first use, as SciPy's are)
+_SUBMODULES = ("integrations", "open3d_filter")
 
+
+def __getattr__(name: str):
+    from importlib import import_module
+
+    if name in _LAZY:
         return getattr(import_module(_LAZY[name]), name)
+    if name in _SUBMODULES:
+        return import_module(f"lrgseg.{name}")
     raise AttributeError(f"module 'lrgseg' has no attribute {name!r}")
 
 

@@ -42,7 +42,7 @@ from lrgseg.core.features import Scan, prepare_scan, suggest_voxel_size
 from lrgseg.core.voxel import isolated_share
 from lrgseg.errors import InputError, LrgsegError
 from lrgseg.grow import STRATEGIES
-from lrgseg.grow.models import check_device, load_model, model_file
+from lrgseg.grow.models import check_device, check_model, load_model
 from lrgseg.grow.postprocess import MIN_SEGMENT, fill_unlabelled, join_split_regions, renumber_by_first_point
 from lrgseg.io.common import cloud_name
 from lrgseg.profiles import ROOM_MAX_M, ScanProfile, cloud_profile, reach_m, scan_profile
@@ -229,7 +229,7 @@ class SegmentOptions:
         if self.model is None or isinstance(self.model, Path):
             object.__setattr__(self, "model", AUTO if self.model is None else str(self.model))
         if self.model != AUTO and self.method == "lrgnet":
-            model_file(self.model)
+            check_model(self.model)
         check_device(str(self.device))
         _check_int(self.seed, "seed")
         check_length(self.voxel_size, "voxel_size")

@@ -81,6 +81,8 @@ def scan_profile(
             (("model", "rooms"), *merge),
             voxel,
         )
+    if unit is None:  # a table-top in millimetres reads as a field: say what was assumed
+        across += " if its unstated unit is metres"
     return ScanProfile("outdoor", f"a large scan ({across}, outdoor or building): default")
 
 

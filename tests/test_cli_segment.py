@@ -249,3 +249,49 @@ def test_real_segment_run(tmp_path: Path, capsys) -> None:
     code, _, _ = run(capsys, "segment", src, "--device", "cpu", "--method", method, "-q", "-o", tmp_path / "again.ply")
     again = plyfile.PlyData.read(str(tmp_path / "again.ply"))["vertex"]["instance"]
     assert code == 0 and np.array_equal(again, labels)  # same input, seed and device: same labels
+
+
+def test_a_bad_checkpoint_is_refused_before_any_input_is_read_and_a_run_folder_names_its_model(
+    tmp_path: Path, capsys
+) -> None:
+    inputs = [make_ply(tmp_path / "a.ply"), make_ply(tmp_path / "b.ply")]
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(bundled_model_path("default").read_bytes()[:1000])  # cut short
+    code, _, err = run(capsys, "segment", *inputs, "-o", tmp_path / "out", "--model", bad, "-q")
+    assert code == 2 and "bad.pt: not an lrgseg model checkpoint" in one_error_line(err)
+    assert not (tmp_path / "out").exists()
+    run_folder = tmp_path / "run1"  # what lrgseg train writes: the folder stands for its model.pt
+    run_folder.mkdir()
+    (run_folder / "model.pt").write_bytes(bundled_model_path("default").read_bytes())
+    code, _, err = run(capsys, "segment", inputs[0], "-o", tmp_path / "one.ply", "--model", run_folder, "-q")
+    assert code == 0, err
+
+
+def test_a_run_that_writes_nothing_leaves_no_output_folder(tmp_path: Path, capsys) -> None:
+    np.save(tmp_path / "nan.npy", np.full((20, 3), np.nan))
+    code, _, err = run(capsys, "segment", tmp_path / "nan.npy", "-o", tmp_path / "out/", "--method", "normal", "-q")
+    assert code == 2 and not (tmp_path / "out").exists(), err
+    good = make_ply(tmp_path / "good.ply")
+    code, _, _ = run(capsys, "segment", good, tmp_path / "nan.npy", "-o", tmp_path / "out", "--method", "normal", "-q")
+    assert code == 2 and sorted(p.name for p in (tmp_path / "out").iterdir()) == ["good.ply"]  # what was written stays
+
+
+def test_a_folder_stands_for_its_scans_and_not_for_the_labelled_copies_beside_them(
+    tmp_path: Path, capsys, fake_segment: list[dict]
+) -> None:
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    for name in ("a.ply", "b.ply"):
+        make_ply(scans / name)
+    code, _, err = run(capsys, "segment", scans, "-q")
+    assert code == 0, err
+    assert sorted(p.name for p in scans.iterdir()) == ["a.lrgseg.ply", "a.ply", "b.lrgseg.ply", "b.ply"]
+    code, _, err = run(capsys, "segment", scans, "-q")  # the copies are outputs now, never inputs
+    assert code == 2 and "a.lrgseg.ply: already exists, and 1 more" in one_error_line(err)
+    code, _, err = run(capsys, "segment", scans, "-o", tmp_path / "out", "-q")
+    assert code == 0 and sorted(p.name for p in (tmp_path / "out").iterdir()) == ["a.ply", "b.ply"]
+    only = tmp_path / "only"
+    only.mkdir()
+    (scans / "a.lrgseg.ply").rename(only / "a.lrgseg.ply")
+    code, _, err = run(capsys, "segment", only, "-q")
+    assert code == 2 and "only labelled copies" in one_error_line(err)

@@ -599,6 +599,22 @@ def test_split_writes_one_las_per_instance(tmp_path: Path, capsys) -> None:
     assert code == 2 and "already exists" in one_error_line(err)
 
 
+def test_split_names_an_instance_alike_whichever_it_picks_and_says_a_ply_loses_its_faces(
+    tmp_path: Path, capsys
+) -> None:
+    src = make_ply(tmp_path / "scan.ply")  # with a face element
+    cloud = io.read(src)
+    labels = np.asarray(np.arange(len(cloud)) % 12, np.int32)  # ids 0..11: two digits
+    labels[labels == 11] = 3  # ids 0..10; the largest is 3
+    io.write(cloud, tmp_path / "lab.ply", labels=labels)
+    code, _, err = run(capsys, "split", tmp_path / "lab.ply", "-o", tmp_path / "all")
+    assert code == 0 and "not its face elements" in err, err
+    code, _, err = run(capsys, "split", tmp_path / "lab.ply", "-o", tmp_path / "one", "--largest", "1", "-q")
+    assert code == 0
+    assert [p.name for p in (tmp_path / "one").iterdir()] == ["lab_instance_03.ply"]
+    assert (tmp_path / "all" / "lab_instance_03.ply").is_file()
+
+
 def test_stats_table_csv_and_json(tmp_path: Path, capsys) -> None:
     xyz = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [5, 5, 1], [5, 5, 3], [6, 5, 2]], float)
     cloud = PointCloud.from_arrays(xyz, classification=np.array([2, 2, 2, 1, 5, 5, 5], np.uint8))

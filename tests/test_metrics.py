@@ -325,6 +325,23 @@ def test_cli_evaluate_two_files_and_errors(tmp_path, capsys):
     assert code == 2 and "does not exist" in one_error_line(err)
 
 
+def test_cli_evaluate_reads_the_field_a_segmented_copy_records(tmp_path, capsys):
+    """``segment --field pred`` of a labelled scan keeps its ``instance`` (the ground truth): scoring
+    the copy's ``instance`` against the truth would be a perfect score of nothing."""
+    (a,) = _labelled_files(tmp_path / "scans", n=1)
+    code, _, err = run(capsys, "segment", a, "-o", tmp_path / "seg.ply", "--field", "pred2", "--method", "normal", "-q")
+    assert code == 0, err
+    code, out, err = run(
+        capsys, "evaluate", a, tmp_path / "seg.ply", "--voxel-size", "0.02", "--json", tmp_path / "r.json"
+    )
+    (row, _mean) = json.loads((tmp_path / "r.json").read_text())
+    assert code == 0 and row["pred_field"] == "pred2" and "instance vs pred2" in out
+    code, _, err = run(capsys, "evaluate", tmp_path / "seg.ply", "--voxel-size", "0.02")  # one file: the record's field
+    assert code == 0, err
+    code, _, err = run(capsys, "evaluate", a, tmp_path / "seg.ply", "--pred-field", "instance", "--voxel-size", "0.02")
+    assert code == 0  # named: as asked
+
+
 def test_benchmark_harness_and_cli(tmp_path, capsys):
     paths = _labelled_files(tmp_path / "scans")
     rows = benchmark.benchmark(tmp_path / "scans", benchmark.segmenters_for(["dbscan", "smoothness"], voxel_size=0.02))

@@ -18,6 +18,15 @@ def test_the_lazy_api_is_listed_for_tab_completion() -> None:
     assert set(lrgseg.__all__) <= set(dir(lrgseg))
 
 
+def test_the_documented_submodules_are_attributes_of_a_fresh_import() -> None:
+    import subprocess
+    import sys
+
+    code = "import lrgseg; print(lrgseg.open3d_filter.__name__, lrgseg.integrations.__name__)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert done.stdout.split() == ["lrgseg.open3d_filter", "lrgseg.integrations"], done.stderr
+
+
 def test_options_are_frozen_and_validated_by_parameter_name() -> None:
     options = SegmentOptions(voxel_size=0.1)
     with pytest.raises(dataclasses.FrozenInstanceError):

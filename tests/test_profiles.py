@@ -33,6 +33,8 @@ def test_the_extent_in_metres_and_the_density_decide() -> None:
     assert scan_profile(*_box(7.0), unit=None).settings == laser.settings  # density unknown: taken as uneven
     outdoor = scan_profile(*_box(300.0), unit=None)
     assert outdoor.kind == "outdoor" and outdoor.settings == () and outdoor.min_voxel is None
+    assert "300 m across if its unstated unit is metres" in outdoor.reason  # a table-top in mm would read so
+    assert "unstated" not in scan_profile(*_box(300.0), unit="metre").reason
     # a 30 ft room is 9.1 m: a room, and its voxel is 0.1 m in feet
     feet = scan_profile(*_box(30.0), unit="foot")
     assert feet.kind == "room" and feet.min_voxel == pytest.approx(0.1 / 0.3048) and "9.14 m" in feet.reason

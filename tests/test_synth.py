@@ -207,3 +207,15 @@ def test_outdoor_scenes_written_as_las_are_classified(tmp_path, capsys):
     from lrgseg import io
 
     assert "classification" not in io.read(tmp_path / "outdoor_0003.ply").fields
+
+
+def test_synth_refuses_a_file_where_its_folder_would_be(tmp_path, capsys):
+    from conftest import one_error_line, run
+
+    (tmp_path / "afile").write_text("x")
+    for target, message in (
+        ("afile", "afile: is a file, not a folder"),
+        ("afile/sub", "cannot make the output folder"),
+    ):
+        code, _, err = run(capsys, "synth", "tabletop", tmp_path / target, "--seeds", "1", "-q")
+        assert code == 2 and message in one_error_line(err), err

@@ -158,6 +158,21 @@ def test_the_config_changes_augmentation_settings_by_name():
 def test_parse_source():
     assert parse_source("synth:room:0-3@0.1", 0.5) == ("synth:room:0-3", 0.1)
     assert parse_source("scans/*.laz", 0.3) == ("scans/*.laz", 0.3)
+    for bad in ("a.ply@-1", "a.ply@0", "a.ply@nan", "a.ply@inf", "a.ply@fine"):
+        with pytest.raises(LrgsegError, match="must be a positive voxel size"):
+            parse_source(bad, 0.1)
+
+
+def test_train_refuses_settings_that_cannot_train_in_one_line(tmp_path, capsys):
+    for flags, message in (
+        (["--voxel-size", "0"], "--voxel-size 0: must be a positive number"),
+        (["--voxel-size", "nan"], "--voxel-size nan: must be a positive number"),
+        (["--lr", "-1"], "--lr -1.0: must be a finite number above 0"),
+        (["--lr", "nan"], "--lr nan: must be a finite number above 0"),
+    ):
+        code, _, err = run(capsys, "train", "synth:tabletop:0-0", "--out", tmp_path / "run", *flags)
+        assert code == 2 and message in err and len(err.strip().splitlines()) == 1, (flags, err)
+        assert not (tmp_path / "run").exists()
 
 
 def test_learning_rate_is_constant_then_anneals_to_zero_over_the_last_epochs():

@@ -27,7 +27,7 @@ from rich.console import Console
 
 from lrgseg import __version__
 from lrgseg import io as lio
-from lrgseg.errors import LrgsegError, OutputError
+from lrgseg.errors import InputError, LrgsegError, OutputError
 from lrgseg.io.atomic import check_name_length, discard_pending
 from lrgseg.io.outputs import check_outputs
 from lrgseg.pipeline import OPTION_NAMES, SegmentOptions
@@ -127,12 +127,17 @@ def _terminate(signum: int, _frame) -> None:
     raise Terminated(signum)
 
 
+#: settings whose flag is not their name with dashes (train's --lr and --batch)
+SHORT_FLAGS = {"learning_rate": "--lr", "batch_size": "--batch"}
+
+
 def flag_message(exc: LrgsegError) -> str:
     """The library's message in command-line words: a leading parameter name becomes its flag
     (``voxel_size -1`` -> ``--voxel-size -1``)."""
     message = str(exc)
     if exc.param and message.startswith(exc.param):
-        message = "--" + exc.param.replace("_", "-") + message[len(exc.param) :]
+        flag = SHORT_FLAGS.get(exc.param, "--" + exc.param.replace("_", "-"))
+        message = flag + message[len(exc.param) :]
     for name in OPTION_NAMES:  # identifiers with an underscore cannot be ordinary words
         if "_" in name:
             message = re.sub(rf"(?<![-\w]){name}\b", "--" + name.replace("_", "-"), message)
@@ -228,6 +233,21 @@ def _flag(name: str, hint: object) -> str:
     return f"{flag}/--no-{flag[2:]}" if hint == (bool | None) else flag
 
 
+def expand_folders(paths: Sequence[Path]) -> list[Path]:
+    """``paths`` with each folder replaced by its point files (sorted), leaving out the labelled copies
+    an earlier ``segment`` wrote beside them (``NAME.lrgseg.EXT``), so that a rerun reads the scans only."""
+    out: list[Path] = []
+    for path in paths:
+        if path.is_dir():
+            files = [f for f in lio.point_files(path) if not f.stem.endswith(LABELLED)]
+            if not files:
+                raise InputError(f"{path}: only labelled copies ({LABELLED}), no scans to segment")
+            out += files
+        else:
+            out.append(path)
+    return out
+
+
 def check_inputs(paths: Sequence[Path]) -> None:
     for path in paths:
         lio.format_of(path)
@@ -254,9 +274,13 @@ def plain_stem(src: Path) -> str:
     return src.stem[:-5] if src.stem.lower().endswith(".copc") else src.stem
 
 
+#: what segment adds to an input's name for the labelled copy it writes beside it
+LABELLED = ".lrgseg"
+
+
 def default_output(src: Path) -> Path:
     """``NAME.lrgseg.EXT`` beside the input (``.copc`` dropped: the output is plain LAZ)."""
-    return src.with_name(f"{plain_stem(src)}.lrgseg{src.suffix}")
+    return src.with_name(f"{plain_stem(src)}{LABELLED}{src.suffix}")
 
 
 def plan_outputs(inputs: Sequence[Path], output: Path | None) -> tuple[list[Path], Path | None]:

@@ -21,7 +21,7 @@ from lrgseg.cli.common import (
 from lrgseg.errors import LrgsegError
 from lrgseg.evaluation import report
 from lrgseg.grow import STRATEGIES
-from lrgseg.io.outputs import check_outputs, make_folders
+from lrgseg.io.outputs import check_outputs, new_folders
 from lrgseg.pipeline import ALL_METHODS, LISTED_METHODS, SegmentOptions, check_length
 
 
@@ -42,8 +42,13 @@ def evaluate(
         str, typer.Option("--gt-field", help="Ground-truth instance field (-1 = ignored).")
     ] = "instance",
     pred_field: Annotated[
-        str, typer.Option("--pred-field", help="Predicted instance field (-1 = no instance).")
-    ] = "instance",
+        str | None,
+        typer.Option(
+            "--pred-field",
+            help="Predicted instance field (-1 = no instance; default: the field the prediction's lrgseg record "
+            "names, else instance).",
+        ),
+    ] = None,
     voxel_size: Annotated[
         float | None,
         typer.Option(
@@ -72,20 +77,16 @@ def evaluate(
     the mean row weights every scan equally.
     """
     check_length(voxel_size, "voxel_size")
-    if pred is None and gt_field == pred_field:
-        raise LrgsegError(
-            f"ground truth and prediction would both be field {gt_field!r}: give PRED, or name the "
-            "fields with --gt-field / --pred-field"
-        )
     pairs = report.pair_files(gt_or_file, pred)
     previews, new_folder = plan_previews(preview, [report.scan_name(g) for g, _ in pairs])
     reports = [p for p in (json_out, csv_out, *(previews or [])) if p is not None]
     check_outputs([p for pair in pairs for p in pair if p is not None], reports, force=force, new_folder=new_folder)
-    make_folders(new_folder)
-    rows = report.evaluate_files(
-        pairs, gt_field=gt_field, pred_field=pred_field, voxel_size=voxel_size, previews=previews, replace=force
-    )
-    report.print_table(report.table(rows, f"{len(pairs)} scan(s): {gt_field} vs {pred_field}"))
+    with new_folders(new_folder):
+        rows = report.evaluate_files(
+            pairs, gt_field=gt_field, pred_field=pred_field, voxel_size=voxel_size, previews=previews, replace=force
+        )
+    fields = ", ".join(dict.fromkeys(str(row["pred_field"]) for row in rows if "pred_field" in row))
+    report.print_table(report.table(rows, f"{len(pairs)} scan(s): {gt_field} vs {fields}"))
     write_reports(rows, json_out, csv_out, force)
 
 

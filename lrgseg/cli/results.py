@@ -6,6 +6,7 @@ import csv
 import io as text_io
 import json
 import sys
+import warnings
 from pathlib import Path
 from typing import Annotated
 
@@ -15,7 +16,7 @@ import typer
 from lrgseg import io as lio
 from lrgseg.cli.common import QuietOption, app, check_inputs, check_point_outputs, guarded, plain_stem, stderr
 from lrgseg.errors import InputError, LrgsegError, OutputError
-from lrgseg.io.outputs import check_outputs, make_folders
+from lrgseg.io.outputs import check_outputs, new_folders
 
 FieldOption = Annotated[
     str | None,
@@ -50,8 +51,7 @@ def _read_labelled(path: Path, field: str | None):
     check_inputs([path])
     cloud = lio.read(path)
     if field is None:
-        made = lio.provenance_of(cloud) or {}
-        field = made.get("field") if made.get("field") in cloud.fields else "instance"
+        field = lio.recorded_field(cloud) or "instance"
     return cloud, _labels(cloud, field, path), field
 
 
@@ -103,15 +103,18 @@ def split(
     chosen = groups(labels, largest)
     if not chosen:
         raise LrgsegError(f"{file}: no point has an instance in field {field!r}")
-    width = len(str(max(ident for ident, _ in chosen)))
+    width = len(str(int(labels.max())))  # one instance, one name, whichever --largest picks
     suffix = file.suffix
     targets = [output / f"{plain_stem(file)}_{field}_{ident:0{width}d}{suffix}" for ident, _ in chosen]
     check_point_outputs([file], targets, force, None if output.exists() else output)
-    make_folders(output)
-    for (_, index), dst in zip(chosen, targets):
-        keep = np.zeros(len(cloud), bool)
-        keep[index] = True
-        lio.write(lio.subset(cloud, keep, with_source=True), dst, replace=force)
+    others = [e.name for e in getattr(cloud.source, "elements", ()) if e.name != "vertex"]
+    if cloud.format == "ply" and others:
+        warnings.warn(f"{file}: the parts hold its points only, not its {', '.join(others)} elements", stacklevel=1)
+    with new_folders(output):
+        for (_, index), dst in zip(chosen, targets):
+            keep = np.zeros(len(cloud), bool)
+            keep[index] = True
+            lio.write(lio.subset(cloud, keep, with_source=True), dst, replace=force)
     if not quiet:
         stderr.print(f"lrgseg: {len(targets)} files in {output}")
 

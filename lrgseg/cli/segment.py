@@ -26,6 +26,7 @@ from lrgseg.cli.common import (
     check_inputs,
     check_point_outputs,
     error_line,
+    expand_folders,
     flag_message,
     for_each,
     guarded,
@@ -38,7 +39,7 @@ from lrgseg.cli.common import (
     with_segment_options,
 )
 from lrgseg.errors import LrgsegError
-from lrgseg.io.outputs import check_outputs, make_folders
+from lrgseg.io.outputs import check_outputs, new_folders
 from lrgseg.pipeline import GROUND_LOG, VOXEL_LOG, Segmenter, SegmentOptions
 from lrgseg.provenance import record, sidecar_for
 from lrgseg.scale import tiled as scale
@@ -50,7 +51,10 @@ from lrgseg.scale.binning import finite_bounds
 @with_segment_options()
 def segment(
     inputs: Annotated[
-        list[Path], typer.Argument(help="Point files to segment (in one run; those that fit in memory side by side).")
+        list[Path],
+        typer.Argument(
+            help="Point files and/or folders of them to segment (in one run; those that fit in memory side by side)."
+        ),
     ],
     output: Annotated[
         Path | None,
@@ -126,6 +130,7 @@ def segment(
     auto = options.tile_size != 0
     if columns is not None:
         lio.parse_columns(columns)
+    inputs = expand_folders(inputs)
     check_inputs(inputs)
     outputs, folder = plan_outputs(inputs, output)
     new_folder = folder if folder is not None and not folder.exists() else None
@@ -135,80 +140,80 @@ def segment(
     previews, preview_folder = plan_previews(preview, [plain_stem(dst) for dst in outputs])
     if previews is not None:
         check_outputs(inputs, previews, force=force, new_folder=preview_folder)
-    make_folders(new_folder, preview_folder)
-    segmenter = Segmenter(options)
+    with new_folders(new_folder, preview_folder):
+        segmenter = Segmenter(options)
 
-    def job(k: int) -> _File:
-        preview_k = None if previews is None else previews[k]
-        return _File(k, len(inputs), inputs[k], outputs[k], preview_k, field, force, columns, quiet)
+        def job(k: int) -> _File:
+            preview_k = None if previews is None else previews[k]
+            return _File(k, len(inputs), inputs[k], outputs[k], preview_k, field, force, columns, quiet)
 
-    def streamed(indices: list[int], tiles: Segmenter, headers: list) -> None:
-        start = time.perf_counter()
-        unit = lio.las.linear_unit(headers[0])
-        if not quiet:
-            points = sum(int(h.point_count) for h in headers)
-            stderr.print(
-                f"lrgseg: {', '.join(str(inputs[k]) for k in indices)}: {points:,} points in tiles of "
-                f"{_tiles(tiles.options, unit)}, {workers} worker(s)"
-                f"{f', Dask {scheduler}' if scheduler else ''}"
-            )
-        with _RunReport(unit, None if quiet else stderr.print) as chosen:
-            summary = scale.segment_las(
-                [inputs[k] for k in indices],
-                [outputs[k] for k in indices],
-                headers,
-                tiles,
-                field=field,
-                workers=workers,
-                scheduler=scheduler,
-                progress=not quiet,
-                provenance=lambda voxel: record(
-                    tiles.options, voxel_size=voxel, unit=unit, field=field, ground=chosen.ground
-                ),
-                replace=force,
-            )
-        for k, (count, unlabelled) in zip(indices, summary):
+        def streamed(indices: list[int], tiles: Segmenter, headers: list) -> None:
+            start = time.perf_counter()
+            unit = lio.las.linear_unit(headers[0])
             if not quiet:
-                stderr.print(_done_line(job(k), count, unlabelled, start))
+                points = sum(int(h.point_count) for h in headers)
+                stderr.print(
+                    f"lrgseg: {', '.join(str(inputs[k]) for k in indices)}: {points:,} points in tiles of "
+                    f"{_tiles(tiles.options, unit)}, {workers} worker(s)"
+                    f"{f', Dask {scheduler}' if scheduler else ''}"
+                )
+            with _RunReport(unit, None if quiet else stderr.print) as chosen:
+                summary = scale.segment_las(
+                    [inputs[k] for k in indices],
+                    [outputs[k] for k in indices],
+                    headers,
+                    tiles,
+                    field=field,
+                    workers=workers,
+                    scheduler=scheduler,
+                    progress=not quiet,
+                    provenance=lambda voxel: record(
+                        tiles.options, voxel_size=voxel, unit=unit, field=field, ground=chosen.ground
+                    ),
+                    replace=force,
+                )
+            for k, (count, unlabelled) in zip(indices, summary):
+                if not quiet:
+                    stderr.print(_done_line(job(k), count, unlabelled, start))
 
-    def announce(picked: Segmenter) -> Segmenter:
-        if picked.profile is not None and not quiet:
-            stderr.print(f"lrgseg: model auto: {picked.profile.reason}")
-        return picked
+        def announce(picked: Segmenter) -> Segmenter:
+            if picked.profile is not None and not quiet:
+                stderr.print(f"lrgseg: model auto: {picked.profile.reason}")
+            return picked
 
-    if catalog:
-        headers = scale.las_headers(inputs, field, force)
-        lo, hi = scale.header_extent(headers)
-        picked = announce(segmenter.picked(scale.header_profile(headers)))
-        tiles = scale.choose_tiling(
-            picked, sum(int(h.point_count) for h in headers), lo, hi, workers, auto=auto, tiled=True
-        )
-        streamed(list(range(len(inputs))), tiles, headers)
-        return
-
-    def one(k: int, src: Path) -> None:
-        if lio.format_of(src) == "las" and previews is None:  # streamed when tiled: the header says how big
-            header = scale.las_headers([src], field, force)[0]
+        if catalog:
+            headers = scale.las_headers(inputs, field, force)
+            lo, hi = scale.header_extent(headers)
+            picked = announce(segmenter.picked(scale.header_profile(headers)))
             tiles = scale.choose_tiling(
-                segmenter.picked(scale.header_profile([header])),
-                int(header.point_count),
-                header.mins,
-                header.maxs,
-                workers,
-                auto=auto,
-                tiled=scheduler is not None,
+                picked, sum(int(h.point_count) for h in headers), lo, hi, workers, auto=auto, tiled=True
             )
-            if tiles.options.tiled:
-                return streamed([k], announce(tiles), [header])
-        _segment_file(job(k), segmenter, stderr.print, workers=workers, scheduler=scheduler, auto=auto)
+            streamed(list(range(len(inputs))), tiles, headers)
+            return
 
-    side_by_side = workers > 1 and len(inputs) > 1 and scheduler is None and not options.tiled
-    beside = _small_files(inputs, workers) if side_by_side else []
-    if len(beside) < 2:
-        beside = []
-    failed = bool(beside) and _segment_beside(segmenter, [job(k) for k in beside], workers)
-    rest = [k for k in range(len(inputs)) if k not in set(beside)]
-    for_each([inputs[k] for k in rest], lambda i, src: one(rest[i], src), failed=failed)
+        def one(k: int, src: Path) -> None:
+            if lio.format_of(src) == "las" and previews is None:  # streamed when tiled: the header says how big
+                header = scale.las_headers([src], field, force)[0]
+                tiles = scale.choose_tiling(
+                    segmenter.picked(scale.header_profile([header])),
+                    int(header.point_count),
+                    header.mins,
+                    header.maxs,
+                    workers,
+                    auto=auto,
+                    tiled=scheduler is not None,
+                )
+                if tiles.options.tiled:
+                    return streamed([k], announce(tiles), [header])
+            _segment_file(job(k), segmenter, stderr.print, workers=workers, scheduler=scheduler, auto=auto)
+
+        side_by_side = workers > 1 and len(inputs) > 1 and scheduler is None and not options.tiled
+        beside = _small_files(inputs, workers) if side_by_side else []
+        if len(beside) < 2:
+            beside = []
+        failed = bool(beside) and _segment_beside(segmenter, [job(k) for k in beside], workers)
+        rest = [k for k in range(len(inputs)) if k not in set(beside)]
+        for_each([inputs[k] for k in rest], lambda i, src: one(rest[i], src), failed=failed)
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ import typer
 
 from lrgseg import io as lio
 from lrgseg.cli.common import QuietOption, app, check_point_outputs, guarded
-from lrgseg.errors import LrgsegError
+from lrgseg.errors import LrgsegError, OutputError
 
 
 @app.command()
@@ -101,7 +101,12 @@ def synth(
     except ValueError:
         raise LrgsegError(f"--seeds {seeds!r}: expected N or FIRST-LAST, FIRST <= LAST") from None
     targets = [out_dir / f"{kind}_{s:04d}.{fmt}" for s in span]
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputError(f"{out_dir}: is a file, not a folder for the scenes")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file where a folder on the way should be, a read-only file system
+        raise OutputError(f"{out_dir}: cannot make the output folder ({exc.strerror})") from None
     check_point_outputs([], targets, force)
     for s, target in zip(span, targets):
         scene = generate_scene(kind, s)

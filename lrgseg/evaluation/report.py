@@ -19,7 +19,7 @@ from lrgseg.core.features import suggest_voxel_size
 from lrgseg.errors import InputError
 from lrgseg.evaluation.preview import render_preview
 from lrgseg.evaluation.scores import METRICS, as_labels, evaluate_scan, mean_row
-from lrgseg.io import point_files, read
+from lrgseg.io import point_files, read, recorded_field
 from lrgseg.io.atomic import atomic_output
 
 NO_GROUND_TRUTH = "no ground truth"
@@ -67,12 +67,16 @@ def evaluate_files(
     pairs: Sequence[tuple[Path, Path | None]],
     *,
     gt_field: str = "instance",
-    pred_field: str = "instance",
+    pred_field: str | None = None,
     voxel_size: float | None = None,
     previews: Sequence[Path] | None = None,
     replace: bool = True,
 ) -> list[dict[str, object]]:
     """Per-scan rows and the mean row (:func:`with_mean`) for (ground truth, prediction or None) file pairs.
+
+    ``pred_field=None`` reads the field the prediction's lrgseg record names, else ``instance``
+    (a segmented copy of a labelled scan also holds the ground truth's ``instance``); each row says
+    which (``pred_field``). Ground truth and prediction from one field of one file are refused.
 
     ``voxel_size=None`` picks one per scan with the segmenter's own heuristic
     (:func:`lrgseg.core.features.suggest_voxel_size`), so a file scores on the voxels it was grown on.
@@ -83,15 +87,19 @@ def evaluate_files(
     for gt_path, pred_path in pairs:
         cloud = read(gt_path)
         gt = _field(cloud, gt_field, gt_path)
-        if pred_path is None:
-            pred = _field(cloud, pred_field, gt_path)
-        else:
-            pred = _field(read(pred_path), pred_field, pred_path)
-            if len(pred) != len(gt):
-                raise InputError(f"{pred_path}: {len(pred)} points, but {gt_path} has {len(gt)}")
+        predicted = cloud if pred_path is None else read(pred_path)
+        field = pred_field or recorded_field(predicted) or "instance"
+        if pred_path is None and field == gt_field:
+            raise InputError(
+                f"{gt_path}: ground truth and prediction would both be field {gt_field!r}: give PRED, or name "
+                "the fields with --gt-field / --pred-field"
+            )
+        pred = _field(predicted, field, pred_path or gt_path)
+        if len(pred) != len(gt):
+            raise InputError(f"{pred_path}: {len(pred)} points, but {gt_path} has {len(gt)}")
         xyz = cloud.local_xyz()
         size = voxel_size if voxel_size is not None else suggest_voxel_size(xyz[cloud.finite_mask()])
-        rows.append({"scan": scan_name(gt_path), **evaluate_scan(xyz, gt, pred, size)})
+        rows.append({"scan": scan_name(gt_path), **evaluate_scan(xyz, gt, pred, size), "pred_field": field})
         if previews is not None:
             render_preview(
                 cloud.xyz,

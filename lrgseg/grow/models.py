@@ -53,6 +53,8 @@ def model_file(model: str | Path | None = None, param: str = "model") -> Path:
     name = "default" if model is None else str(model)
     if name not in BUNDLED_MODELS:
         path = Path(model)
+        if path.is_dir() and (path / "model.pt").is_file():  # a run folder of lrgseg train
+            path = path / "model.pt"
         if not path.is_file():
             hint = f" (bundled: {', '.join(BUNDLED_MODELS)})" if not path.suffix else ""
             raise LrgsegError(f"{param} {str(model)!r}: no such file{hint}", param=param)
@@ -68,6 +70,14 @@ def _load(path: str, device: str):
     from lrgseg.grow.network import load_checkpoint
 
     return load_checkpoint(path, device)
+
+
+def check_model(model: str | Path | None = None, param: str = "model") -> None:
+    """Refuse a ``model`` that names no checkpoint, or a file that is not one, before any input is read
+    (a checkpoint of the user's is loaded once here; the bundled ones are trusted)."""
+    path = model_file(model, param)
+    if str(model) not in BUNDLED_MODELS and model is not None:
+        _load(str(path), "cpu")
 
 
 def load_model(model: str | Path | None = None, device: str = "auto"):

@@ -35,6 +35,7 @@ __all__ = [
     "las_header",
     "linear_unit",
     "provenance_of",
+    "recorded_field",
     "parse_columns",
     "read",
     "subset",
@@ -206,7 +207,7 @@ def check_label_field(cloud: PointCloud, field: str, *, replace_field: bool = Fa
             f"{cloud_name(cloud)}: already has a field {field!r}; "
             "use --force to replace it or --field to choose another name"
         )
-    if cloud.format == "las" and field in las.STANDARD_NAMES:
+    if cloud.format == "las" and las.is_standard_name(field):
         raise OutputError(f"{cloud_name(cloud)}: {field!r} is a standard LAS dimension; choose another --field")
 
 
@@ -294,6 +295,13 @@ def provenance_of(cloud: PointCloud) -> dict | None:
     if cloud.format == "ply" and cloud.source is not None:
         return provenance.from_ply_comments(list(cloud.source.comments))
     return provenance.read_sidecar(cloud.path) if cloud.path is not None else None
+
+
+def recorded_field(cloud: PointCloud) -> str | None:
+    """The label field an lrgseg output's record names, where the cloud has it (a segmented copy of a
+    labelled scan holds the ground truth's field too, so the record says which is the prediction)."""
+    made = provenance_of(cloud) or {}
+    return made.get("field") if made.get("field") in cloud.fields else None
 
 
 def subset(cloud: PointCloud, keep: np.ndarray, *, with_source: bool = False) -> PointCloud:

@@ -41,6 +41,13 @@ STANDARD_NAMES = frozenset(_COORDS).union(*(laspy.PointFormat(k).standard_dimens
 #: the one process (its tiles run in parallel between), so these passes are the run's serial part.
 LAZ_BACKEND = next((b for b in (laspy.LazBackend.LazrsParallel, laspy.LazBackend.Lazrs) if b.is_available()), None)
 
+
+def is_standard_name(field: str) -> bool:
+    """Whether ``field`` names a standard LAS dimension in any case: lidR calls it ``Classification``,
+    laspy ``classification``, and a label field of either name would clash with it there."""
+    return field.lower() in {name.lower() for name in STANDARD_NAMES}
+
+
 # Byte offsets in the LAS public header block (same in LAZ, whose header is not compressed).
 _CREATION_DATE_OFFSET = 90  # day of year, year: uint16 each
 _LEGACY_BY_RETURN_OFFSET = 111  # 5 x uint32
@@ -584,7 +591,7 @@ def _exact_header(src: laspy.LasHeader, labelled: bool, field: str, path: Path |
     if is_copc(header):
         warnings.warn(f"{path}: COPC input is written as plain LAZ (not COPC: points are not re-indexed)", stacklevel=4)
     if labelled:
-        if field in STANDARD_NAMES:
+        if is_standard_name(field):
             raise OutputError(f"{path}: {field!r} is a standard LAS dimension; choose another --field")
         if field in header.point_format.extra_dimension_names:
             header.remove_extra_dims([field])

@@ -8,8 +8,9 @@ rules are the same everywhere: an output is never one of the run's inputs (not e
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from lrgseg.errors import OutputError
@@ -64,18 +65,25 @@ def check_outputs(
         raise OutputError(f"{dst}: {what}{also} (use --force to replace {'them' if more else 'it'})")
 
 
-def make_folders(*folders: Path | None) -> None:
-    """Make the output folders the output check planned (None and existing ones left as they are),
-    all or none: one :class:`OutputError` line where the system refuses one (a read-only or virtual
-    file system), the ones made before it removed again."""
+@contextlib.contextmanager
+def new_folders(*folders: Path | None) -> Iterator[None]:
+    """Make the output folders the output check planned (None and existing ones left as they are) for
+    the run inside the ``with``: all or none (one :class:`OutputError` line where the system refuses
+    one, a read-only or virtual file system), and where the run fails, the ones it left empty go
+    again: a run that wrote nothing leaves nothing."""
     made: list[Path] = []
-    for folder in (Path(f) for f in folders if f is not None):
-        if folder.is_dir():
-            continue
-        try:
-            folder.mkdir()
-        except OSError as exc:
-            for path in reversed(made):
+    try:
+        for folder in (Path(f) for f in folders if f is not None):
+            if folder.is_dir():
+                continue
+            try:
+                folder.mkdir()
+            except OSError as exc:
+                raise OutputError(f"{folder}: cannot make the output folder ({exc.strerror})") from None
+            made.append(folder)
+        yield
+    except BaseException:
+        for path in reversed(made):
+            with contextlib.suppress(OSError):  # only an empty folder can go
                 path.rmdir()
-            raise OutputError(f"{folder}: cannot make the output folder ({exc.strerror})") from None
-        made.append(folder)
+        raise

@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import math
 import os
 import shutil
 import time
@@ -89,6 +90,12 @@ class TrainConfig:
         for name, value in tuned.items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
+        from lrgseg.pipeline import check_length
+
+        check_length(self.voxel_size, "voxel_size")
+        _check_number("learning_rate", self.learning_rate, positive=True)
+        _check_number("max_hours", self.max_hours)
+        _check_number("init_share", self.init_share, most=1.0)
 
     @classmethod
     def read(cls, path: str | Path) -> dict:
@@ -111,6 +118,14 @@ class TrainConfig:
             stream.write((json.dumps(asdict(self), indent=2) + "\n").encode("utf-8"))
 
 
+def _check_number(name: str, value: object, *, positive: bool = False, most: float | None = None) -> None:
+    """Refuse a setting that is not a finite number of at least 0 (above 0 if ``positive``, at most ``most``)."""
+    number = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not number or value < 0 or (positive and value == 0) or (most is not None and value > most):
+        bounds = "above 0" if positive else f"from 0 to {most:g}" if most is not None else "0 or more"
+        raise LrgsegError(f"{name} {value!r}: must be a finite number {bounds}", param=name)
+
+
 def _unknown(keys, cls) -> list[str]:
     """The names in ``keys`` that are not fields of the dataclass ``cls``, sorted (for an error message)."""
     return sorted(set(keys) - set(cls.__dataclass_fields__))
@@ -119,9 +134,12 @@ def _unknown(keys, cls) -> list[str]:
 def parse_source(source: str, default_voxel: float) -> tuple[str, float]:
     spec, _, voxel = source.rpartition("@") if "@" in source else (source, "", "")
     try:
-        return spec, float(voxel) if voxel else default_voxel
+        size = float(voxel) if voxel else default_voxel
     except ValueError:
-        raise LrgsegError(f"source {source!r}: the part after @ must be a voxel size (file units)") from None
+        size = None
+    if size is None or not 0 < size < float("inf"):
+        raise LrgsegError(f"source {source!r}: the part after @ must be a positive voxel size (file units)")
+    return spec, size
 
 
 def _synth_spec(spec: str) -> tuple[str, range]:
