@@ -54,6 +54,9 @@ def assert_las_labelled_copy(src: Path, out: Path, labels: np.ndarray, field: st
         assert getattr(hb, attr) == getattr(ha, attr), attr
     assert hb.global_encoding.value == ha.global_encoding.value
     assert np.array_equal(hb.number_of_points_by_return, ha.number_of_points_by_return)
+    # the legacy point count and counts by return (bytes 107-131), which laspy zeroes in LAS 1.4 files
+    # of point formats 0-5, and LAS 1.0-1.3 readers read
+    assert src.read_bytes()[107:131] == out.read_bytes()[107:131]
     assert _kept_vlrs(hb.vlrs) == _kept_vlrs(ha.vlrs)
     assert _kept_vlrs(hb.evlrs) == _kept_vlrs(ha.evlrs)
     assert io.read(out).crs == io.read(src).crs
@@ -215,3 +218,15 @@ def test_las_through_another_format_and_back_keeps_header_colour_and_crs(tmp_pat
     for name in a.point_format.dimension_names:
         assert np.array_equal(c[name], a[name]), name
     assert io.read(tmp_path / "c.laz").crs == io.read(src).crs
+
+
+def test_integer_coordinates_come_back_in_their_own_type(tmp_path: Path) -> None:
+    """An int32 table stays int32, and an int64 beyond 2**53 keeps its last digit (float64 would not)."""
+    base = (np.random.default_rng(0).random((40, 3)) * 1000).astype(np.int64)
+    for dtype, offset in ((np.int32, 0), (np.int64, 1 << 60)):
+        table = (base + offset).astype(dtype)
+        np.save(tmp_path / "t.npy", table)
+        io.write(io.read(tmp_path / "t.npy"), tmp_path / "o.npy", labels=np.zeros(40, np.int32))
+        out = np.load(tmp_path / "o.npy")
+        for k, name in enumerate("xyz"):
+            assert out[name].dtype == dtype and np.array_equal(out[name], table[:, k])

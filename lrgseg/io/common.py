@@ -157,11 +157,12 @@ def export_fields(cloud) -> dict[str, np.ndarray]:
 
 
 def coordinate_columns(cloud) -> dict[str, np.ndarray]:
-    """x, y, z columns in the file's own float type when it has one (float32 stays float32), else float64."""
+    """x, y, z columns in the file's own numeric type when it has one (float32 stays float32, int32
+    stays int32 and an int64 above 2**53 keeps its last digit), else float64."""
     out = {}
     for k, name in enumerate(COORD_NAMES):
         original = cloud.fields.get(name)
-        out[name] = original if original is not None and original.dtype.kind == "f" else cloud.xyz[:, k]
+        out[name] = original if original is not None and original.dtype.kind in "fiu" else cloud.xyz[:, k]
     return out
 
 

@@ -50,6 +50,7 @@ def is_standard_name(field: str) -> bool:
 
 # Byte offsets in the LAS public header block (same in LAZ, whose header is not compressed).
 _CREATION_DATE_OFFSET = 90  # day of year, year: uint16 each
+_LEGACY_COUNT_OFFSET = 107  # uint32
 _LEGACY_BY_RETURN_OFFSET = 111  # 5 x uint32
 _BOUNDS_OFFSET = 179  # max x, min x, max y, min y, max z, min z: float64
 _BY_RETURN_14_OFFSET = 255  # LAS 1.4: 15 x uint64
@@ -488,7 +489,7 @@ def _write_records(
         if header.version.minor >= 4 and header.evlrs is not None:
             writer.write_evlrs(header.evlrs)
     if src is not None:
-        _restore_summary(stream, src)
+        _restore_summary(stream, src, path)
     lr.restore_headers(stream, vlrs, evlrs if header.evlrs is not None else [])
 
 
@@ -562,21 +563,26 @@ def subset_source(src: laspy.LasData, keep: np.ndarray) -> laspy.LasData:
     return laspy.LasData(header=header, points=points)
 
 
-def _restore_summary(stream: BinaryIO, src: laspy.LasHeader) -> None:
+def _restore_summary(stream: BinaryIO, src: laspy.LasHeader, path: Path | None) -> None:
     """Put back the input header's summary fields that laspy recomputes or stamps on write.
 
     The points are the input's, so its bounds, counts by return and creation date still describe them
     (or were already off in the input): keeping them makes the header identical, not "corrected".
+    The legacy counts (the ones LAS 1.0-1.3 readers read; laspy zeroes them in any LAS 1.4 file) come
+    back as the input file stored them where it holds the same points, else as the standard says.
     """
     end = stream.tell()
     stream.seek(_CREATION_DATE_OFFSET)
     if src.creation_date is None:  # laspy stamps today's date where the input left day/year at 0
         stream.write(bytes(4))
     by_return = np.asarray(src.number_of_points_by_return, dtype=np.uint64)
-    if src.version.minor < 4 or src.point_format.id < 6:
-        legacy = by_return[:5]
-        if legacy.max(initial=0) <= np.iinfo(np.uint32).max:
-            stream.seek(_LEGACY_BY_RETURN_OFFSET)
+    stream.seek(_LEGACY_COUNT_OFFSET)
+    stored = _stored_legacy_counts(path, src.point_count)
+    if stored is not None:
+        stream.write(stored)
+    elif src.version.minor < 4 or src.point_format.id < 6:
+        legacy = np.concatenate([[src.point_count], by_return[:5]]).astype(np.uint64)
+        if legacy.max() <= np.iinfo(np.uint32).max:
             stream.write(legacy.astype("<u4").tobytes())
     stream.seek(_BOUNDS_OFFSET)
     stream.write(struct.pack("<6d", src.maxs[0], src.mins[0], src.maxs[1], src.mins[1], src.maxs[2], src.mins[2]))
@@ -584,6 +590,19 @@ def _restore_summary(stream: BinaryIO, src: laspy.LasHeader) -> None:
         stream.seek(_BY_RETURN_14_OFFSET)
         stream.write(by_return[:15].astype("<u8").tobytes())
     stream.seek(end)
+
+
+def _stored_legacy_counts(path: Path | None, point_count: int) -> bytes | None:
+    """Bytes 107-131 of the LAS file ``path`` (legacy point count, counts by return) where it holds
+    ``point_count`` points (the same points: not a part of them), else None."""
+    if path is None or not Path(path).is_file():
+        return None
+    with laspy.open(path) as reader:
+        if reader.header.point_count != point_count:
+            return None
+    with open(path, "rb") as stream:
+        stream.seek(_LEGACY_COUNT_OFFSET)
+        return stream.read(_LEGACY_BY_RETURN_OFFSET + 20 - _LEGACY_COUNT_OFFSET)
 
 
 def _exact_header(src: laspy.LasHeader, labelled: bool, field: str, path: Path | None) -> laspy.LasHeader:
