@@ -140,47 +140,63 @@ def segment(
     previews, preview_folder = plan_previews(preview, [plain_stem(dst) for dst in outputs])
     if previews is not None:
         check_outputs(inputs, previews, force=force, new_folder=preview_folder)
-    with new_folders(new_folder, preview_folder):
-        segmenter = Segmenter(options)
+    segmenter = Segmenter(options)
 
-        def job(k: int) -> _File:
-            preview_k = None if previews is None else previews[k]
-            return _File(k, len(inputs), inputs[k], outputs[k], preview_k, field, force, columns, quiet)
+    def job(k: int) -> _File:
+        preview_k = None if previews is None else previews[k]
+        return _File(k, len(inputs), inputs[k], outputs[k], preview_k, field, force, columns, quiet)
 
-        def streamed(indices: list[int], tiles: Segmenter, headers: list) -> None:
-            start = time.perf_counter()
-            unit = lio.las.linear_unit(headers[0])
+    def streamed(indices: list[int], tiles: Segmenter, headers: list) -> None:
+        start = time.perf_counter()
+        unit = lio.las.linear_unit(headers[0])
+        if not quiet:
+            points = sum(int(h.point_count) for h in headers)
+            stderr.print(
+                f"lrgseg: {', '.join(str(inputs[k]) for k in indices)}: {points:,} points in tiles of "
+                f"{_tiles(tiles.options, unit)}, {workers} worker(s)"
+                f"{f', Dask {scheduler}' if scheduler else ''}"
+            )
+        with _RunReport(unit, None if quiet else stderr.print) as chosen:
+            summary = scale.segment_las(
+                [inputs[k] for k in indices],
+                [outputs[k] for k in indices],
+                headers,
+                tiles,
+                field=field,
+                workers=workers,
+                scheduler=scheduler,
+                progress=not quiet,
+                provenance=lambda voxel: record(
+                    tiles.options, voxel_size=voxel, unit=unit, field=field, ground=chosen.ground
+                ),
+                replace=force,
+            )
+        for k, (count, unlabelled) in zip(indices, summary):
             if not quiet:
-                points = sum(int(h.point_count) for h in headers)
-                stderr.print(
-                    f"lrgseg: {', '.join(str(inputs[k]) for k in indices)}: {points:,} points in tiles of "
-                    f"{_tiles(tiles.options, unit)}, {workers} worker(s)"
-                    f"{f', Dask {scheduler}' if scheduler else ''}"
-                )
-            with _RunReport(unit, None if quiet else stderr.print) as chosen:
-                summary = scale.segment_las(
-                    [inputs[k] for k in indices],
-                    [outputs[k] for k in indices],
-                    headers,
-                    tiles,
-                    field=field,
-                    workers=workers,
-                    scheduler=scheduler,
-                    progress=not quiet,
-                    provenance=lambda voxel: record(
-                        tiles.options, voxel_size=voxel, unit=unit, field=field, ground=chosen.ground
-                    ),
-                    replace=force,
-                )
-            for k, (count, unlabelled) in zip(indices, summary):
-                if not quiet:
-                    stderr.print(_done_line(job(k), count, unlabelled, start))
+                stderr.print(_done_line(job(k), count, unlabelled, start))
 
-        def announce(picked: Segmenter) -> Segmenter:
-            if picked.profile is not None and not quiet:
-                stderr.print(f"lrgseg: model auto: {picked.profile.reason}")
-            return picked
+    def announce(picked: Segmenter) -> Segmenter:
+        if picked.profile is not None and not quiet:
+            stderr.print(f"lrgseg: model auto: {picked.profile.reason}")
+        return picked
 
+    def one(k: int, src: Path) -> None:
+        if lio.format_of(src) == "las" and previews is None:  # streamed when tiled: the header says how big
+            header = scale.las_headers([src], field, force)[0]
+            tiles = scale.choose_tiling(
+                segmenter.picked(scale.header_profile([header])),
+                int(header.point_count),
+                header.mins,
+                header.maxs,
+                workers,
+                auto=auto,
+                tiled=scheduler is not None,
+            )
+            if tiles.options.tiled:
+                return streamed([k], announce(tiles), [header])
+        _segment_file(job(k), segmenter, stderr.print, workers=workers, scheduler=scheduler, auto=auto)
+
+    with new_folders(new_folder, preview_folder):
         if catalog:
             headers = scale.las_headers(inputs, field, force)
             lo, hi = scale.header_extent(headers)
@@ -190,22 +206,6 @@ def segment(
             )
             streamed(list(range(len(inputs))), tiles, headers)
             return
-
-        def one(k: int, src: Path) -> None:
-            if lio.format_of(src) == "las" and previews is None:  # streamed when tiled: the header says how big
-                header = scale.las_headers([src], field, force)[0]
-                tiles = scale.choose_tiling(
-                    segmenter.picked(scale.header_profile([header])),
-                    int(header.point_count),
-                    header.mins,
-                    header.maxs,
-                    workers,
-                    auto=auto,
-                    tiled=scheduler is not None,
-                )
-                if tiles.options.tiled:
-                    return streamed([k], announce(tiles), [header])
-            _segment_file(job(k), segmenter, stderr.print, workers=workers, scheduler=scheduler, auto=auto)
 
         side_by_side = workers > 1 and len(inputs) > 1 and scheduler is None and not options.tiled
         beside = _small_files(inputs, workers) if side_by_side else []
