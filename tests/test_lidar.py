@@ -612,7 +612,23 @@ def test_split_names_an_instance_alike_whichever_it_picks_and_says_a_ply_loses_i
     code, _, err = run(capsys, "split", tmp_path / "lab.ply", "-o", tmp_path / "one", "--largest", "1", "-q")
     assert code == 0
     assert [p.name for p in (tmp_path / "one").iterdir()] == ["lab_instance_03.ply"]
-    assert (tmp_path / "all" / "lab_instance_03.ply").is_file()
+    whole, part = (
+        plyfile.PlyData.read(str(tmp_path / "lab.ply")),
+        plyfile.PlyData.read(str(tmp_path / "all" / "lab_instance_03.ply")),
+    )
+    assert (part.text, part.byte_order, part.comments, part.obj_info) == (
+        whole.text,
+        whole.byte_order,
+        whole.comments,
+        whole.obj_info,
+    )  # the same kind of file: encoding, comments (provenance included), obj_info
+    assert np.array_equal(part["vertex"].data, whole["vertex"].data[labels == 3])
+    make_ply(tmp_path / "text.ply", encoding="ascii", faces=False)
+    code, _, err = run(
+        capsys, "split", tmp_path / "text.ply", "--field", "quality", "-o", tmp_path / "t", "--largest", "1"
+    )
+    first = next((tmp_path / "t").iterdir()).read_text()
+    assert code == 0 and "format ascii 1.0" in first, err
 
 
 def test_stats_table_csv_and_json(tmp_path: Path, capsys) -> None:

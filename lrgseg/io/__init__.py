@@ -308,11 +308,16 @@ def subset(cloud: PointCloud, keep: np.ndarray, *, with_source: bool = False) ->
     """The points ``keep`` of ``cloud`` as a cloud of their own, every field cut alike.
 
     ``with_source``: a LAS cloud keeps its records (header, VLRs) so that it is written back as
-    the same kind of file, with bounds and counts of its own points.
+    the same kind of file, with bounds and counts of its own points; a PLY cloud its encoding,
+    comments and tokens (its vertices only).
     """
     n = len(cloud)
     fields = {k: v[keep] for k, v in cloud.fields.items() if np.ndim(v) >= 1 and len(v) == n}
-    source = las.subset_source(cloud.source, keep) if with_source and cloud.format == "las" else None
+    source = None
+    if with_source and cloud.format == "las":
+        source = las.subset_source(cloud.source, keep)
+    elif with_source and cloud.format == "ply" and cloud.source is not None:
+        source = ply.subset_source(cloud.source, keep)
     return PointCloud(
         xyz=cloud.xyz[keep],
         colors=None if cloud.colors is None else cloud.colors[keep],

@@ -184,6 +184,20 @@ def describe(cloud: PointCloud) -> dict:
     }
 
 
+def subset_source(data: plyfile.PlyData, keep: np.ndarray) -> plyfile.PlyData:
+    """The vertices ``keep`` of ``data`` in the same encoding, with its comments and obj_info (and an
+    ASCII file's own tokens); other elements (faces) are left out, as they index the whole file."""
+    vertex = data["vertex"]
+    rows = vertex.data[keep]
+    part = plyfile.PlyElement("vertex", vertex.properties, len(rows), comments=vertex.comments)
+    part.data = rows
+    if (text := getattr(vertex, "text_rows", None)) is not None:
+        part.text_rows = np.asarray(text, dtype=object)[keep].tolist()
+    return plyfile.PlyData(
+        [part], text=data.text, byte_order=data.byte_order, comments=list(data.comments), obj_info=list(data.obj_info)
+    )
+
+
 def _with_label(element: plyfile.PlyElement, labels: np.ndarray, field: str) -> plyfile.PlyElement:
     """A copy of ``element`` with an ``int`` property ``field`` (replacing one of that name in place)."""
     props = list(element.properties)
