@@ -152,6 +152,10 @@ def test_stage_options_from_pipeline_strings(monkeypatch):
     stage.pdalargs = {"voxelsize": 0.1}
     with pytest.raises(LrgsegError, match="unknown option.*'voxelsize'"):
         stage.lrgseg_filter(ins, {})
+    for name in ("X", "Red", "GpsTime", "classification"):  # labels never overwrite a standard dimension
+        stage.pdalargs = {"field": name}
+        with pytest.raises(LrgsegError, match=f"field '{name}' is a standard dimension"):
+            stage.lrgseg_filter(ins, {})
 
 
 def test_stage_takes_pdalargs_as_a_json_string_and_fills_the_registered_type(monkeypatch):

@@ -66,3 +66,13 @@ def test_up_rotation_finds_the_table_of_a_camera_frame_scan():
     up = preview.up_rotation(camera) @ rot @ [0.0, 0.0, 1.0]
     assert up[2] > 0.99  # the table normal, pointing to the objects' side, becomes +z
     assert np.allclose(preview.up_rotation(xyz), np.eye(3))  # z-up data is left as it is
+
+
+def test_points_on_a_line_or_a_pole_still_get_a_picture(tmp_path, recwarn):
+    for name, xyz in (
+        ("three", np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]])),
+        ("pole", np.c_[np.zeros(500), np.zeros(500), np.linspace(0, 5, 500)]),
+    ):
+        preview.render_preview(xyz, np.zeros(len(xyz), np.int32), tmp_path / f"{name}.png")
+        assert (tmp_path / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+    assert not [w for w in recwarn if "Tight layout" in str(w.message)]

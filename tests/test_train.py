@@ -378,6 +378,11 @@ def test_a_run_folder_is_continued_or_replaced_only_when_asked_and_a_failed_run_
     assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 1  # the old log went too
     with pytest.raises(LrgsegError, match="other sources or settings"):
         train(tiny_config([f"{tmp_path}/boxes0.npz@0.1"], tmp_path / "run", epochs=2), resume=True, **quiet)
+    saved = (tmp_path / "run" / "config.json").read_bytes()
+    wider = tiny_config(other.sources, tmp_path / "run", epochs=2, head_widths=(24, 12))
+    with pytest.raises(LrgsegError, match="made with other head_widths"):
+        train(wider, resume=True, **quiet)
+    assert (tmp_path / "run" / "config.json").read_bytes() == saved  # the run is left as it was
     with pytest.raises(LrgsegError, match="no state.pt to resume"):
         train(tiny_config(first.sources, tmp_path / "new"), resume=True, **quiet)
     with pytest.raises(LrgsegError, match="no field 'nope'"):

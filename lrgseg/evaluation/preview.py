@@ -11,6 +11,7 @@ colours and errors stand out.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -69,9 +70,9 @@ def _matched_slots(gt: np.ndarray, pred: np.ndarray) -> tuple[dict[int, int], di
 
 def _support_plane(
     xyz: np.ndarray, rng: np.random.Generator, tries: int = 256
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Normal, a point and the signed distances of all points for the plane holding the most points
-    (a vectorised RANSAC on at most 20k of them)."""
+    (a vectorised RANSAC on at most 20k of them); None where the points span no plane (a pole, a line)."""
     sample = xyz[rng.choice(len(xyz), min(len(xyz), 20_000), replace=False)]
     tol = 0.005 * float(np.linalg.norm(np.ptp(sample, axis=0)))
     a, b, c = (sample[rng.integers(0, len(sample), tries)] for _ in range(3))
@@ -79,6 +80,8 @@ def _support_plane(
     length = np.linalg.norm(normals, axis=1)
     normals = normals[length > 0] / length[length > 0, None]
     a = a[length > 0]
+    if not len(a):
+        return None
     offsets = np.einsum("ij,ij->i", a, normals)
     counts = (np.abs(sample @ normals.T - offsets) < tol).sum(axis=0)
     best = int(np.argmax(counts))
@@ -96,9 +99,10 @@ def up_rotation(xyz: np.ndarray, seed: int = 0) -> np.ndarray:
     """
     if len(xyz) < 3:
         return np.eye(3)
-    up, point, dist = _support_plane(xyz, np.random.default_rng(seed))
-    if abs(up[2]) > np.cos(np.radians(30)):
+    found = _support_plane(xyz, np.random.default_rng(seed))
+    if found is None or abs(found[0][2]) > np.cos(np.radians(30)):
         return np.eye(3)
+    up, point, dist = found
     extent = float(np.linalg.norm(np.ptp(xyz, axis=0)))
     origin_side = float(-point @ up)
     if abs(origin_side) > 0.01 * extent:
@@ -235,7 +239,9 @@ def render_preview(
         axes[1, col].set_title(f"{name}, oblique", fontsize=10)
     if title:
         fig.suptitle(title, fontsize=12)
-    fig.tight_layout()
+    with warnings.catch_warnings():  # a pole or a line leaves no room for a tight layout: keep the default
+        warnings.filterwarnings("ignore", message="Tight layout not applied")
+        fig.tight_layout()
     path = Path(path)
     with atomic_output(path, replace=replace) as stream:
         fig.savefig(stream, format="png", dpi=110)

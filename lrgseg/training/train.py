@@ -458,6 +458,8 @@ def train(config: TrainConfig, *, resume: bool = False, force: bool = False, log
     device = resolve_device(config.device)
     out = Path(config.out)
     created = open_run(out, resume=resume, force=force)
+    if resume:
+        _check_resumable(config, out)
     try:
         return _fit(config, start, device, out, resume, log)
     except BaseException:
@@ -467,6 +469,21 @@ def train(config: TrainConfig, *, resume: bool = False, force: bool = False, log
             else:
                 _remove_run(out)
         raise
+
+
+def _check_resumable(config: TrainConfig, out: Path) -> None:
+    """Refuse, before anything in the run folder changes, a resumed run whose network would differ
+    from the one its saved state holds (the weights would not fit it)."""
+    saved = out / "config.json"
+    if not saved.is_file():
+        return
+    stored, wanted = TrainConfig.read(saved), json.loads(json.dumps(asdict(config)))  # tuples as lists
+    changed = [name for name in (*NETWORK_FIELDS, "init") if name in stored and stored[name] != wanted[name]]
+    if changed:
+        raise LrgsegError(
+            f"{out}: its network was made with other {', '.join(changed)} ({saved}); resume with that config, "
+            "or start a new run (--out elsewhere, or --force)"
+        )
 
 
 def _fit(config: TrainConfig, start, device, out: Path, resume: bool, log) -> Path:

@@ -24,6 +24,7 @@ import numpy as np
 
 from lrgseg.cloud import PointCloud
 from lrgseg.errors import LrgsegError
+from lrgseg.io import las
 from lrgseg.io.common import normalize_colors, normalize_intensity
 from lrgseg.pipeline import OPTION_NAMES, Segmenter, SegmentOptions
 
@@ -63,14 +64,26 @@ def cloud_from_dimensions(ins: dict[str, np.ndarray]) -> PointCloud:
     return PointCloud.from_arrays(xyz, colors=colors, intensity=intensity, **fields)
 
 
+def _check_label_dimension(field: str) -> None:
+    """Refuse a label dimension that would overwrite a point's coordinates, colour or any standard
+    LAS dimension (PDAL spells them X, Red, GpsTime, Classification, ...)."""
+    key = field.lower().replace("_", "")
+    if any(key == name.lower().replace("_", "") for name in (*las.STANDARD_NAMES, "red", "green", "blue")):
+        raise LrgsegError(f"lrgseg PDAL stage: field {field!r} is a standard dimension; name another, e.g. ClusterID")
+
+
 def lrgseg_filter(ins: dict[str, np.ndarray], outs: dict[str, np.ndarray]) -> bool:
     """PDAL entry point: segment the view and put instance labels in ``outs[field]``."""
     args = options(pdalargs)
     field = str(args.pop("field", "ClusterID"))
+    if unknown := sorted(set(args) - set(OPTIONS)):
+        named = ", ".join(map(repr, unknown))
+        raise LrgsegError(f"lrgseg PDAL stage: unknown option {named}; the stage takes {', '.join(OPTIONS)}")
+    _check_label_dimension(field)
     try:
         segmenter = Segmenter(SegmentOptions.from_mapping(args, parse_strings=True))
     except LrgsegError as exc:
-        raise LrgsegError(f"lrgseg PDAL stage: {exc} (or 'field')") from None
+        raise LrgsegError(f"lrgseg PDAL stage: {exc}") from None
     labels = segmenter.segment(cloud_from_dimensions(ins))
     dtype = ins[field].dtype if field in ins else np.dtype(LABEL_TYPE)  # the type add_dimension registered
     outs[field] = np.ascontiguousarray(labels, dtype=dtype)
