@@ -682,3 +682,11 @@ def test_copc_input_into_a_folder_gets_a_laz_name(shared_data: Path, tmp_path: P
         code, _, err = run(capsys, "segment", src, "-o", tmp_path / "out", "-q")
     assert code == 0, err
     assert [p.name for p in (tmp_path / "out").iterdir()] == ["simple.laz"] and sha256(src) == before
+
+
+def test_info_describes_an_empty_tile_and_segment_refuses_it(tmp_path: Path, capsys) -> None:
+    laspy.LasData(laspy.LasHeader(point_format=3, version="1.2")).write(tmp_path / "empty.las")
+    code, out, err = run(capsys, "info", tmp_path / "empty.las")
+    assert code == 0 and "LAS, 0 points" in out, err
+    code, _, err = run(capsys, "segment", tmp_path / "empty.las", "-q")
+    assert code == 2 and "LAS file has 0 points" in one_error_line(err)

@@ -396,3 +396,16 @@ def test_a_run_folder_is_continued_or_replaced_only_when_asked_and_a_failed_run_
         code, _, err = run(capsys, "train", *args, "--out", tmp_path / "bad", "--epochs", "1")
         assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
         assert not (tmp_path / "bad").exists()
+
+
+def test_resume_needs_only_the_run_folder(tmp_path, capsys):
+    from lrgseg import io
+
+    io.write(boxes_on_floor(0), tmp_path / "boxes.npz")
+    tiny_config([f"{tmp_path}/boxes.npz@0.1"], tmp_path / "run", epochs=1).save(tmp_path / "tiny.json")
+    code, _, err = run(capsys, "train", "--config", tmp_path / "tiny.json", "-q")
+    assert code == 0, err
+    code, _, err = run(capsys, "train", "--out", tmp_path / "run", "--resume", "--epochs", "2", "-q")
+    assert code == 0, err
+    assert TrainConfig.load(tmp_path / "run" / "config.json").epochs == 2
+    assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 2

@@ -40,7 +40,9 @@ def train(
     voxel_size: float | None = typer.Option(None, help="Voxel size for sources without @VOXEL."),
     field: str | None = typer.Option(None, help="Instance field of the labelled scans."),
     workers: int | None = typer.Option(None, min=1, help="Processes for the simulation."),
-    resume: bool = typer.Option(False, help="Continue the run in --out from its last epoch."),
+    resume: bool = typer.Option(
+        False, help="Continue the run in --out from its last epoch (with its own config.json unless --config)."
+    ),
     force: bool = typer.Option(False, "--force", "-f", help="Replace the run --out already holds."),
     quiet: QuietOption = False,
     init: str | None = typer.Option(
@@ -54,6 +56,9 @@ def train(
     from lrgseg.training.train import TrainConfig
     from lrgseg.training.train import train as run_training
 
+    run_config = out / "config.json" if out is not None and resume and config is None else None
+    if run_config is not None and run_config.is_file():  # resuming a run: its own config is the default
+        config = run_config
     base = TrainConfig.read(config) if config else {"sources": []}
     overrides = {
         "sources": sources or None,

@@ -124,15 +124,15 @@ def _unreadable(path: Path, name: str, exc: Exception) -> InputError:
     return InputError(f"{path}: cannot read as {name.upper()} (corrupt or truncated?): {detail}")
 
 
-def las_header(path: str | os.PathLike):
+def las_header(path: str | os.PathLike, *, empty_ok: bool = False):
     """The header of a LAS/LAZ file and an empty array per field (see :func:`lrgseg.io.las.header_summary`),
-    without reading a point; a bad file is one :class:`InputError`."""
+    without reading a point; a bad file is one :class:`InputError` (one of no points too, unless ``empty_ok``)."""
     path = Path(path)
     check_input_file(path)
     if path.stat().st_size == 0:
         raise InputError(f"{path}: file is empty (0 bytes)")
     try:
-        return las.header_summary(path)
+        return las.header_summary(path, empty_ok=empty_ok)
     except LrgsegError:
         raise
     except Exception as exc:
@@ -238,7 +238,7 @@ def describe_file(path: str | os.PathLike, *, columns: str | None = None, full: 
     path = Path(path)
     if full or format_of(path) != "las":
         return describe(read(path, columns=columns))
-    header, fields = las_header(path)
+    header, fields = las_header(path, empty_ok=True)
     return {
         "path": str(path),
         "format": "las",

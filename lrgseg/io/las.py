@@ -102,18 +102,21 @@ def point_fields(las: laspy.LasData) -> dict[str, np.ndarray]:
 LAZ_MAX_RATIO = 1000
 
 
-def read_header(path: Path) -> laspy.LasHeader:
+def read_header(path: Path, *, empty_ok: bool = False) -> laspy.LasHeader:
     """The header (VLRs and EVLRs included) of a LAS/LAZ file, without decompressing a point.
 
     An uncompressed file shorter than its header's point records is refused as truncated here; a
     LAZ file's points are only checked when they are read.
     """
     with laspy.open(path) as reader:
-        return check_header(path, reader.header)
+        return check_header(path, reader.header, empty_ok=empty_ok)
 
 
-def check_header(path: Path, header: laspy.LasHeader) -> laspy.LasHeader:
-    """Refuse a header that no points can match (see :func:`read_header`); returns it."""
+def check_header(path: Path, header: laspy.LasHeader, *, empty_ok: bool = False) -> laspy.LasHeader:
+    """Refuse a header that no points can match (see :func:`read_header`), and one of no points unless
+    ``empty_ok`` (an empty tile has a header worth describing, but nothing to segment); returns it."""
+    if header.point_count == 0 and empty_ok:
+        return header
     if header.point_count == 0:
         raise InputError(f"{path}: LAS file has 0 points")
     size = Path(path).stat().st_size
@@ -132,9 +135,9 @@ def check_header(path: Path, header: laspy.LasHeader) -> laspy.LasHeader:
     return header
 
 
-def header_summary(path: Path) -> tuple[laspy.LasHeader, dict[str, np.ndarray]]:
+def header_summary(path: Path, *, empty_ok: bool = False) -> tuple[laspy.LasHeader, dict[str, np.ndarray]]:
     """The header of ``path`` and an empty array per field (the names and types :func:`read` gives)."""
-    header = read_header(path)
+    header = read_header(path, empty_ok=empty_ok)
     empty = laspy.LasData(header=header, points=laspy.ScaleAwarePointRecord.zeros(0, header=header))
     return header, point_fields(empty)
 
