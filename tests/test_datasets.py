@@ -326,3 +326,10 @@ def test_read_labelled_text_columns(tmp_path: Path, io_read) -> None:
     cloud = read_labelled(path, columns="x,y,z,r,g,b,instance")
     np.testing.assert_array_equal(cloud.fields["instance"], [4, 4, -1])
     assert cloud.fields["instance"].dtype == np.int32 and cloud.colors is not None
+
+
+def test_a_declared_no_data_is_no_instance_for_training_as_for_evaluate(shared_data: Path) -> None:
+    """lidR's treeID declares no_data (the points of no tree): read as -1, not refused as too large."""
+    cloud = read_labelled(shared_data / "las" / "MixedConifer.laz", field="treeID")
+    ids = cloud.fields["instance"]
+    assert ids.dtype == np.int32 and ids.min() == -1 and (ids == -1).sum() > 0 and ids.max() < 10_000

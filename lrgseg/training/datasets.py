@@ -425,12 +425,16 @@ def read_labelled(path: str | Path, field: str = "instance", *, columns: str | N
     """Read any file :func:`lrgseg.io.read` reads and expose its labels as an int32 ``instance`` field.
 
     ``field`` names the label field (e.g. ``ClusterID`` from PDAL, ``treeID`` from lidR); its values
-    are kept as they are (negative = no instance) and copied into ``fields["instance"]`` when the
-    name differs, replacing an ``instance`` field of the file in memory only. ``columns`` names the
+    are kept as they are (negative, or the field's declared no_data: no instance) and copied into
+    ``fields["instance"]`` when the name differs, replacing an ``instance`` field of the file in
+    memory only. ``columns`` names the
     columns of text and ``.npy`` tables as for :func:`lrgseg.io.read` (e.g. ``"x,y,z,r,g,b,instance"``).
     """
     cloud = read(path, columns=columns)
     values = cloud.require_field(field)
+    no_data = cloud.no_data.get(field)  # a LAS extra dimension's declared no_data: no instance, as evaluate reads it
+    if no_data is not None and no_data != -1:
+        values = np.where(values == no_data, -1, values)
     if values.dtype.kind == "f":
         if not np.all(np.isfinite(values) & (values == np.round(values))):
             raise InputError(f"{path}: field '{field}' has non-integer values, not instance ids")
