@@ -178,3 +178,18 @@ def test_bad_input_one_line_exit_2_nothing_written(
     assert code == 2 and words in one_error_line(err)
     assert sorted(p.name for p in tmp_path.iterdir()) == listing  # nothing written, not even a temporary file
     assert (sha256(bad) if bad.exists() else None) == before
+
+
+def test_convert_carries_an_outputs_record_to_the_new_formats_place(tmp_path, capsys):
+    """A labelled file stays traceable through conversions: LAS VLR -> PLY comment -> NPY sidecar -> LAS."""
+    src = make_ply(tmp_path / "scan.ply")
+    code, _, err = run(capsys, "segment", src, "-o", tmp_path / "a.las", "--method", "normal", "--seed", "5", "-q")
+    assert code == 0, err
+    for a, b in (("a.las", "b.ply"), ("b.ply", "c.npy"), ("c.npy", "d.las")):
+        code, _, err = run(capsys, "convert", tmp_path / a, tmp_path / b, "-q")
+        assert code == 0 and "lrgseg/1" not in err, err
+        assert io.provenance_of(io.read(tmp_path / b))["seed"] == 5, b
+    assert (tmp_path / "c.npy.json").is_file()
+    (tmp_path / "c.npy").unlink()
+    code, _, err = run(capsys, "convert", tmp_path / "b.ply", tmp_path / "c.npy", "-q")  # its sidecar is in the way
+    assert code == 2 and "c.npy.json: already exists" in one_error_line(err) and not (tmp_path / "c.npy").exists()

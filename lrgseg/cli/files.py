@@ -20,6 +20,8 @@ from lrgseg.cli.common import (
     guarded,
     stderr,
 )
+from lrgseg.io.outputs import check_outputs
+from lrgseg.provenance import sidecar_for
 
 
 def _human_info(info: dict) -> str:
@@ -125,6 +127,10 @@ def convert(
     check_point_outputs([src], [dst], force)
     start = time.perf_counter()
     cloud = lio.read(src, columns=columns)
-    lio.write(cloud, dst, replace=force)
+    made = lio.provenance_of(cloud)  # an lrgseg output stays one: its record moves to the new format's place
+    side = sidecar_for(dst) if made is not None else None
+    if side is not None:
+        check_outputs([src], [side], force=force)
+    lio.write(cloud, dst, replace=force, provenance=made)
     if not quiet:
         stderr.print(f"lrgseg: {src} -> {dst}: {len(cloud):,} points, {time.perf_counter() - start:.2f} s")

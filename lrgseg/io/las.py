@@ -382,7 +382,10 @@ def lost_elsewhere(cloud: PointCloud, target: str) -> list[str]:
         laspy.vlrs.known.GeoDoubleParamsVlr,
         laspy.vlrs.known.ExtraBytesVlr,
     )
-    others = [v for v in header.vlrs if not isinstance(v, crs_vlrs)]
+    # the provenance record moves to the other format's own place (a PLY comment, a sidecar)
+    others = [
+        v for v in header.vlrs if not isinstance(v, crs_vlrs) and (v.user_id.rstrip("\0"), v.record_id) != lr.PROVENANCE
+    ]
     lost = [
         (
             "the header's system and software names and dates"
