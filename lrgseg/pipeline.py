@@ -368,10 +368,16 @@ def log_ground(name: str, points: int, estimated: bool) -> None:
 
 
 def as_cloud(data: PointCloud | np.ndarray, colors: np.ndarray | None = None) -> PointCloud:
-    """A :class:`PointCloud` from what a script has at hand: a cloud, or (N, 3) coordinates and optional colours."""
+    """A :class:`PointCloud` from what a script has at hand: a cloud, an Open3D point cloud (legacy or
+    tensor, read as :func:`lrgseg.integrations.open3d.from_open3d` reads it), or (N, 3) coordinates
+    and optional colours."""
+    if type(data).__module__.startswith("open3d"):
+        from lrgseg.integrations.open3d import from_open3d
+
+        data = from_open3d(data)
     if isinstance(data, PointCloud):
         if colors is not None:
-            raise LrgsegError("colors are given twice: the PointCloud carries its own", param="colors")
+            raise LrgsegError("colors are given twice: the cloud carries its own", param="colors")
         return data
     xyz = np.asarray(data)
     if xyz.ndim != 2 or xyz.shape[1] != 3 or not np.issubdtype(xyz.dtype, np.number):

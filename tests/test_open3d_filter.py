@@ -185,3 +185,16 @@ def test_every_segmentation_setting_reaches_open3d(scan_ply):
     assert not np.array_equal(labels, segment_point_cloud(pcd, 0.02, method="smoothness").numpy())
     with pytest.raises(LrgsegError, match="unknown option.*'tilesize'"):
         segment_point_cloud(pcd, 0.02, tilesize=3)
+
+
+def test_lrgseg_segment_takes_an_open3d_cloud_as_it_is(scan_ply):
+    """``lrgseg.segment(pcd)`` reads a legacy or tensor cloud as the filter does: the same labels."""
+    import lrgseg
+
+    legacy = o3d.io.read_point_cloud(str(scan_ply))
+    tensor = o3d.t.io.read_point_cloud(str(scan_ply))
+    expected = segment_point_cloud(legacy, 0.02, method="normal")
+    assert np.array_equal(lrgseg.segment(legacy, voxel_size=0.02, method="normal"), expected)
+    assert np.array_equal(lrgseg.segment(tensor, voxel_size=0.02, method="normal"), expected)
+    with pytest.raises(LrgsegError, match="colors are given twice"):
+        lrgseg.segment(legacy, np.zeros((len(legacy.points), 3)), voxel_size=0.02, method="normal")
