@@ -39,6 +39,21 @@ def _plane_fits(points: np.ndarray, labels: np.ndarray, n: int) -> tuple[np.ndar
     return centre, vectors[:, :, 0], np.sqrt(np.maximum(values[:, 0], 0.0))
 
 
+def _planes(
+    scan: Scan, labels: np.ndarray, min_points: int, max_rms: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The scan's points in voxel units, and per segment 0..n-1 its centre, unit normal and whether it
+    is a plane (``min_points`` voxel points or more within ``max_rms`` voxels rms of it); None where
+    no point has a segment."""
+    valid = labels >= 0
+    if not valid.any():
+        return None
+    n = int(labels.max()) + 1
+    points = scan.points / scan.voxel_size
+    centre, normal, rms = _plane_fits(points[valid], labels[valid], n)
+    return points, centre, normal, (np.bincount(labels[valid], minlength=n) >= min_points) & (rms <= max_rms)
+
+
 def merge_coplanar(
     scan: Scan,
     labels: np.ndarray,
@@ -64,14 +79,12 @@ def merge_coplanar(
     differ by at most ``max_colour`` (Euclidean); scans without colour skip that test.
     """
     labels = np.asarray(labels)
-    valid = labels >= 0
-    if not valid.any():
+    fits = _planes(scan, labels, min_points, max_rms)
+    if fits is None:
         return labels
-    n = int(labels.max()) + 1
-    points = scan.points / scan.voxel_size
+    points, centre, normal, candidate = fits
+    valid, n = labels >= 0, len(candidate)
     lab = labels[valid]
-    centre, normal, rms = _plane_fits(points[valid], lab, n)
-    candidate = (np.bincount(lab, minlength=n) >= min_points) & (rms <= max_rms)
     members = np.flatnonzero(valid & candidate[np.where(valid, labels, 0)])
     members, rank = _shuffled_ranks(members, labels, np.random.default_rng(seed))
     picked = members[rank < per_segment]
@@ -133,15 +146,11 @@ def reclaim_plane_points(
     judges). A point two planes claim goes to the nearer.
     """
     labels = np.array(labels, copy=True)
-    valid = labels >= 0
-    if not valid.any():
+    fits = _planes(scan, labels, min_points, max_rms)
+    if fits is None or not fits[3].any():
         return labels
-    n = int(labels.max()) + 1
-    points = scan.points / scan.voxel_size
-    centre, normal, rms = _plane_fits(points[valid], labels[valid], n)
-    plane = (np.bincount(labels[valid], minlength=n) >= min_points) & (rms <= max_rms)
-    if not plane.any():
-        return labels
+    points, centre, normal, plane = fits
+    n = len(plane)
     edges = scan.neighbors.tocoo()  # symmetric: every touching pair both ways
     cos = np.cos(np.radians(max_angle))
     rng = np.random.default_rng(seed)
