@@ -152,7 +152,8 @@ def test_las_label_field_name_and_replace(tmp_path: Path) -> None:
     again = laspy.read(tmp_path / "again.las")
     assert list(again.point_format.extra_dimension_names) == ["ClusterID"]
     assert np.array_equal(np.asarray(again["ClusterID"]), labels[::-1])
-    for name in ("classification", "Classification", "USER_DATA"):  # lidR's and laspy's spellings alike
+    # laspy's, lidR's and PDAL's spellings alike
+    for name in ("classification", "Classification", "USER_DATA", "ReturnNumber", "gpstime", "GpsTime"):
         with pytest.raises(OutputError, match="standard LAS dimension"):
             io.write(labelled, tmp_path / "c.las", labels=labels, field=name, replace_field=True)
 

@@ -42,10 +42,19 @@ STANDARD_NAMES = frozenset(_COORDS).union(*(laspy.PointFormat(k).standard_dimens
 LAZ_BACKEND = next((b for b in (laspy.LazBackend.LazrsParallel, laspy.LazBackend.Lazrs) if b.is_available()), None)
 
 
+def _name_key(name: str) -> str:
+    return name.lower().replace("_", "")
+
+
+#: the standard names as every tool spells them alike: laspy's gps_time, lidR's gpstime, PDAL's GpsTime
+_STANDARD_KEYS = frozenset(map(_name_key, STANDARD_NAMES))
+
+
 def is_standard_name(field: str) -> bool:
-    """Whether ``field`` names a standard LAS dimension in any case: lidR calls it ``Classification``,
-    laspy ``classification``, and a label field of either name would clash with it there."""
-    return field.lower() in {name.lower() for name in STANDARD_NAMES}
+    """Whether ``field`` names a standard LAS dimension in any tool's spelling (``classification``,
+    lidR's ``Classification`` and ``ReturnNumber``, PDAL's ``GpsTime``): a label field of that name
+    would clash with it there."""
+    return _name_key(field) in _STANDARD_KEYS
 
 
 # Byte offsets in the LAS public header block (same in LAZ, whose header is not compressed).

@@ -64,14 +64,6 @@ def cloud_from_dimensions(ins: dict[str, np.ndarray]) -> PointCloud:
     return PointCloud.from_arrays(xyz, colors=colors, intensity=intensity, **fields)
 
 
-def _check_label_dimension(field: str) -> None:
-    """Refuse a label dimension that would overwrite a point's coordinates, colour or any standard
-    LAS dimension (PDAL spells them X, Red, GpsTime, Classification, ...)."""
-    key = field.lower().replace("_", "")
-    if any(key == name.lower().replace("_", "") for name in (*las.STANDARD_NAMES, "red", "green", "blue")):
-        raise LrgsegError(f"lrgseg PDAL stage: field {field!r} is a standard dimension; name another, e.g. ClusterID")
-
-
 def lrgseg_filter(ins: dict[str, np.ndarray], outs: dict[str, np.ndarray]) -> bool:
     """PDAL entry point: segment the view and put instance labels in ``outs[field]``."""
     args = options(pdalargs)
@@ -79,7 +71,8 @@ def lrgseg_filter(ins: dict[str, np.ndarray], outs: dict[str, np.ndarray]) -> bo
     if unknown := sorted(set(args) - set(OPTIONS)):
         named = ", ".join(map(repr, unknown))
         raise LrgsegError(f"lrgseg PDAL stage: unknown option {named}; the stage takes {', '.join(OPTIONS)}")
-    _check_label_dimension(field)
+    if las.is_standard_name(field):  # X, Red, GpsTime, Classification: PDAL would overwrite it
+        raise LrgsegError(f"lrgseg PDAL stage: field {field!r} is a standard dimension; name another, e.g. ClusterID")
     try:
         segmenter = Segmenter(SegmentOptions.from_mapping(args, parse_strings=True))
     except LrgsegError as exc:
