@@ -27,9 +27,12 @@ def record(options, *, voxel_size: float | None, unit: str | None, field: str, g
     lrgnet = options.method == "lrgnet"
     network = checksum = None
     if lrgnet:
+        from lrgseg.grow.models import BUNDLED_MODELS, model_file
+        from lrgseg.pipeline import AUTO
+
         network = "default" if options.model is None else options.model
-        if Path(network).suffix:  # a checkpoint of the user's: its name alone does not say which
-            checksum = _sha256(Path(network))
+        if network not in (*BUNDLED_MODELS, AUTO):  # the user's checkpoint or run folder: its name says not which
+            checksum = _sha256(model_file(network))
             network = Path(network).name
     search = options.search if lrgnet else None
     return {

@@ -504,6 +504,10 @@ def test_provenance_names_a_users_checkpoint_by_checksum_and_keeps_every_setting
     assert made["restarts"] is None and made["beam_width"] is None  # greedy: no search sizes
     code, out, _ = run(capsys, "info", tmp_path / "scan.lrgseg.ply")
     assert code == 0 and f"network_sha256 {sha256(mine)}" in out and "min_points 5" in out
+    code, _, err = run(capsys, "segment", src, "-o", tmp_path / "run.ply", "--model", tmp_path, "-q")  # a run folder
+    assert code == 0, err
+    made = io.provenance_of(io.read(tmp_path / "run.ply"))
+    assert made["network"] == tmp_path.name and made["network_sha256"] == sha256(mine)
 
 
 # --- 7: preview -------------------------------------------------------------------------------------
