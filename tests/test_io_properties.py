@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import make_las, make_ply
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -128,6 +128,7 @@ def test_truncated_files(name: str, cut: float) -> None:
 
 @SETTINGS
 @given(name=st.sampled_from(sorted(VALID)), where=st.floats(0.0, 0.999), value=st.integers(0, 255))
+@example(name="s.las", where=0.958, value=6)  # an EVLR claiming 25 GB: laspy ran out of memory reading it
 def test_flipped_bytes(name: str, where: float, value: int) -> None:
     data = bytearray(VALID[name])
     data[int(len(data) * where)] = value

@@ -63,11 +63,36 @@ _LEGACY_COUNT_OFFSET = 107  # uint32
 _LEGACY_BY_RETURN_OFFSET = 111  # 5 x uint32
 _BOUNDS_OFFSET = 179  # max x, min x, max y, min y, max z, min z: float64
 _BY_RETURN_14_OFFSET = 255  # LAS 1.4: 15 x uint64
+_EVLR_START_OFFSET = 235  # LAS 1.4: uint64 start of the first extended VLR, then its uint32 count
+_EVLR_COUNT_OFFSET = 243
+_EVLR_HEADER_SIZE = 60  # reserved 2, user id 16, record id 2, length after header uint64, description 32
+
+
+def _check_evlrs(path: Path) -> None:
+    """Refuse extended VLRs that run past the end of the file (cut short, or a corrupt length), read
+    from the raw header before laspy reads them: laspy allocates whatever length an EVLR header gives."""
+    size = Path(path).stat().st_size
+    with open(path, "rb") as stream:
+        head = stream.read(_EVLR_COUNT_OFFSET + 4)
+        if len(head) < _EVLR_COUNT_OFFSET + 4 or head[:4] != b"LASF" or head[25] < 4:
+            return  # not LAS 1.4: no EVLRs (laspy judges the rest)
+        offset, count = struct.unpack_from("<QI", head, _EVLR_START_OFFSET)
+        for k in range(count):
+            stream.seek(offset + 20)
+            raw = stream.read(8)  # record length after the 60-byte EVLR header
+            end = offset + _EVLR_HEADER_SIZE + (struct.unpack("<Q", raw)[0] if len(raw) == 8 else 0)
+            if len(raw) < 8 or end > size:
+                raise InputError(
+                    f"{path}: LAS file is truncated: its extended VLR {k + 1} of {count} ends at byte {end:,}, "
+                    f"the file has {size:,}"
+                )
+            offset = end
 
 
 def read(path: Path, columns: str | None = None) -> PointCloud:
     """Read a LAS/LAZ/COPC file in one read (``columns`` does not apply), its header checked first
     (:func:`check_header`): laspy allocates whatever point count a header claims."""
+    _check_evlrs(path)
     with laspy.open(path, laz_backend=LAZ_BACKEND) as reader:
         check_header(path, reader.header)
         las = reader.read()
@@ -117,6 +142,7 @@ def read_header(path: Path, *, empty_ok: bool = False) -> laspy.LasHeader:
     An uncompressed file shorter than its header's point records is refused as truncated here; a
     LAZ file's points are only checked when they are read.
     """
+    _check_evlrs(path)
     with laspy.open(path) as reader:
         return check_header(path, reader.header, empty_ok=empty_ok)
 
@@ -162,21 +188,10 @@ def declared_no_data(header: laspy.LasHeader) -> dict[str, float]:
 
 
 def _check_extent(path: Path, header: laspy.LasHeader) -> None:
-    """What laspy lets through: EVLRs cut short by a truncated file (refused), and an uncompressed file
-    holding more point records than its header counts (laspy reads the counted ones; warned)."""
+    """What laspy lets through: an uncompressed file holding more point records than its header
+    counts (laspy reads the counted ones; warned). EVLRs past the file's end are refused before
+    laspy reads them (:func:`_check_evlrs`)."""
     size = path.stat().st_size
-    with open(path, "rb") as stream:
-        offset = header.start_of_first_evlr
-        for k in range(header.number_of_evlrs):
-            stream.seek(offset + 20)
-            raw = stream.read(8)  # record length after the 60-byte EVLR header
-            end = offset + 60 + (struct.unpack("<Q", raw)[0] if len(raw) == 8 else 0)
-            if len(raw) < 8 or end > size:
-                raise InputError(
-                    f"{path}: LAS file is truncated: its extended VLR {k + 1} of "
-                    f"{header.number_of_evlrs} ends at byte {end:,}, the file has {size:,}"
-                )
-            offset = end
     if header.are_points_compressed:
         return
     end = header.start_of_first_evlr if header.number_of_evlrs else size
