@@ -68,25 +68,36 @@ _EVLR_COUNT_OFFSET = 243
 _EVLR_HEADER_SIZE = 60  # reserved 2, user id 16, record id 2, length after header uint64, description 32
 
 
-def _check_evlrs(path: Path) -> None:
-    """Refuse extended VLRs that run past the end of the file (cut short, or a corrupt length), read
-    from the raw header before laspy reads them: laspy allocates whatever length an EVLR header gives."""
+def _evlr_past_end(path: Path, offset: int, count: int) -> tuple[int, int, int] | None:
+    """(number, claimed length, end) of the first of ``count`` extended VLRs from byte ``offset``
+    that runs past the end of the file, or None where they all fit."""
     size = Path(path).stat().st_size
     with open(path, "rb") as stream:
-        head = stream.read(_EVLR_COUNT_OFFSET + 4)
-        if len(head) < _EVLR_COUNT_OFFSET + 4 or head[:4] != b"LASF" or head[25] < 4:
-            return  # not LAS 1.4: no EVLRs (laspy judges the rest)
-        offset, count = struct.unpack_from("<QI", head, _EVLR_START_OFFSET)
         for k in range(count):
             stream.seek(offset + 20)
             raw = stream.read(8)  # record length after the 60-byte EVLR header
-            end = offset + _EVLR_HEADER_SIZE + (struct.unpack("<Q", raw)[0] if len(raw) == 8 else 0)
+            length = struct.unpack("<Q", raw)[0] if len(raw) == 8 else 0
+            end = offset + _EVLR_HEADER_SIZE + length
             if len(raw) < 8 or end > size:
-                raise InputError(
-                    f"{path}: LAS file is truncated: its extended VLR {k + 1} of {count} ends at byte {end:,}, "
-                    f"the file has {size:,}"
-                )
+                return k + 1, length, end
             offset = end
+    return None
+
+
+def _check_evlrs(path: Path) -> None:
+    """Refuse, from the raw header before laspy reads them, an extended VLR claiming more bytes than
+    the whole file holds (a corrupt length: laspy allocates it and runs out of memory); one cut short
+    by a truncated file is told after the point records are checked (:func:`_check_extent`)."""
+    with open(path, "rb") as stream:
+        head = stream.read(_EVLR_COUNT_OFFSET + 4)
+    if len(head) < _EVLR_COUNT_OFFSET + 4 or head[:4] != b"LASF" or head[25] < 4:
+        return  # not LAS 1.4: no EVLRs (laspy judges the rest)
+    size = Path(path).stat().st_size
+    past = _evlr_past_end(path, *struct.unpack_from("<QI", head, _EVLR_START_OFFSET))
+    if past is not None and past[1] > size:
+        raise InputError(
+            f"{path}: LAS file is corrupt: its extended VLR {past[0]} claims {past[1]:,} bytes, the file has {size:,}"
+        )
 
 
 def read(path: Path, columns: str | None = None) -> PointCloud:
@@ -188,10 +199,15 @@ def declared_no_data(header: laspy.LasHeader) -> dict[str, float]:
 
 
 def _check_extent(path: Path, header: laspy.LasHeader) -> None:
-    """What laspy lets through: an uncompressed file holding more point records than its header
-    counts (laspy reads the counted ones; warned). EVLRs past the file's end are refused before
-    laspy reads them (:func:`_check_evlrs`)."""
+    """What laspy lets through: EVLRs cut short by a truncated file (refused), and an uncompressed file
+    holding more point records than its header counts (laspy reads the counted ones; warned)."""
     size = path.stat().st_size
+    past = _evlr_past_end(path, header.start_of_first_evlr, header.number_of_evlrs)
+    if past is not None:
+        raise InputError(
+            f"{path}: LAS file is truncated: its extended VLR {past[0]} of "
+            f"{header.number_of_evlrs} ends at byte {past[2]:,}, the file has {size:,}"
+        )
     if header.are_points_compressed:
         return
     end = header.start_of_first_evlr if header.number_of_evlrs else size
